@@ -1,0 +1,1 @@
+"""Tracker backends, pose streamer and bots (issue: clients)."""

@@ -1,0 +1,1 @@
+"""Wire messages of the pihr protocol (issue: the haptic server)."""

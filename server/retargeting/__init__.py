@@ -1,0 +1,19 @@
+"""The pure retargeting engine: scene state in, decision out.
+
+numpy/scipy only. Nothing here knows about sockets, asyncio, files or pydantic, so that the
+simulator, the server and the benchmarks all make the same decisions with the same code.
+"""
+
+from .gains import EPS, PRESETS, Thresholds, gains, needs_reset, normalised_gain
+from .planners import CC1, CC2, PIHR, Decision, Planner, make_planner, METHODS
+from .scene import Scene, Table
+from .scene_parameters import reset_region_radius, valid_proxy_distance
+from .settings import EngineSettings
+from .warp import Redirection, warp_offset
+
+__all__ = [
+    "EPS", "PRESETS", "Thresholds", "gains", "needs_reset", "normalised_gain",
+    "CC1", "CC2", "PIHR", "Decision", "Planner", "make_planner", "METHODS",
+    "Scene", "Table", "reset_region_radius", "valid_proxy_distance",
+    "EngineSettings", "Redirection", "warp_offset",
+]

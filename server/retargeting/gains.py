@@ -1,0 +1,96 @@
+"""Redirection gains and thresholds (DESIGN §2).
+
+A redirection takes the real hand P0→P1 while the virtual hand goes V0→V1. All functions take
+arrays of any matching (broadcastable) shape ``(..., 2)`` so that the planners can score every
+candidate at once; they never return NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+EPS = 1e-3
+"""Moves shorter than this (metres) count as no move (DESIGN §2: 1 mm)."""
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """The largest unnoticeable redirection: angle in degrees and two-sided translation gain."""
+
+    angular_deg: float
+    translation: float
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.angular_deg) and 0.0 < self.angular_deg <= 180.0):
+            raise ValueError(f"angular threshold must be in (0, 180] degrees, got {self.angular_deg}")
+        if not (np.isfinite(self.translation) and self.translation > 1.0):
+            raise ValueError(f"translation threshold must be > 1, got {self.translation}")
+
+    @classmethod
+    def preset(cls, name: str) -> "Thresholds":
+        try:
+            return PRESETS[name.upper()]
+        except KeyError:
+            raise ValueError(f"unknown threshold preset {name!r}; choose one of {', '.join(PRESETS)}") from None
+
+
+PRESETS: dict[str, Thresholds] = {
+    "T1": Thresholds(5.0, 1.1, "T1"),
+    "T2": Thresholds(15.0, 1.2, "T2"),
+    "T3": Thresholds(30.0, 1.3, "T3"),
+}
+
+
+def gains(p0, v0, p1, v1, eps: float = EPS) -> tuple[np.ndarray, np.ndarray]:
+    """Angular gain θ (degrees, [0, 180]) and two-sided translation gain g ≥ 1 (∞ if impossible)."""
+    p = np.asarray(p1, dtype=float) - np.asarray(p0, dtype=float)
+    v = np.asarray(v1, dtype=float) - np.asarray(v0, dtype=float)
+    p, v = np.broadcast_arrays(p, v)
+    return gains_of_moves(p, v, eps)
+
+
+def gains_of_moves(p: np.ndarray, v: np.ndarray, eps: float = EPS) -> tuple[np.ndarray, np.ndarray]:
+    """Gains from the real move ``p`` and the virtual move ``v`` (arrays ``(..., 2)``)."""
+    lp = np.sqrt(p[..., 0] ** 2 + p[..., 1] ** 2)
+    lv = np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)
+    small_p = lp < eps
+    small_v = lv < eps
+    both = small_p & small_v
+    one = small_p ^ small_v
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cos = (p[..., 0] * v[..., 0] + p[..., 1] * v[..., 1]) / (lp * lv)
+        theta = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        g = np.maximum(lv / lp, lp / lv)
+    theta = np.where(small_p | small_v, 0.0, theta)
+    g = np.where(both, 1.0, np.where(one, np.inf, g))
+    return theta, g
+
+
+def needs_reset(theta, g, thresholds: Thresholds) -> np.ndarray:
+    """A redirection needs a reset iff θ > θ_T or g > g_T (DESIGN §2)."""
+    return (np.asarray(theta) > thresholds.angular_deg) | (np.asarray(g) > thresholds.translation)
+
+
+def normalised_gain(theta, g, thresholds: Thresholds) -> np.ndarray:
+    """G = max(θ/θ_T, ln g / ln g_T): 1 exactly on the threshold, ∞ for an impossible move."""
+    with np.errstate(divide="ignore"):
+        return np.maximum(np.asarray(theta) / thresholds.angular_deg,
+                          np.log(np.asarray(g, dtype=float)) / np.log(thresholds.translation))
+
+
+def passes(px, py, vx, vy, thresholds: Thresholds, eps: float = EPS) -> np.ndarray:
+    """``~needs_reset(gains_of_moves(p, v))`` from move components, without arccos or division:
+    the hot path of PR, which checks every candidate against every prop–object pair."""
+    lp2 = px * px + py * py
+    lv2 = vx * vx + vy * vy
+    eps2 = eps * eps
+    small_p = lp2 < eps2
+    small_v = lv2 < eps2
+    g2 = thresholds.translation * thresholds.translation
+    dot = px * vx + py * vy
+    angle_ok = dot >= np.cos(np.radians(thresholds.angular_deg)) * np.sqrt(lp2 * lv2)
+    ratio_ok = (lv2 <= g2 * lp2) & (lp2 <= g2 * lv2)
+    return np.where(small_p | small_v, small_p & small_v, angle_ok & ratio_ok)

@@ -1,0 +1,286 @@
+"""Planners: which prop proxies a picked object, and where it is put down.
+
+``PIHR`` is the paper's proxy-importance method (DESIGN §6); ``CC1`` and ``CC2`` its baselines
+(DESIGN §7). Every planner returns a :class:`Decision` carrying what it chose and why, so that a
+caller can log or draw it. Planners hold no scene state: scene in, decision out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+from .gains import Thresholds, gains, needs_reset
+from .geometry import footprint_fits, grid_candidates, nearest_free_location
+from .importance import combine, proxy_closeness, punishment, reset_avoidance
+from .scene import Scene
+from .scene_parameters import reset_region_radius, valid_proxy_distance
+from .settings import EngineSettings
+
+
+@dataclass
+class Decision:
+    """One choice of a planner, with its reasons (candidates and their PC/PR/PN/I where used)."""
+
+    method: str
+    kind: Literal["select", "place"]
+    prop: int
+    obj: int
+    location: np.ndarray
+    """Where the real hand must go: the prop (select) or the placement location (place)."""
+    virtual_target: np.ndarray
+    origin_real: np.ndarray
+    origin_virtual: np.ndarray
+    theta: float
+    gain: float
+    needs_reset: bool
+    """Whether the redirection origin → (location, virtual_target) exceeds the thresholds."""
+    d_valid: float | None = None
+    r_region: float | None = None
+    candidates: np.ndarray | None = None
+    candidate_props: np.ndarray | None = None
+    pc: np.ndarray | None = None
+    pr: np.ndarray | None = None
+    pn: np.ndarray | None = None
+    importance: np.ndarray | None = None
+    chosen: int | None = None
+    """Index of the choice among ``candidates``."""
+    fallback: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    def translated(self, delta: np.ndarray) -> "Decision":
+        """The same decision in a frame moved by ``delta`` (positions only)."""
+        for name in ("location", "virtual_target", "origin_real", "origin_virtual", "candidates"):
+            value = getattr(self, name)
+            if value is not None:
+                setattr(self, name, value + delta)
+        return self
+
+
+class Planner(Protocol):
+    name: str
+
+    def select(self, scene: Scene, obj: int, hand_real, hand_virtual, *,
+               available: np.ndarray | None = None, weights: np.ndarray | None = None) -> Decision: ...
+
+    def place(self, scene: Scene, prop: int, obj: int, target, *, origin_real=None,
+              origin_virtual=None, weights: np.ndarray | None = None,
+              next_from_virtual=None) -> Decision: ...
+
+
+def _available(scene: Scene, available) -> np.ndarray:
+    mask = np.ones(scene.n_props, dtype=bool) if available is None else np.asarray(available, dtype=bool)
+    if not mask.any():
+        raise ValueError("no free prop: every prop is held by another user")
+    return mask
+
+
+def _nearest_prop(scene: Scene, obj: int, mask: np.ndarray) -> int:
+    d = np.linalg.norm(scene.props - scene.objects[obj], axis=1)
+    d = np.where(mask, d, np.inf)
+    return int(np.argmin(d))
+
+
+def _others_except(scene: Scene, prop: int, default_size: float) -> tuple[np.ndarray, np.ndarray]:
+    keep = np.arange(scene.n_props) != prop
+    return scene.props[keep], scene.sizes(default_size)[keep]
+
+
+class _Base:
+    name = "base"
+
+    def __init__(self, thresholds: Thresholds, settings: EngineSettings | None = None) -> None:
+        self.thresholds = thresholds
+        self.settings = settings or EngineSettings()
+
+    def _redirection(self, real0, virtual0, real1, virtual1) -> tuple[float, float, bool]:
+        theta, g = gains(real0, virtual0, real1, virtual1)
+        return float(theta), float(g), bool(needs_reset(theta, g, self.thresholds))
+
+    def _selected(self, scene: Scene, obj: int, prop: int, hand_real, hand_virtual, **kw) -> Decision:
+        real = np.asarray(hand_real, dtype=float)
+        virt = np.asarray(hand_virtual, dtype=float)
+        loc = scene.props[prop].copy()
+        target = scene.objects[obj].copy()
+        theta, g, needs = self._redirection(real, virt, loc, target)
+        return Decision(self.name, "select", prop, obj, loc, target, real, virt, theta, g, needs, **kw)
+
+    def _placed(self, scene: Scene, prop: int, obj: int, location, target, origin_real, origin_virtual,
+                **kw) -> Decision:
+        theta, g, needs = self._redirection(origin_real, origin_virtual, location, target)
+        return Decision(self.name, "place", prop, obj, np.asarray(location, dtype=float),
+                        np.asarray(target, dtype=float), np.asarray(origin_real, dtype=float),
+                        np.asarray(origin_virtual, dtype=float), theta, g, needs, **kw)
+
+    def _origin(self, scene: Scene, prop: int, obj: int, origin_real, origin_virtual):
+        real = scene.props[prop] if origin_real is None else np.asarray(origin_real, dtype=float)
+        virt = scene.objects[obj] if origin_virtual is None else np.asarray(origin_virtual, dtype=float)
+        return real, virt
+
+    def _free_near(self, scene: Scene, prop: int, wanted) -> tuple[np.ndarray, str | None]:
+        """``wanted`` if the prop fits there, else the nearest location where it does."""
+        s = self.settings
+        size = float(scene.sizes(s.footprint)[prop])
+        others, other_sizes = _others_except(scene, prop, s.footprint)
+        wanted = np.asarray(wanted, dtype=float)
+        if footprint_fits(wanted[None], size, scene.table, others, other_sizes)[0]:
+            return wanted, None
+        loc, found = nearest_free_location(wanted, size, scene.table, others, other_sizes, s.free_search_step)
+        return loc, ("nearest_free_location" if found else "table_full")
+
+
+class CC1(_Base):
+    """Nearest prop; placement keeps the prop's offset to its object (DESIGN §7)."""
+
+    name = "cc1"
+
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None):
+        return self._selected(scene, obj, _nearest_prop(scene, obj, _available(scene, available)),
+                              hand_real, hand_virtual)
+
+    def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
+              next_from_virtual=None):
+        real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
+        target = np.asarray(target, dtype=float)
+        loc, fallback = self._free_near(scene, prop, scene.props[prop] + (target - scene.objects[obj]))
+        return self._placed(scene, prop, obj, loc, target, real, virt, fallback=fallback)
+
+
+def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-9) -> np.ndarray:
+    """Point minimising the sum of distances to ``points`` (Weiszfeld's iteration from the centroid)."""
+    y = points.mean(axis=0)
+    for _ in range(iterations):
+        d = np.linalg.norm(points - y, axis=1)
+        if np.any(d < tol):  # on a data point: Weiszfeld's step is undefined; that point is optimal
+            near = points[d < tol][0]  # enough for our use (ties are broken deterministically)
+            others = points[d >= tol]
+            if others.shape[0] == 0:
+                return near
+            pull = ((others - near) / np.linalg.norm(others - near, axis=1)[:, None]).sum(axis=0)
+            if np.linalg.norm(pull) <= np.count_nonzero(d < tol):
+                return near
+            d = np.where(d < tol, tol, d)
+        w = 1.0 / d
+        y_new = (points * w[:, None]).sum(axis=0) / w.sum()
+        if np.linalg.norm(y_new - y) < tol:
+            return y_new
+        y = y_new
+    return y
+
+
+class CC2(_Base):
+    """Nearest prop; placement at the geometric median of all objects after the move (DESIGN §7)."""
+
+    name = "cc2"
+
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None):
+        return self._selected(scene, obj, _nearest_prop(scene, obj, _available(scene, available)),
+                              hand_real, hand_virtual)
+
+    def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
+              next_from_virtual=None):
+        real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
+        target = np.asarray(target, dtype=float)
+        after = scene.objects.copy()
+        after[obj] = target
+        median = geometric_median(after, self.settings.median_iterations)
+        loc, fallback = self._free_near(scene, prop, median)
+        return self._placed(scene, prop, obj, loc, target, real, virt, fallback=fallback,
+                            extra={"median": median})
+
+
+class PIHR(_Base):
+    """Proxy-importance haptic retargeting (the paper's Algorithm 3 and §3.3; DESIGN §5–§6).
+
+    Both decisions are computed in a frame centred on the selected object (selection) or the
+    virtual target (placement), so that translating the whole scene translates the decision
+    exactly, and every candidate is scored in one vectorised pass."""
+
+    name = "pihr"
+
+    def scene_parameters(self, props, objects) -> tuple[float, float]:
+        """(D, R) of the layout, recomputed at every interaction (DESIGN §5)."""
+        s = self.settings
+        d = valid_proxy_distance(props, objects, s.ratio_d, s.search_tol)
+        return d, reset_region_radius(d, self.thresholds, s.ratio_r, s.k_samples, s.search_tol)
+
+    def _weights(self, scene: Scene, weights) -> np.ndarray:
+        return np.ones(scene.n_objects) if weights is None else np.asarray(weights, dtype=float)
+
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None):
+        s = self.settings
+        mask = _available(scene, available)
+        ref = scene.objects[obj].copy()
+        props, objects = scene.props - ref, scene.objects - ref
+        d_valid, r_region = self.scene_parameters(props, objects)
+        dist = np.linalg.norm(props - objects[obj], axis=1)
+        idx = np.flatnonzero(mask & (dist < d_valid))
+        fallback = None
+        if idx.size == 0:
+            idx = np.array([_nearest_prop(scene, obj, mask)])
+            fallback = "nearest_free_prop"
+        w = self._weights(scene, weights)
+        rest = np.arange(scene.n_objects) != obj
+        cands = props[idx]
+        pc = proxy_closeness(cands, objects[rest], w[rest], props, d_valid, scene.n_props)
+        pr = np.zeros(idx.size)
+        h_real = np.asarray(hand_real, dtype=float) - ref
+        h_virt = np.asarray(hand_virtual, dtype=float) - ref
+        pn, theta, g, needs = punishment(h_real, h_virt, cands, objects[obj], self.thresholds)
+        imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, +s.weight_pn)
+        best = int(np.argmin(imp))
+        return Decision(self.name, "select", int(idx[best]), obj, cands[best] + ref, ref,
+                        h_real + ref, h_virt + ref, float(theta[best]), float(g[best]), bool(needs[best]),
+                        d_valid=d_valid, r_region=r_region, candidates=cands + ref, candidate_props=idx,
+                        pc=pc, pr=pr, pn=pn, importance=imp, chosen=best, fallback=fallback)
+
+    def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
+              next_from_virtual=None):
+        s = self.settings
+        ref = np.asarray(target, dtype=float).copy()
+        real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
+        real, virt, tgt = real - ref, virt - ref, np.zeros(2)
+        props, objects = scene.props - ref, scene.objects - ref
+        table = scene.table.translated(-ref)
+        d_valid, r_region = self.scene_parameters(props, objects)
+        size = float(scene.sizes(s.footprint)[prop])
+        keep = np.arange(scene.n_props) != prop
+        others, other_sizes = props[keep], scene.sizes(s.footprint)[keep]
+        cands = grid_candidates(tgt, d_valid, s.cell, size, table, others, other_sizes)
+        if cands.shape[0] == 0:
+            loc, found = nearest_free_location(tgt, size, table, others, other_sizes, s.free_search_step)
+            decision = self._placed(scene, prop, obj, loc + ref, ref, real + ref, virt + ref, d_valid=d_valid,
+                                    r_region=r_region, fallback="nearest_free_location" if found else "table_full")
+            return decision
+        w = self._weights(scene, weights)
+        rest = np.arange(scene.n_objects) != obj
+        objs, w_rest = objects[rest], w[rest]
+        pc = proxy_closeness(cands, objs, w_rest, others, d_valid, scene.n_props)
+        # PR: the next redirection starts at the placed pair (candidate, target), or, with a rest
+        # point, with the virtual hand at the rest point and the real hand keeping the offset.
+        if next_from_virtual is None:
+            shift, from_virtual = np.zeros(2), tgt
+        else:
+            from_virtual = np.asarray(next_from_virtual, dtype=float) - ref
+            shift = from_virtual - tgt
+        pr = reset_avoidance(cands, shift, from_virtual, others, objs, w_rest, r_region, self.thresholds)
+        pn, theta, g, needs = punishment(real, virt, cands, tgt, self.thresholds)
+        imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, -s.weight_pn)
+        best = int(np.argmax(imp))
+        return Decision(self.name, "place", prop, obj, cands[best] + ref, ref, real + ref, virt + ref,
+                        float(theta[best]), float(g[best]), bool(needs[best]), d_valid=d_valid,
+                        r_region=r_region, candidates=cands + ref, pc=pc, pr=pr, pn=pn, importance=imp,
+                        chosen=best)
+
+
+METHODS: dict[str, type[_Base]] = {"pihr": PIHR, "cc1": CC1, "cc2": CC2}
+
+
+def make_planner(method: str, thresholds: Thresholds, settings: EngineSettings | None = None) -> Planner:
+    try:
+        cls = METHODS[method.lower()]
+    except KeyError:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}") from None
+    return cls(thresholds, settings)

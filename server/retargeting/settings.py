@@ -1,0 +1,49 @@
+"""Every number the engine uses, named, with the defaults DESIGN.md fixes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+
+@dataclass(frozen=True)
+class EngineSettings:
+    ratio_d: float = 0.8
+    """RATIO_D: wanted (prop, object) pairs within D per object (DESIGN §5)."""
+    ratio_r: float = 0.5
+    """RATIO_R: wanted fraction of no-reset points on the reset-region circle (DESIGN §5)."""
+    k_samples: int = 28
+    """K: points sampled on the reset-region circle."""
+    search_tol: float = 1e-3
+    """Binary searches for D and R stop when the interval is under this many metres."""
+    weight_pc: float = 2.0
+    """a: weight of proxy closeness in I."""
+    weight_pr: float = 5.0
+    """b: weight of reset-avoidance possibility in I."""
+    weight_pn: float = 1.0
+    """|c|: weight of the punishment; +c when selecting a prop, −c when placing."""
+    cell: float = 0.03
+    """Side of a placement-candidate grid cell (m)."""
+    footprint: float = 0.10
+    """Side of a prop's square footprint (m), used when a prop has no size of its own."""
+    free_search_step: float = 0.01
+    """Grid step (m) of the nearest-free-location search used as the last resort."""
+    median_iterations: int = 200
+    """Weiszfeld iterations for CC2's geometric median."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "ratio_d": self.ratio_d > 0,
+            "ratio_r": 0 < self.ratio_r <= 1,
+            "k_samples": self.k_samples >= 1,
+            "search_tol": self.search_tol > 0,
+            "cell": self.cell > 0,
+            "footprint": self.footprint > 0,
+            "free_search_step": self.free_search_step > 0,
+            "median_iterations": self.median_iterations >= 1,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"invalid engine settings: {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}")
+
+    def with_(self, **changes) -> "EngineSettings":
+        return replace(self, **changes)
