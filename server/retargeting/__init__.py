@@ -17,3 +17,7 @@ __all__ = [
     "Scene", "Table", "reset_region_radius", "valid_proxy_distance",
     "EngineSettings", "Redirection", "warp_offset",
 ]
+
+from .strategies import STRATEGIES, object_weights  # noqa: E402
+
+__all__ += ["STRATEGIES", "object_weights"]

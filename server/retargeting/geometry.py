@@ -44,43 +44,55 @@ def grid_candidates(centre, radius: float, cell: float, size: float, table: Tabl
     steps = np.arange(-n, n + 1, dtype=float) * cell
     in_disc = steps[None, :] ** 2 + steps[:, None] ** 2 <= radius * radius  # [row j (y), col i (x)]
     xs, ys = c[0] + steps, c[1] + steps
+    keep = in_disc & _free_mask(xs, ys, size, table, others, other_sizes)
+    jj, ii = np.nonzero(keep)
+    return np.stack([xs[ii], ys[jj]], axis=1)
+
+
+def _free_mask(xs: np.ndarray, ys: np.ndarray, size: float, table: Table, others, other_sizes) -> np.ndarray:
+    """[row (y), col (x)] mask of the grid points xs × ys where the prop fits (``footprint_fits``
+    on the grid, from per-axis tests: squares overlap iff they overlap on both axes)."""
     half = size / 2.0
     ok_x = (xs - half >= table.lo[0]) & (xs + half <= table.hi[0])
     ok_y = (ys - half >= table.lo[1]) & (ys + half <= table.hi[1])
-    keep = in_disc & ok_y[:, None] & ok_x[None, :]
+    keep = ok_y[:, None] & ok_x[None, :]
     others = np.asarray(others, dtype=float).reshape(-1, 2)
     if others.shape[0]:
         reach = (size + np.asarray(other_sizes, dtype=float)) / 2.0 - 1e-12  # (K,)
         near_x = np.abs(xs[None, :] - others[:, 0, None]) < reach[:, None]  # (K, cols)
         near_y = np.abs(ys[None, :] - others[:, 1, None]) < reach[:, None]  # (K, rows)
         keep &= ~((near_y.T.astype(np.int32) @ near_x.astype(np.int32)) > 0)
-    jj, ii = np.nonzero(keep)
-    return np.stack([xs[ii], ys[jj]], axis=1)
+    return keep
 
 
 def nearest_free_location(target, size: float, table: Table, others, other_sizes, step: float
                           ) -> tuple[np.ndarray, bool]:
     """The place nearest ``target`` where the prop fits, searched on a grid of ``step`` laid from
-    the target and clamped onto the table. Returns (location, found); when the table is full
-    (nothing fits), the target clamped onto the table, and ``found`` False: the caller never fails."""
+    the target clamped onto the table (with the table's feasible edges added, so that a place
+    flush against an edge or a prop is found). Returns (location, found); when nothing fits (the
+    table is full), the clamped target and ``found`` False: the caller never fails."""
     target = np.asarray(target, dtype=float)
     half = size / 2.0
     lo, hi = table.lo + half, table.hi - half
     if np.any(lo > hi):  # the prop is larger than the table
         return (table.lo + table.hi) / 2.0, False
     clamped = np.clip(target, lo, hi)
-    # Offsets from the clamped target reaching every corner of the feasible box.
-    reach = np.maximum(np.abs(clamped - lo), np.abs(hi - clamped))
-    nx, ny = (np.ceil(reach / step)).astype(int)
-    xs = clamped[0] + np.arange(-nx, nx + 1) * step
-    ys = clamped[1] + np.arange(-ny, ny + 1) * step
-    xs = np.clip(xs, lo[0], hi[0])
-    ys = np.clip(ys, lo[1], hi[1])
-    gx, gy = np.meshgrid(xs, ys, indexing="xy")
-    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    ok = footprint_fits(pts, size, table, others, other_sizes)
-    if not ok.any():
+    axes = []
+    others_arr = np.asarray(others, dtype=float).reshape(-1, 2)
+    reach_o = (size + np.asarray(other_sizes, dtype=float).reshape(-1)) / 2.0
+    for a in range(2):
+        n_lo = int(np.ceil((clamped[a] - lo[a]) / step))
+        n_hi = int(np.ceil((hi[a] - clamped[a]) / step))
+        coords = clamped[a] + np.arange(-n_lo, n_hi + 1) * step
+        # flush positions: against the table's edges and against each other prop's sides
+        flush = np.concatenate([[lo[a], hi[a]], others_arr[:, a] - reach_o, others_arr[:, a] + reach_o])
+        coords = np.unique(np.clip(np.concatenate([coords, flush]), lo[a], hi[a]))
+        axes.append(coords)
+    xs, ys = axes
+    keep = _free_mask(xs, ys, size, table, others, other_sizes)
+    if not keep.any():
         return clamped, False
-    pts = pts[ok]
-    d2 = np.einsum("ij,ij->i", pts - target, pts - target)
-    return pts[int(np.argmin(d2))], True
+    d2 = (xs[None, :] - target[0]) ** 2 + (ys[:, None] - target[1]) ** 2
+    d2 = np.where(keep, d2, np.inf)
+    j, i = np.unravel_index(int(np.argmin(d2)), d2.shape)
+    return np.array([xs[i], ys[j]]), True

@@ -1,0 +1,128 @@
+"""What goes into the session (from a user) and what comes out (to a user, or to all)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+# --- in ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Pose:
+    user: str
+    t: float
+    hand: tuple[float, float]
+    seq: int = 0
+    props: dict[str, tuple[float, float]] | None = None
+    """Tracked prop positions by id; the real placement wins over the planned one."""
+
+
+@dataclass(frozen=True)
+class Pick:
+    """Free mode: the user chooses the object to move."""
+    user: str
+    t: float
+    object: str
+
+
+@dataclass(frozen=True)
+class Place:
+    """Free mode: the user chooses where the held object goes."""
+    user: str
+    t: float
+    target: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Grabbed:
+    user: str
+    t: float
+
+
+@dataclass(frozen=True)
+class Placed:
+    user: str
+    t: float
+    position: tuple[float, float] | None = None
+    """Where the prop really stands, when the client knows; else the planned location."""
+
+
+@dataclass(frozen=True)
+class ResetDone:
+    user: str
+    t: float
+
+
+# --- out --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Task:
+    user: str
+    object: str
+    target: tuple[float, float]
+    move: int
+
+
+@dataclass(frozen=True)
+class Plan:
+    user: str
+    phase: str  # "pick" | "place"
+    object: str
+    prop: str
+    physical_target: np.ndarray
+    virtual_target: np.ndarray
+    origin_real: np.ndarray
+    origin_virtual: np.ndarray
+    reset: bool
+    reset_point: np.ndarray
+    decision: object = field(repr=False, compare=False)
+    decision_ms: float = field(default=0.0, compare=False)
+
+
+@dataclass(frozen=True)
+class ResetPrompt:
+    user: str
+    reset_point: np.ndarray
+
+
+@dataclass(frozen=True)
+class ResetClear:
+    user: str
+
+
+@dataclass(frozen=True)
+class Offset:
+    user: str
+    seq: int
+    offset: np.ndarray
+    virtual_hand: np.ndarray
+
+
+@dataclass(frozen=True)
+class StateChanged:
+    """To every user: the scene changed (props, objects or users)."""
+
+
+@dataclass(frozen=True)
+class MoveDone:
+    user: str
+    move: int
+    object: str
+    prop: str
+    resets: int
+    distance: float
+    duration: float
+
+
+@dataclass(frozen=True)
+class SessionDone:
+    """Script mode: every move of the script is done."""
+
+
+@dataclass(frozen=True)
+class Error:
+    user: str | None
+    code: str
+    message: str

@@ -1,0 +1,374 @@
+"""The session: the one global scene state and each user's interaction state machine.
+
+Per user: idle → (pick planned) → [reset_pick] → reaching → holding → (place planned) →
+[reset_place] → carrying → idle. A pick or place plan that needs a reset (DESIGN §2, §4) first
+sends the hand to the user's reset point, the offset unwinding on the way; the redirection then
+starts from (reset, reset). Grab, place and reset are detected from the hand's pose (within the
+configured radii) or from the client's event, whichever comes first; a late duplicate is ignored.
+
+Pure: no clock, no I/O. Times come in with the events; the only side channel is ``timer``, used
+to measure how long each decision took, which never changes a decision.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..retargeting import Decision, Planner, Redirection, Scene, gains
+from ..retargeting.strategies import object_weights
+from ..scenario import SceneSpec
+from .events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Pose, ResetClear,
+                     ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
+
+Out = Task | Plan | ResetPrompt | ResetClear | Offset | StateChanged | MoveDone | SessionDone | Error
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    strategy: str = "equivalent"
+    mode: str = "script"
+    """``script``: the session hands out the scene's script, turn by turn; ``free``: users say
+    what to pick and where to place it."""
+    reset_radius: float = 0.05
+    """A reset is done when the real hand comes this close to the reset point (DESIGN §4)."""
+    grab_radius: float = 0.02
+    """A grab (or a placement) is detected when the real hand comes this close to the planned
+    prop (or location); clients may also say so."""
+    detect_from_pose: bool = True
+
+
+@dataclass
+class Interaction:
+    """One redirection, as recorded for the metrics and the log."""
+
+    user: str
+    move: int
+    phase: str
+    object: str
+    prop: str
+    needs_reset: bool
+    theta: float
+    gain: float
+    theta_from_reset: float | None
+    gain_from_reset: float | None
+    decision_ms: float
+
+
+@dataclass
+class UserState:
+    id: str
+    reset_point: np.ndarray
+    rest_point: np.ndarray | None
+    hand_real: np.ndarray
+    hand_virtual: np.ndarray
+    phase: str = "idle"
+    redirection: Redirection | None = None
+    obj: int | None = None
+    prop: int | None = None
+    target: np.ndarray | None = None
+    plan: Decision | None = None
+    move: int | None = None
+    move_start_t: float | None = None
+    move_distance: float = 0.0
+    move_resets: int = 0
+    idle_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """Virtual − real carried while no redirection runs (holding, idle)."""
+    plan_ms: float = 0.0
+    last_pose_t: float | None = None
+    connected: bool = True
+    stats: dict = field(default_factory=lambda: {"moves": 0, "redirections": 0, "resets": 0,
+                                                 "hand_distance": 0.0, "first_t": None, "last_t": None})
+
+    @property
+    def offset(self) -> np.ndarray:
+        return self.hand_virtual - self.hand_real
+
+
+class Session:
+    def __init__(self, spec: SceneSpec, planner: Planner, config: SessionConfig | None = None,
+                 timer: Callable[[], float] = time.perf_counter) -> None:
+        self.spec = spec
+        self.planner = planner
+        self.config = config or SessionConfig()
+        self.timer = timer
+        footprint = getattr(getattr(planner, "settings", None), "footprint", 0.10)
+        self.scene: Scene = spec.engine_scene(footprint)
+        self.owners = [o.owner for o in spec.objects]
+        self.object_index = {o.id: i for i, o in enumerate(spec.objects)}
+        self.prop_index = {p.id: i for i, p in enumerate(spec.props)}
+        self.held: dict[int, str] = {}
+        """prop index → the user holding it (or reaching for it)."""
+        self.removed: set[int] = set()
+        self.users: dict[str, UserState] = {}
+        for u in spec.users:
+            hand = np.asarray(u.start_hand, dtype=float)
+            self.users[u.id] = UserState(u.id, np.asarray(u.reset_point, dtype=float),
+                                         None if u.rest_point is None else np.asarray(u.rest_point, dtype=float),
+                                         hand.copy(), hand.copy())
+        self.interactions: list[Interaction] = []
+        self.cursor = 0
+        self.started = False
+        self.done = False
+
+    # --- driving --------------------------------------------------------------------------
+
+    def start(self, t: float = 0.0) -> list[Out]:
+        """Script mode: hand out the first task."""
+        self.started = True
+        if self.config.mode != "script":
+            return []
+        return self._next_task(t)
+
+    def handle(self, event) -> list[Out]:
+        user = self.users.get(event.user)
+        if user is None:
+            return [Error(event.user, "unknown_user", f"no user {event.user!r} in this session")]
+        handler = {Pose: self._pose, Pick: self._pick, Place: self._place, Grabbed: self._grabbed,
+                   Placed: self._placed, ResetDone: self._reset_done}.get(type(event))
+        if handler is None:
+            return [Error(event.user, "bad_event", f"unknown event {type(event).__name__}")]
+        return handler(user, event)
+
+    # --- script ---------------------------------------------------------------------------
+
+    def _next_task(self, t: float) -> list[Out]:
+        script = self.spec.script
+        if self.cursor >= len(script):
+            self.done = True
+            return [SessionDone()]
+        move = script[self.cursor]
+        user = self.users[move.user]
+        out: list[Out] = [Task(move.user, move.object, move.target, self.cursor)]
+        out += self._plan_pick(user, self.object_index[move.object], t, move=self.cursor,
+                               target=np.asarray(move.target, dtype=float))
+        return out
+
+    # --- planning -------------------------------------------------------------------------
+
+    def _weights(self, user: UserState) -> np.ndarray:
+        w = object_weights(self.config.strategy, self.owners, user.id)
+        if self.removed:
+            w[list(self.removed)] = 0.0
+        return w
+
+    def _available(self, user: UserState) -> np.ndarray:
+        mask = np.ones(self.scene.n_props, dtype=bool)
+        for prop, holder in self.held.items():
+            if holder != user.id:
+                mask[prop] = False
+        return mask
+
+    def _start_redirection(self, user: UserState, decision: Decision, phase: str, t: float) -> list[Out]:
+        """Record the redirection, and start it (or the reset before it)."""
+        user.stats["redirections"] += 1
+        theta_r = gain_r = None
+        real1, virt1 = decision.location, decision.virtual_target
+        if decision.needs_reset:
+            user.stats["resets"] += 1
+            user.move_resets += 1
+            th, g = gains(user.reset_point, user.reset_point, real1, virt1)
+            theta_r, gain_r = float(th), float(g)
+            user.phase = f"reset_{phase}"
+            user.redirection = Redirection.between(user.hand_real, user.hand_virtual,
+                                                   user.reset_point, user.reset_point)
+        else:
+            user.phase = "reaching" if phase == "pick" else "carrying"
+            user.redirection = Redirection.between(user.hand_real, user.hand_virtual, real1, virt1)
+        self.interactions.append(Interaction(
+            user.id, -1 if user.move is None else user.move, phase, self.spec.objects[decision.obj].id,
+            self.spec.props[decision.prop].id, decision.needs_reset, decision.theta, decision.gain,
+            theta_r, gain_r, user.plan_ms))
+        plan = Plan(user.id, phase, self.spec.objects[decision.obj].id, self.spec.props[decision.prop].id,
+                    real1, virt1, decision.origin_real, decision.origin_virtual, decision.needs_reset,
+                    user.reset_point, decision, user.plan_ms)
+        out: list[Out] = [plan]
+        if decision.needs_reset:
+            out.append(ResetPrompt(user.id, user.reset_point))
+        return out
+
+    def _plan_pick(self, user: UserState, obj: int, t: float, move: int | None, target=None) -> list[Out]:
+        if user.phase != "idle":
+            return [Error(user.id, "busy", f"user {user.id} is {user.phase}, not idle")]
+        owner = self.owners[obj]
+        if owner not in (None, user.id):
+            return [Error(user.id, "not_owner", f"object {self.spec.objects[obj].id} belongs to {owner}")]
+        if obj in self.removed:
+            return [Error(user.id, "removed", f"object {self.spec.objects[obj].id} is off the board")]
+        if any(u.obj == obj for u in self.users.values() if u is not user):
+            return [Error(user.id, "object_busy", f"object {self.spec.objects[obj].id} is being moved")]
+        available = self._available(user)
+        if not available.any():
+            return [Error(user.id, "no_free_prop", "every prop is held by another user")]
+        t0 = self.timer()
+        decision = self.planner.select(self.scene, obj, user.hand_real, user.hand_virtual,
+                                       available=available, weights=self._weights(user))
+        user.plan_ms = (self.timer() - t0) * 1e3
+        user.obj, user.prop, user.plan, user.target = obj, decision.prop, decision, target
+        user.move = move
+        user.move_start_t, user.move_distance, user.move_resets = t, 0.0, 0
+        if user.stats["first_t"] is None:
+            user.stats["first_t"] = t
+        self.held[decision.prop] = user.id
+        return self._start_redirection(user, decision, "pick", t) + [StateChanged()]
+
+    def _plan_place(self, user: UserState, target: np.ndarray, t: float) -> list[Out]:
+        t0 = self.timer()
+        decision = self.planner.place(self.scene, user.prop, user.obj, target,
+                                      origin_real=self.scene.props[user.prop],
+                                      origin_virtual=self.scene.objects[user.obj],
+                                      weights=self._weights(user), next_from_virtual=user.rest_point)
+        user.plan_ms = (self.timer() - t0) * 1e3
+        user.plan, user.target = decision, target
+        return self._start_redirection(user, decision, "place", t)
+
+    # --- events ---------------------------------------------------------------------------
+
+    def _pick(self, user: UserState, ev: Pick) -> list[Out]:
+        if self.config.mode != "free":
+            return [Error(user.id, "script_mode", "pick is for free mode; follow the task")]
+        obj = self.object_index.get(ev.object)
+        if obj is None:
+            return [Error(user.id, "unknown_object", f"no object {ev.object!r}")]
+        return self._plan_pick(user, obj, ev.t, move=None)
+
+    def _place(self, user: UserState, ev: Place) -> list[Out]:
+        if self.config.mode != "free":
+            return [Error(user.id, "script_mode", "place is for free mode; follow the task")]
+        if user.phase != "holding":
+            return [Error(user.id, "not_holding", f"user {user.id} is {user.phase}, not holding")]
+        target = np.asarray(ev.target, dtype=float)
+        half = 0.05
+        if np.any(target - half < self.scene.table.lo) or np.any(target + half > self.scene.table.hi):
+            return [Error(user.id, "off_table", f"target {tuple(target)} is off the table")]
+        return self._plan_place(user, target, ev.t)
+
+    def _move_hand(self, user: UserState, hand: np.ndarray, t: float) -> None:
+        if user.phase != "idle":
+            user.move_distance += float(np.linalg.norm(hand - user.hand_real))
+        user.hand_real = hand
+        user.hand_virtual = hand + (user.idle_offset if user.redirection is None else user.redirection.offset(hand))
+        user.last_pose_t = t
+
+    def _pose(self, user: UserState, ev: Pose) -> list[Out]:
+        hand = np.asarray(ev.hand, dtype=float)[:2]
+        if not np.all(np.isfinite(hand)):
+            return [Error(user.id, "bad_pose", "hand position must be finite")]
+        out: list[Out] = []
+        self._move_hand(user, hand, ev.t)
+        changed = False
+        if ev.props:
+            for pid, pos in ev.props.items():
+                i = self.prop_index.get(pid)
+                if i is None or self.held.get(i) is not None:
+                    continue
+                p = np.asarray(pos, dtype=float)[:2]
+                if np.all(np.isfinite(p)) and not np.array_equal(p, self.scene.props[i]):
+                    self.scene = self.scene.with_prop(i, p)
+                    changed = True
+        out.append(Offset(user.id, ev.seq, user.hand_virtual - user.hand_real, user.hand_virtual))
+        if self.config.detect_from_pose:
+            if user.phase.startswith("reset_") and np.linalg.norm(hand - user.reset_point) <= self.config.reset_radius:
+                out += self._finish_reset(user, ev.t)
+            elif user.phase in ("reaching", "carrying") and \
+                    np.linalg.norm(hand - user.plan.location) <= self.config.grab_radius:
+                out += self._grab(user, ev.t) if user.phase == "reaching" else self._put(user, ev.t, None)
+        if changed:
+            out.append(StateChanged())
+        return out
+
+    def _reset_done(self, user: UserState, ev: ResetDone) -> list[Out]:
+        if not user.phase.startswith("reset_"):
+            return []  # already detected from the pose
+        return self._finish_reset(user, ev.t)
+
+    def _finish_reset(self, user: UserState, t: float) -> list[Out]:
+        phase = user.phase.removeprefix("reset_")
+        user.phase = "reaching" if phase == "pick" else "carrying"
+        # From the reset point the offset is zero (DESIGN §4): the redirection starts at (reset, reset).
+        user.redirection = Redirection.between(user.reset_point, user.reset_point,
+                                               user.plan.location, user.plan.virtual_target)
+        user.hand_virtual = user.hand_real + user.redirection.offset(user.hand_real)
+        return [ResetClear(user.id)]
+
+    def _grabbed(self, user: UserState, ev: Grabbed) -> list[Out]:
+        if user.phase == "holding":
+            return []
+        if user.phase != "reaching":
+            return [Error(user.id, "not_reaching", f"user {user.id} is {user.phase}, not reaching a prop")]
+        return self._grab(user, ev.t)
+
+    def _grab(self, user: UserState, t: float) -> list[Out]:
+        user.phase = "holding"
+        user.hand_real = self.scene.props[user.prop].copy()
+        user.hand_virtual = self.scene.objects[user.obj].copy()
+        user.redirection = None
+        user.idle_offset = user.offset
+        out: list[Out] = [StateChanged()]
+        if self.config.mode == "script" and user.target is not None:
+            out += self._plan_place(user, user.target, t)
+        return out
+
+    def _placed(self, user: UserState, ev: Placed) -> list[Out]:
+        if user.phase == "idle" and user.obj is None:
+            return []
+        if user.phase != "carrying":
+            return [Error(user.id, "not_carrying", f"user {user.id} is {user.phase}, not carrying a prop")]
+        pos = None if ev.position is None else np.asarray(ev.position, dtype=float)[:2]
+        if pos is not None and not np.all(np.isfinite(pos)):
+            return [Error(user.id, "bad_position", "placed position must be finite")]
+        return self._put(user, ev.t, pos)
+
+    def _put(self, user: UserState, t: float, position) -> list[Out]:
+        loc = user.plan.location if position is None else position
+        self.scene = self.scene.with_prop(user.prop, loc).with_object(user.obj, user.plan.virtual_target)
+        user.hand_real = np.asarray(loc, dtype=float).copy()
+        user.hand_virtual = user.plan.virtual_target.copy()
+        user.redirection = None
+        user.idle_offset = user.offset
+        self.held.pop(user.prop, None)
+        user.stats["moves"] += 1
+        user.stats["hand_distance"] += user.move_distance
+        user.stats["last_t"] = t
+        done = MoveDone(user.id, -1 if user.move is None else user.move, self.spec.objects[user.obj].id,
+                        self.spec.props[user.prop].id, user.move_resets, user.move_distance,
+                        t - (user.move_start_t or t))
+        move = user.move
+        user.phase, user.obj, user.prop, user.plan, user.target, user.move = "idle", None, None, None, None, None
+        out: list[Out] = [done, StateChanged()]
+        if self.config.mode == "script" and move is not None:
+            for idx, oid in self.spec.captures:
+                if idx == move and oid in self.object_index:
+                    self.removed.add(self.object_index[oid])
+            self.cursor += 1
+            out += self._next_task(t)
+        return out
+
+    # --- views ----------------------------------------------------------------------------
+
+    def metrics(self) -> dict:
+        per_user = {}
+        total = {"moves": 0, "redirections": 0, "resets": 0, "hand_distance": 0.0}
+        for uid, u in self.users.items():
+            s = u.stats
+            per_user[uid] = {
+                "moves": s["moves"], "redirections": s["redirections"], "resets": s["resets"],
+                "reset_rate": s["resets"] / s["redirections"] if s["redirections"] else 0.0,
+                "hand_distance_per_move_m": s["hand_distance"] / s["moves"] if s["moves"] else 0.0,
+            }
+            for k in total:
+                total[k] += s[k]
+        firsts = [u.stats["first_t"] for u in self.users.values() if u.stats["first_t"] is not None]
+        lasts = [u.stats["last_t"] for u in self.users.values() if u.stats["last_t"] is not None]
+        return {
+            "users": per_user,
+            "moves": total["moves"], "redirections": total["redirections"], "resets": total["resets"],
+            "reset_rate": total["resets"] / total["redirections"] if total["redirections"] else 0.0,
+            "hand_distance_per_move_m": total["hand_distance"] / total["moves"] if total["moves"] else 0.0,
+            "hand_distance_per_redirection_m":
+                total["hand_distance"] / total["redirections"] if total["redirections"] else 0.0,
+            "completion_time_s": (max(lasts) - min(firsts)) if firsts and lasts else 0.0,
+        }

@@ -1,0 +1,170 @@
+"""Replay a scripted study on the session state machine with simulated users.
+
+One run = one method (and strategy) on one seed's scene and script. Runs spread over cores
+with ``concurrent.futures``; each run rebuilds its scene from the seed, so results do not
+depend on how the runs are scheduled.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from typing import Callable, Iterable
+
+import numpy as np
+
+from ..retargeting import EngineSettings, Thresholds, make_planner
+from ..scenario import SceneSpec, generate
+from ..session import (Grabbed, MoveDone, Placed, Plan, Pose, ResetDone, Session, SessionConfig,
+                       SessionDone, Error)
+from .user_model import UserModel
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    method: str = "pihr"
+    strategy: str = "equivalent"
+    settings: EngineSettings = field(default_factory=EngineSettings)
+    user_model: UserModel = field(default_factory=UserModel)
+
+    @property
+    def condition(self) -> str:
+        """Name of the condition in summaries: ``pihr``, or ``pihr/weighted`` with a strategy
+        other than the single-user default."""
+        return self.method if self.strategy == "equivalent" else f"{self.method}/{self.strategy}"
+
+
+class SimulationError(RuntimeError):
+    pass
+
+
+def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
+    """Play ``spec``'s script with bots that follow every plan exactly (but for placement noise)."""
+    planner = make_planner(config.method, spec.thresholds, config.settings)
+    # The bots say grabbed/placed/reset_done themselves; pose detection stays off so that an
+    # event never races a detection.
+    session = Session(spec, planner, SessionConfig(strategy=config.strategy, mode="script",
+                                                   detect_from_pose=False))
+    model = config.user_model
+    noise = np.random.default_rng(np.random.SeedSequence([int(seed), 2]))
+    clock = 0.0
+    decision_ms: list[float] = []
+    queue = deque(session.start(clock))
+    while queue:
+        out = queue.popleft()
+        if isinstance(out, Error):
+            raise SimulationError(f"{out.user}: {out.code}: {out.message}")
+        if isinstance(out, SessionDone):
+            break
+        events = []
+        if isinstance(out, Plan):
+            decision_ms.append(out.decision_ms)
+            user = session.users[out.user]
+            hand = user.hand_real
+            if out.reset:
+                clock += model.reset_pause + model.movement_time(float(np.linalg.norm(out.reset_point - hand)))
+                hand = out.reset_point
+                events += [Pose(out.user, clock, tuple(hand)), ResetDone(out.user, clock)]
+            dest = np.asarray(out.physical_target, dtype=float)
+            if out.phase == "place" and model.placement_noise > 0:
+                dest = dest + noise.normal(0.0, model.placement_noise, 2)
+            clock += model.movement_time(float(np.linalg.norm(dest - hand)))
+            events.append(Pose(out.user, clock, tuple(dest)))
+            events.append(Grabbed(out.user, clock) if out.phase == "pick" else Placed(out.user, clock, tuple(dest)))
+        elif isinstance(out, MoveDone):
+            user = session.users[out.user]
+            if user.rest_point is not None:  # back to the rest point, keeping the offset (DESIGN §8)
+                rest_real = user.rest_point - user.idle_offset
+                clock += model.movement_time(float(np.linalg.norm(rest_real - user.hand_real)))
+                events.append(Pose(out.user, clock, tuple(rest_real)))
+        for ev in events:
+            queue.extend(session.handle(ev))
+    m = session.metrics()
+    ms = np.asarray(decision_ms) if decision_ms else np.zeros(1)
+    return {
+        "method": config.condition,
+        "seed": int(seed),
+        "scene": spec.name,
+        "threshold": spec.thresholds.name,
+        "moves": m["moves"],
+        "redirections": m["redirections"],
+        "resets": m["resets"],
+        "reset_rate": m["reset_rate"],
+        "hand_distance_per_move_m": m["hand_distance_per_move_m"],
+        "hand_distance_per_redirection_m": m["hand_distance_per_redirection_m"],
+        "completion_time_s": m["completion_time_s"],
+        "decision_ms": {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+                        "max": float(ms.max())},
+        "users": m["users"],
+        "decisions": [[i.phase, i.object, i.prop, bool(i.needs_reset)] for i in session.interactions],
+    }
+
+
+SceneFactory = Callable[[int], SceneSpec]
+
+
+def _job(args) -> dict:
+    factory, config, seed = args
+    return run_one(factory(seed), config, seed)
+
+
+@dataclass(frozen=True)
+class GeneratedScene:
+    """Picklable factory of the paper's generated scenes (for worker processes)."""
+
+    kind: str
+    moves: int
+    thresholds: Thresholds
+
+    def __call__(self, seed: int) -> SceneSpec:
+        return generate(self.kind, seed, self.moves, self.thresholds)
+
+
+@dataclass(frozen=True)
+class FixedScene:
+    """A scene from a file: the same layout for every seed; the script from the file, or
+    generated from the seed when the file has none."""
+
+    spec: SceneSpec
+    moves: int
+
+    def __call__(self, seed: int) -> SceneSpec:
+        if self.spec.script:
+            return self.spec
+        from ..scenario import generate_script
+        return self.spec.with_script(generate_script(self.spec, seed, self.moves))
+
+
+def run_many(factory: SceneFactory, configs: Iterable[RunConfig], seeds: Iterable[int],
+             workers: int | None = None, progress: bool | None = None) -> list[dict]:
+    """Every config on every seed, in parallel; results ordered by (config, seed)."""
+    jobs = [(factory, c, s) for c in configs for s in seeds]
+    workers = workers or min(len(jobs), os.cpu_count() or 1)
+    from tqdm import tqdm
+    if workers <= 1:
+        return [_job(j) for j in tqdm(jobs, desc="simulate", disable=progress is False if progress is not None else None,
+                                      leave=False)]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        it = pool.map(_job, jobs, chunksize=max(1, len(jobs) // (workers * 8)))
+        return list(tqdm(it, total=len(jobs), desc="simulate", leave=False,
+                         disable=(not progress) if progress is not None else None))
+
+
+METRICS = ("reset_rate", "hand_distance_per_move_m", "hand_distance_per_redirection_m", "completion_time_s")
+
+
+def summarise(runs: list[dict]) -> dict:
+    """Per condition, each metric's mean and std (sample std, ddof=1) over seeds."""
+    out: dict = {}
+    for method in dict.fromkeys(r["method"] for r in runs):
+        rs = [r for r in runs if r["method"] == method]
+        entry = {"runs": len(rs)}
+        for k in METRICS:
+            vals = np.array([r[k] for r in rs], dtype=float)
+            entry[k] = {"mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if len(vals) > 1 else 0.0}
+        p99 = np.array([r["decision_ms"]["p99"] for r in rs])
+        entry["decision_ms_p99"] = {"mean": float(p99.mean()), "max": float(p99.max())}
+        out[method] = entry
+    return out
