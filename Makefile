@@ -1,0 +1,29 @@
+# pihr — quick start: `make demo`, `make test`. Both set up .venv first when it is missing.
+PYTHON ?= python3.11
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench venv clean
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+# The main job on embedded defaults: the paper's single-user study, scene U at T2, PIHR
+# against CC1 and CC2 (the live chess demo replaces this once the server exists).
+demo: $(STAMP)
+	$(BIN)/pihr simulate --generate U --threshold T2 --methods pihr,cc1,cc2 --seeds 10 --json runs/demo.json
+
+test: $(STAMP)
+	$(BIN)/python -m pytest tests
+
+bench: $(STAMP)
+	$(BIN)/python bench/decisions.py --json runs/bench/decisions.json
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

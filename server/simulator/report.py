@@ -1,0 +1,85 @@
+"""The simulator's table on stdout, in the shape of the paper's Tables 1, 3 and 5.
+
+Per metric and condition: mean ± sd over seeds, the reduction of PIHR against each baseline
+((CC − EC) / CC), a paired t-test over seeds (the same scene and script for every condition),
+and Cohen's d (pooled sd) with the paper's effect-size labels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+LABELS = ((2.0, "Huge"), (1.2, "Very Large"), (0.8, "Large"), (0.5, "Medium"), (0.2, "Small"), (0.01, "Very Small"))
+TITLES = {"reset_rate": "Reset rate", "hand_distance_per_move_m": "Hand distance per move (m)",
+          "hand_distance_per_redirection_m": "Hand distance per redirection (m)",
+          "completion_time_s": "Task completion time (s)"}
+
+
+def effect_label(d: float) -> str:
+    for bound, name in LABELS:
+        if abs(d) > bound:
+            return name
+    return "Negligible"
+
+
+def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
+    pooled = np.sqrt((a.var(ddof=1) + b.var(ddof=1)) / 2.0) if len(a) > 1 else 0.0
+    diff = float(a.mean() - b.mean())
+    if pooled == 0:
+        return 0.0 if diff == 0 else float("inf") * np.sign(diff)
+    return diff / pooled
+
+
+def _paired(runs: list[dict], method: str, metric: str) -> dict[int, float]:
+    return {r["seed"]: r[metric] for r in runs if r["method"] == method}
+
+
+def comparison_rows(runs: list[dict], metric: str, reference: str) -> list[dict]:
+    methods = list(dict.fromkeys(r["method"] for r in runs))
+    ref = _paired(runs, reference, metric) if reference in methods else {}
+    rows = []
+    for m in methods:
+        vals = _paired(runs, m, metric)
+        arr = np.array(list(vals.values()), dtype=float)
+        row = {"condition": m, "mean": float(arr.mean()), "std": float(arr.std(ddof=1)) if len(arr) > 1 else 0.0,
+               "n": len(arr)}
+        if m != reference and ref:
+            seeds = sorted(set(vals) & set(ref))
+            a = np.array([vals[s] for s in seeds])
+            e = np.array([ref[s] for s in seeds])
+            row["reduction"] = float((a.mean() - e.mean()) / a.mean()) if a.mean() != 0 else 0.0
+            if len(seeds) > 1 and np.any(a != e):
+                row["p"] = float(stats.ttest_rel(a, e).pvalue)
+            else:
+                row["p"] = 1.0
+            d = cohens_d(a, e)
+            row["d"] = d
+            row["effect"] = effect_label(d)
+        rows.append(row)
+    return rows
+
+
+def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_move_m", "completion_time_s"),
+                 reference: str | None = None, title: str = "") -> str:
+    methods = list(dict.fromkeys(r["method"] for r in runs))
+    reference = reference or next((m for m in methods if m.startswith("pihr")), methods[0])
+    out = []
+    if title:
+        out.append(title)
+    for metric in metrics:
+        digits = 1 if metric == "completion_time_s" else (3 if metric == "reset_rate" else 2)
+        out.append(f"\n{TITLES.get(metric, metric)}  (reduction = (CC − {reference}) / CC; paired t-test over seeds)")
+        header = f"  {'condition':<22} {'mean ± sd':>18} {'reduction':>10} {'p':>9} {'Cohen d':>8}  effect"
+        out.append(header)
+        out.append("  " + "-" * (len(header) - 2))
+        for row in comparison_rows(runs, metric, reference):
+            ms = f"{row['mean']:.{digits}f} ± {row['std']:.{digits}f}"
+            if "p" in row:
+                p = "< 0.001" if row["p"] < 0.001 else f"{row['p']:.3f}"
+                star = "*" if row["p"] < 0.05 else " "
+                out.append(f"  {row['condition']:<22} {ms:>18} {row['reduction']*100:>9.1f}% {p:>8}{star} "
+                           f"{row['d']:>8.2f}  {row['effect']}")
+            else:
+                out.append(f"  {row['condition']:<22} {ms:>18} {'':>10} {'':>9} {'':>8}")
+    return "\n".join(out)
