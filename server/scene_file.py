@@ -7,7 +7,7 @@ overlapping props, unknown users or objects, a script move of another user's obj
 
 from __future__ import annotations
 
-import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
@@ -234,4 +234,6 @@ def scene_to_dict(spec: SceneSpec) -> dict:
 
 
 def dump_scene(spec: SceneSpec) -> str:
-    return tomli_w.dumps(scene_to_dict(spec))
+    text = tomli_w.dumps(scene_to_dict(spec))
+    # tomli-w writes every array over several lines; points read better on one.
+    return re.sub(r"\[\n\s+([^\[\]\n]+),\n\s+([^\[\]\n]+),\n\]", r"[\1, \2]", text)

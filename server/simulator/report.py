@@ -75,7 +75,7 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
         out.append("  " + "-" * (len(header) - 2))
         for row in comparison_rows(runs, metric, reference):
             ms = f"{row['mean']:.{digits}f} ± {row['std']:.{digits}f}"
-            if "p" in row:
+            if "p" in row and row["n"] > 1:
                 p = "< 0.001" if row["p"] < 0.001 else f"{row['p']:.3f}"
                 star = "*" if row["p"] < 0.05 else " "
                 out.append(f"  {row['condition']:<22} {ms:>18} {row['reduction']*100:>9.1f}% {p:>8}{star} "

@@ -14,13 +14,13 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class UserModel:
-    fitts_a: float = 1.01
+    fitts_a: float = 0.4248
     """Intercept (s): reaction, grasp or release, per aimed movement (calibrated)."""
     fitts_b: float = 0.25
     """Slope (s/bit), a typical value for aimed 3-D reaching movements in VR."""
     target_width: float = 0.10
     """W (m): the prop's side."""
-    reset_pause: float = 1.5
+    reset_pause: float = 1.0
     """Pause for each reset prompt (s): noticing it and touching the reset point."""
     placement_noise: float = 0.0
     """σ (m) of the real placement around the planned location, per axis."""
