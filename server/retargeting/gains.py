@@ -48,24 +48,26 @@ def gains(p0, v0, p1, v1, eps: float = EPS) -> tuple[np.ndarray, np.ndarray]:
     """Angular gain θ (degrees, [0, 180]) and two-sided translation gain g ≥ 1 (∞ if impossible)."""
     p = np.asarray(p1, dtype=float) - np.asarray(p0, dtype=float)
     v = np.asarray(v1, dtype=float) - np.asarray(v0, dtype=float)
-    p, v = np.broadcast_arrays(p, v)
     return gains_of_moves(p, v, eps)
 
 
 def gains_of_moves(p: np.ndarray, v: np.ndarray, eps: float = EPS) -> tuple[np.ndarray, np.ndarray]:
-    """Gains from the real move ``p`` and the virtual move ``v`` (arrays ``(..., 2)``)."""
-    lp = np.sqrt(p[..., 0] ** 2 + p[..., 1] ** 2)
-    lv = np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)
+    """Gains from the real move ``p`` and the virtual move ``v`` (broadcastable ``(..., 2)``)."""
+    p = np.asarray(p, dtype=float)
+    v = np.asarray(v, dtype=float)
+    # Components as contiguous arrays: the inner loops then run over the long axis.
+    px, py = (np.array(p[..., i]) for i in (0, 1))  # copies: contiguous, 0-d kept
+    vx, vy = (np.array(v[..., i]) for i in (0, 1))
+    lp = np.sqrt(px * px + py * py)
+    lv = np.sqrt(vx * vx + vy * vy)
     small_p = lp < eps
     small_v = lv < eps
-    both = small_p & small_v
-    one = small_p ^ small_v
     with np.errstate(divide="ignore", invalid="ignore"):
-        cos = (p[..., 0] * v[..., 0] + p[..., 1] * v[..., 1]) / (lp * lv)
+        cos = (px * vx + py * vy) / (lp * lv)
         theta = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
         g = np.maximum(lv / lp, lp / lv)
     theta = np.where(small_p | small_v, 0.0, theta)
-    g = np.where(both, 1.0, np.where(one, np.inf, g))
+    g = np.where(small_p & small_v, 1.0, np.where(small_p ^ small_v, np.inf, g))
     return theta, g
 
 

@@ -12,8 +12,10 @@ from .gains import EPS, Thresholds, gains, needs_reset, normalised_gain
 
 
 def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    dx = a[:, None, 0] - b[None, :, 0]
-    dy = a[:, None, 1] - b[None, :, 1]
+    """(len(a), len(b)) distances; b's coordinates are made contiguous for the inner loops."""
+    bx, by = np.ascontiguousarray(np.asarray(b, dtype=float).reshape(-1, 2).T)
+    dx = a[:, 0, None] - bx
+    dy = a[:, 1, None] - by
     return np.sqrt(dx * dx + dy * dy)
 
 
@@ -25,14 +27,14 @@ def proxy_closeness(candidates, objects, weights, others, d_valid: float, n_prop
     never counting as closer; for a placement candidate: all props but the one being moved).
     When nothing is covered, PC = −D·√|props|, the lowest value PC can take (DESIGN §6)."""
     cand = np.asarray(candidates, dtype=float).reshape(-1, 2)
-    d = _dist(cand, objects)  # (N, M)
+    # Candidates on the last axis throughout: numpy's inner loops then run over the long axis.
+    d = _dist(objects, cand)  # (M, N)
     covered = d < d_valid
     d_others = _dist(np.asarray(others, dtype=float).reshape(-1, 2), objects)  # (K', M)
-    # prop-major layout: the reduction runs over the first axis, which numpy does fastest
-    rank = 1.0 + (d[None, :, :] > d_others[:, None, :]).sum(axis=0)  # (N, M)
-    w = np.where(covered, weights[None, :], 0.0)
-    vnum = w.sum(axis=1)
-    pc_sum = -(w * d * np.sqrt(rank)).sum(axis=1)
+    rank = 1.0 + (d[None, :, :] > d_others[:, :, None]).sum(axis=0)  # (M, N)
+    w = np.where(covered, np.asarray(weights, dtype=float)[:, None], 0.0)
+    vnum = w.sum(axis=0)
+    pc_sum = -(w * d * np.sqrt(rank)).sum(axis=0)
     lowest = -d_valid * np.sqrt(n_props)
     with np.errstate(divide="ignore", invalid="ignore"):
         pc = np.where(vnum > 0, pc_sum / np.where(vnum > 0, vnum, 1.0) ** 1.5, lowest)
@@ -59,32 +61,35 @@ def reset_avoidance(candidates, shift_real, from_virtual, props, objects, weight
         return np.zeros(n)
     start = cand + np.asarray(shift_real, dtype=float)  # (N, 2) real hand at the next start
     fv = np.asarray(from_virtual, dtype=float)
-    # Real moves P' − start: (N, K'); virtual moves V' − fv: (M',). Pairs q = k·M' + m.
-    px = props[None, :, 0] - start[:, None, 0]
-    py = props[None, :, 1] - start[:, None, 1]
+    # Layout (K', M', N): candidates last, so every elementwise pass runs over the long axis.
+    sx, sy = np.ascontiguousarray(start.T)
+    px = props[:, 0, None] - sx  # (K', N) real moves P' − start
+    py = props[:, 1, None] - sy
     lp2 = px * px + py * py
-    v = objects - fv
+    v = objects - fv  # (M', 2) virtual moves V' − fv
     lv2 = np.einsum("ij,ij->i", v, v)
     g2 = thresholds.translation ** 2
     cos_t = np.cos(np.radians(thresholds.angular_deg))
-    # p·v = P'·v − start·v, laid out (N, K', M').
-    dot = (props @ v.T)[None, :, :] - (start @ v.T)[:, None, :]
-    lp2_ = lp2[:, :, None]
-    ok = ((dot >= np.sqrt(lp2)[:, :, None] * (cos_t * np.sqrt(lv2)))
-          & (lp2_ >= lv2 / g2) & (lp2_ <= lv2 * g2))
+    # p·v = P'·v − start·v
+    dot = (props @ v.T)[:, :, None] - (v[:, 0, None] * sx + v[:, 1, None] * sy)[None, :, :]
+    lp2_ = lp2[:, None, :]
+    ok = ((dot >= np.sqrt(lp2)[:, None, :] * (cos_t * np.sqrt(lv2))[None, :, None])
+          & (lp2_ >= (lv2 / g2)[None, :, None]) & (lp2_ <= (lv2 * g2)[None, :, None]))
     small_p = lp2 < eps * eps
     small_v = lv2 < eps * eps
     if small_p.any() or small_v.any():
-        degenerate = small_p[:, :, None] | small_v[None, None, :]
-        ok = np.where(degenerate, small_p[:, :, None] & small_v[None, None, :], ok)
-    # Reset-region membership of the pair midpoints: |mid − pm|² ≤ R², as 2·mid·pm ≥ |mid|² + |pm|² − R².
+        degenerate = small_p[:, None, :] | small_v[None, :, None]
+        ok = np.where(degenerate, small_p[:, None, :] & small_v[None, :, None], ok)
+    # Reset-region membership of the pair midpoints: |mid − pm|² ≤ R², as 2·pm·mid ≥ |mid|² + |pm|² − R².
     mid = (start + fv) / 2.0  # (N, 2)
     pair_mid = ((props[:, None, :] + objects[None, :, :]) / 2.0).reshape(-1, 2)  # (Q, 2)
     rhs = np.einsum("ij,ij->i", pair_mid, pair_mid) - r_region * r_region  # (Q,)
-    in_region = mid @ (2.0 * pair_mid.T) >= np.einsum("ij,ij->i", mid, mid)[:, None] + rhs[None, :]  # (N, Q)
-    w = np.tile(np.asarray(weights, dtype=float), k)  # (Q,)
-    count = in_region @ w
-    good = (in_region & ok.reshape(n, -1)) @ w
+    mx, my = np.ascontiguousarray(mid.T)
+    in_region = ((2.0 * pair_mid[:, 0, None]) * mx + (2.0 * pair_mid[:, 1, None]) * my
+                 >= rhs[:, None] + (mx * mx + my * my))  # (Q, N)
+    w = np.broadcast_to(np.asarray(weights, dtype=float), (k, m)).reshape(-1)  # (Q,)
+    count = w @ in_region
+    good = w @ (in_region & ok.reshape(-1, n))
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(count > 0, good / np.where(count > 0, count, 1.0), 0.0)
 
