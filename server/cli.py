@@ -88,7 +88,7 @@ def cmd_simulate(args) -> int:
     print(format_table(runs, title=title))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        doc = {"command": " ".join(["pihr"] + sys.argv[1:]), "scene": label, "threshold": thresholds.name,
+        doc = {"command": " ".join(["pihr"] + args.argv), "scene": label, "threshold": thresholds.name,
                "seeds": list(seeds), "moves": args.moves, "runs": runs, "summary": summary}
         args.json.write_text(json.dumps(doc, indent=1))
         print(f"\nwrote {args.json}")
@@ -103,7 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="pihr", description="Proxy-importance haptic retargeting server and tools.")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
         return args.func(args)
     except SceneFileError as e:

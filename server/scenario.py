@@ -123,8 +123,10 @@ def generate(kind: str, seed: int, moves: int = 50, thresholds: Thresholds | Non
     props uniform (scene U) or clustered (scene C), reset point at the bottom-right corner,
     and a script of random objects to random targets, all laid out from ``seed``."""
     kind = kind.upper()
+    if kind == "TWO-USER":
+        return generate_two_user(seed, moves, thresholds, n_objects, n_props, table_size)
     if kind not in ("U", "C"):
-        raise ValueError(f"unknown generated scene {kind!r}; choose U, C (or two-user)")
+        raise ValueError(f"unknown generated scene {kind!r}; choose U, C or two-user")
     rng = _seq(seed, 0)
     table = Table(size=(float(table_size[0]), float(table_size[1])))
     half = OBJECT_SIZE / 2.0
@@ -171,3 +173,37 @@ def generate_script(spec: SceneSpec, seed: int, moves: int) -> list[MoveSpec]:
         positions[oid] = target
         script.append(MoveSpec(user, oid, (float(target[0]), float(target[1]))))
     return script
+
+
+REST_INSET = 0.10
+"""Two-user scene: each rest point is this far in from the middle of its user's table edge (m)."""
+
+
+def generate_two_user(seed: int, moves: int = 25, thresholds: Thresholds | None = None,
+                      n_objects: int = 10, n_props: int = 5, table_size: Point = (2.0, 2.0)) -> SceneSpec:
+    """The paper's two-user study scene (its §5, Fig. 11): objects uniform, half owned by each
+    user, props uniform; user u1 at the near edge (y = 0) with its reset point at the
+    bottom-right corner, u2 at the far edge with its reset point at the top-left corner; a rest
+    point at the middle of each user's edge. ``moves`` moves per user, turns alternating."""
+    rng = _seq(seed, 0)
+    table = Table(size=(float(table_size[0]), float(table_size[1])))
+    half = OBJECT_SIZE / 2.0
+    lo, hi = table.lo + half, table.hi - half
+    objects = _scatter(rng, n_objects, lo, hi, OBJECT_SIZE)
+    props = _scatter(rng, n_props, lo, hi, OBJECT_SIZE)
+    w, h = table.size
+    inset = DEFAULT_RESET_INSET
+    users = (
+        UserSpec("u1", (w - inset, inset), rest_point=(w / 2.0, REST_INSET)),
+        UserSpec("u2", (inset, h - inset), rest_point=(w / 2.0, h - REST_INSET)),
+    )
+    owners = ["u1" if i < n_objects // 2 else "u2" for i in range(n_objects)]
+    spec = SceneSpec(
+        name=f"generated-two-user-seed{seed}",
+        table=table,
+        thresholds=thresholds or PRESETS["T2"],
+        users=users,
+        props=tuple(PropSpec(f"R{i + 1}", (float(p[0]), float(p[1]))) for i, p in enumerate(props)),
+        objects=tuple(ObjectSpec(f"V{i + 1}", (float(p[0]), float(p[1])), owners[i]) for i, p in enumerate(objects)),
+    )
+    return spec.with_script(generate_script(spec, seed, moves))

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from .retargeting import Table, Thresholds
 from .retargeting.gains import PRESETS
-from .scenario import MoveSpec, ObjectSpec, PropSpec, SceneSpec, UserSpec
+from .scenario import OBJECT_SIZE, MoveSpec, ObjectSpec, PropSpec, SceneSpec, UserSpec
 
 DEFAULT_PROP_SIZE = 0.10
 
@@ -27,7 +27,8 @@ class SceneFileError(ValueError):
     """A scene file that cannot be used; the message names the file, the key and the problem."""
 
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+"""A finite number; strict, so that TOML booleans and strings are not taken for coordinates."""
 Point = tuple[Finite, Finite]
 Id = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$")]
 
@@ -113,7 +114,7 @@ def _problem(err: dict) -> str:
         return "missing"
     if kind == "finite_number":
         return "must be a finite number"
-    return err.get("msg", "invalid")
+    return err.get("msg", "invalid").removeprefix("Value error, ")
 
 
 def _semantic_checks(m: SceneModel) -> list[tuple[str, str]]:
@@ -123,7 +124,7 @@ def _semantic_checks(m: SceneModel) -> list[tuple[str, str]]:
 
     def on_table(p, key: str, half: float = 0.0) -> None:
         if not (half <= p[0] <= w - half and half <= p[1] <= h - half):
-            what = "position" if half == 0 else f"footprint of {2 * half:g} m"
+            what = "position" if half == 0 else f"{2 * half:g} m footprint at"
             errs.append((key, f"{what} {tuple(p)} is off the {w:g} × {h:g} m table"))
 
     for group, items in (("users", m.users), ("props", m.props), ("objects", m.objects)):
@@ -145,12 +146,19 @@ def _semantic_checks(m: SceneModel) -> list[tuple[str, str]]:
         for j in range(i):
             b = m.props[j]
             reach = ((a.size or DEFAULT_PROP_SIZE) + (b.size or DEFAULT_PROP_SIZE)) / 2
+            reach -= 1e-12  # squares that only touch do not overlap (as in the engine's geometry)
             if abs(a.position[0] - b.position[0]) < reach and abs(a.position[1] - b.position[1]) < reach:
                 errs.append((f"props[{i}].position", f"prop {a.id!r} overlaps prop {b.id!r} (props[{j}])"))
+    cube = OBJECT_SIZE / 2
     for i, o in enumerate(m.objects):
-        on_table(o.position, f"objects[{i}].position")
+        on_table(o.position, f"objects[{i}].position", cube)
         if o.owner is not None and o.owner not in users:
             errs.append((f"objects[{i}].owner", f"unknown user {o.owner!r}"))
+    if not m.script:
+        for i, u in enumerate(m.users):
+            if not any(o.owner in (None, u.id) for o in m.objects):
+                errs.append((f"users[{i}]", f"user {u.id!r} owns no object, so no script can be generated"
+                             " for it (give a [[script]] or an object)"))
     gone: set[str] = set()
     for i, mv in enumerate(m.script):
         if mv.user not in users:
@@ -163,7 +171,7 @@ def _semantic_checks(m: SceneModel) -> list[tuple[str, str]]:
                 errs.append((f"script[{i}].object", f"object {mv.object!r} belongs to {owner!r}, not {mv.user!r}"))
             if mv.object in gone:
                 errs.append((f"script[{i}].object", f"object {mv.object!r} was captured earlier"))
-        on_table(mv.target, f"script[{i}].target")
+        on_table(mv.target, f"script[{i}].target", cube)
         if mv.captures is not None:
             if mv.captures not in objects:
                 errs.append((f"script[{i}].captures", f"unknown object {mv.captures!r}"))
@@ -199,6 +207,8 @@ def load_scene(path: str | Path) -> SceneSpec:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise SceneFileError(f"{path}: cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise SceneFileError(f"{path}: not a UTF-8 text file (byte {e.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

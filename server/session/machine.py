@@ -4,7 +4,10 @@ Per user: idle → (pick planned) → [reset_pick] → reaching → holding → 
 [reset_place] → carrying → idle. A pick or place plan that needs a reset (DESIGN §2, §4) first
 sends the hand to the user's reset point, the offset unwinding on the way; the redirection then
 starts from (reset, reset). Grab, place and reset are detected from the hand's pose (within the
-configured radii) or from the client's event, whichever comes first; a late duplicate is ignored.
+configured radii) or from the client's event, whichever comes first; the late duplicate of a
+detection is ignored. A user with a rest point goes back to it after each move (its virtual hand
+within ``reset_radius`` of it, seen from the pose): only then does the script go on, so that the
+next plan of every user starts from a known place (DESIGN §8).
 
 Pure: no clock, no I/O. Times come in with the events; the only side channel is ``timer``, used
 to measure how long each decision took, which never changes a decision.
@@ -78,6 +81,8 @@ class UserState:
     idle_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
     """Virtual − real carried while no redirection runs (holding, idle)."""
     plan_ms: float = 0.0
+    late_event_ok: str | None = None
+    """``grabbed``/``placed`` when the pose already detected it: the client's late event is ignored."""
     last_pose_t: float | None = None
     connected: bool = True
     stats: dict = field(default_factory=lambda: {"moves": 0, "redirections": 0, "resets": 0,
@@ -247,7 +252,7 @@ class Session:
         return self._plan_place(user, target, ev.t)
 
     def _move_hand(self, user: UserState, hand: np.ndarray, t: float) -> None:
-        if user.phase != "idle":
+        if user.phase not in ("idle", "returning"):
             user.move_distance += float(np.linalg.norm(hand - user.hand_real))
         user.hand_real = hand
         user.hand_virtual = hand + (user.idle_offset if user.redirection is None else user.redirection.offset(hand))
@@ -269,13 +274,21 @@ class Session:
                 if np.all(np.isfinite(p)) and not np.array_equal(p, self.scene.props[i]):
                     self.scene = self.scene.with_prop(i, p)
                     changed = True
-        out.append(Offset(user.id, ev.seq, user.hand_virtual - user.hand_real, user.hand_virtual))
-        if self.config.detect_from_pose:
+        after: list[Out] = []
+        if user.phase == "returning":
+            if np.linalg.norm(user.hand_virtual - user.rest_point) <= self.config.reset_radius:
+                after += self._at_rest(user, ev.t)
+        elif self.config.detect_from_pose:
             if user.phase.startswith("reset_") and np.linalg.norm(hand - user.reset_point) <= self.config.reset_radius:
-                out += self._finish_reset(user, ev.t)
+                after += self._finish_reset(user, ev.t)
             elif user.phase in ("reaching", "carrying") and \
                     np.linalg.norm(hand - user.plan.location) <= self.config.grab_radius:
-                out += self._grab(user, ev.t) if user.phase == "reaching" else self._put(user, ev.t, None)
+                kind = "grabbed" if user.phase == "reaching" else "placed"
+                after += self._grab(user, ev.t) if kind == "grabbed" else self._put(user, ev.t, None)
+                user.late_event_ok = kind
+        # The offset answers this pose in the state it left: after a reset, grab or placement.
+        out.append(Offset(user.id, ev.seq, user.hand_virtual - user.hand_real, user.hand_virtual))
+        out += after
         if changed:
             out.append(StateChanged())
         return out
@@ -295,6 +308,9 @@ class Session:
         return [ResetClear(user.id)]
 
     def _grabbed(self, user: UserState, ev: Grabbed) -> list[Out]:
+        if user.late_event_ok == "grabbed":
+            user.late_event_ok = None
+            return []
         if user.phase == "holding":
             return []
         if user.phase != "reaching":
@@ -302,18 +318,22 @@ class Session:
         return self._grab(user, ev.t)
 
     def _grab(self, user: UserState, t: float) -> list[Out]:
+        user.late_event_ok = None
         user.phase = "holding"
-        user.hand_real = self.scene.props[user.prop].copy()
-        user.hand_virtual = self.scene.objects[user.obj].copy()
+        # The redirection ends here: carry its end offset (object − prop) while holding.
+        user.idle_offset = self.scene.objects[user.obj] - self.scene.props[user.prop]
+        user.hand_virtual = user.hand_real + user.idle_offset
         user.redirection = None
-        user.idle_offset = user.offset
         out: list[Out] = [StateChanged()]
         if self.config.mode == "script" and user.target is not None:
             out += self._plan_place(user, user.target, t)
         return out
 
     def _placed(self, user: UserState, ev: Placed) -> list[Out]:
-        if user.phase == "idle" and user.obj is None:
+        if user.late_event_ok == "placed":
+            user.late_event_ok = None
+            return []
+        if user.phase in ("idle", "returning") and user.obj is None:
             return []
         if user.phase != "carrying":
             return [Error(user.id, "not_carrying", f"user {user.id} is {user.phase}, not carrying a prop")]
@@ -325,10 +345,9 @@ class Session:
     def _put(self, user: UserState, t: float, position) -> list[Out]:
         loc = user.plan.location if position is None else position
         self.scene = self.scene.with_prop(user.prop, loc).with_object(user.obj, user.plan.virtual_target)
-        user.hand_real = np.asarray(loc, dtype=float).copy()
-        user.hand_virtual = user.plan.virtual_target.copy()
+        user.idle_offset = user.plan.virtual_target - np.asarray(loc, dtype=float)
+        user.hand_virtual = user.hand_real + user.idle_offset
         user.redirection = None
-        user.idle_offset = user.offset
         self.held.pop(user.prop, None)
         user.stats["moves"] += 1
         user.stats["hand_distance"] += user.move_distance
@@ -338,14 +357,24 @@ class Session:
                         t - (user.move_start_t or t))
         move = user.move
         user.phase, user.obj, user.prop, user.plan, user.target, user.move = "idle", None, None, None, None, None
+        user.late_event_ok = None
         out: list[Out] = [done, StateChanged()]
         if self.config.mode == "script" and move is not None:
             for idx, oid in self.spec.captures:
                 if idx == move and oid in self.object_index:
                     self.removed.add(self.object_index[oid])
             self.cursor += 1
-            out += self._next_task(t)
+            if user.rest_point is not None:
+                user.phase = "returning"  # the script goes on once the user is back at rest
+            else:
+                out += self._next_task(t)
         return out
+
+    def _at_rest(self, user: UserState, t: float) -> list[Out]:
+        user.phase = "idle"
+        if self.config.mode == "script" and self.started and not self.done:
+            return self._next_task(t)
+        return []
 
     # --- views ----------------------------------------------------------------------------
 

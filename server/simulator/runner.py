@@ -16,6 +16,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..retargeting import EngineSettings, Thresholds, make_planner
+from ..retargeting.geometry import footprint_fits, nearest_free_location
 from ..scenario import SceneSpec, generate
 from ..session import (Grabbed, MoveDone, Placed, Plan, Pose, ResetDone, Session, SessionConfig,
                        SessionDone, Error)
@@ -69,7 +70,7 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
                 events += [Pose(out.user, clock, tuple(hand)), ResetDone(out.user, clock)]
             dest = np.asarray(out.physical_target, dtype=float)
             if out.phase == "place" and model.placement_noise > 0:
-                dest = dest + noise.normal(0.0, model.placement_noise, 2)
+                dest = _put_down(session, out, dest + noise.normal(0.0, model.placement_noise, 2))
             clock += model.movement_time(float(np.linalg.norm(dest - hand)))
             events.append(Pose(out.user, clock, tuple(dest)))
             events.append(Grabbed(out.user, clock) if out.phase == "pick" else Placed(out.user, clock, tuple(dest)))
@@ -100,6 +101,20 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
         "users": m["users"],
         "decisions": [[i.phase, i.object, i.prop, bool(i.needs_reset)] for i in session.interactions],
     }
+
+
+def _put_down(session: Session, plan: Plan, wanted: np.ndarray) -> np.ndarray:
+    """Where a noisy hand really puts the prop: ``wanted`` if it fits there, else the nearest
+    place that does (a real prop cannot stand off the table or inside another one)."""
+    scene = session.scene
+    prop = session.prop_index[plan.prop]
+    size = float(scene.sizes(session.planner.settings.footprint)[prop])
+    keep = np.arange(scene.n_props) != prop
+    others, sizes = scene.props[keep], scene.sizes(session.planner.settings.footprint)[keep]
+    if footprint_fits(wanted[None], size, scene.table, others, sizes)[0]:
+        return wanted
+    return nearest_free_location(wanted, size, scene.table, others, sizes,
+                                 session.planner.settings.free_search_step)[0]
 
 
 SceneFactory = Callable[[int], SceneSpec]
@@ -165,6 +180,7 @@ def summarise(runs: list[dict]) -> dict:
             vals = np.array([r[k] for r in rs], dtype=float)
             entry[k] = {"mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if len(vals) > 1 else 0.0}
         p99 = np.array([r["decision_ms"]["p99"] for r in rs])
-        entry["decision_ms_p99"] = {"mean": float(p99.mean()), "max": float(p99.max())}
+        entry["decision_ms_p99"] = {"mean": float(p99.mean()), "std": float(p99.std(ddof=1)) if len(p99) > 1 else 0.0,
+                                    "max": float(p99.max())}
         out[method] = entry
     return out
