@@ -68,6 +68,8 @@ def cmd_simulate(args) -> int:
             spec = spec.with_thresholds(_thresholds(args))
         factory = FixedScene(spec, args.moves)
         label = f"scene {spec.name}"
+        if spec.script:
+            args.moves = len(spec.script)  # the file's own script, for the title and the JSON
         thresholds = spec.thresholds
     else:
         kind = (args.generate or "U").upper()
@@ -84,7 +86,7 @@ def cmd_simulate(args) -> int:
     runs = run_many(factory, configs, seeds, workers=args.workers, progress=False if args.no_progress else None)
     summary = summarise(runs)
     title = f"{label}, thresholds {thresholds.name} ({thresholds.angular_deg:g}°, {thresholds.translation:g}), " \
-            f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves"
+            f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves" + ("" if args.scene else " per user")
     print(format_table(runs, title=title))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
