@@ -31,7 +31,8 @@ def _add_simulate(sub) -> None:
                                    "state machine the server runs, and print the paper's kind of table.")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--scene", type=Path, help="scene file (TOML)")
-    src.add_argument("--generate", choices=["U", "C", "u", "c"], help="the paper's random scene, laid out from the seed")
+    src.add_argument("--generate", type=str.upper, choices=["U", "C", "TWO-USER"],
+                     help="the paper's random scene, laid out from the seed: U, C (single user) or two-user")
     p.add_argument("--threshold", default=None, choices=sorted(PRESETS),
                    help="gain thresholds preset (default: the scene's, T2 for generated scenes)")
     p.add_argument("--angular", type=float, help="custom angular threshold (degrees)")
@@ -40,7 +41,8 @@ def _add_simulate(sub) -> None:
     p.add_argument("--strategies", type=_csv, default=["equivalent"], help="comma list of " + ",".join(STRATEGIES))
     p.add_argument("--seeds", type=int, default=10, help="number of seeds (default 10)")
     p.add_argument("--seed-start", type=int, default=0)
-    p.add_argument("--moves", type=int, default=50, help="moves per user (default 50)")
+    p.add_argument("--moves", type=int, default=None,
+                   help="moves per user (default 50; 25 for two-user, as in the paper's study 2)")
     p.add_argument("--noise", type=float, default=0.0, help="placement noise σ of the simulated user (m)")
     p.add_argument("--json", type=Path, help="write runs and summary to this JSON file")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
@@ -51,7 +53,7 @@ def _add_simulate(sub) -> None:
 def cmd_simulate(args) -> int:
     from .scene_file import load_scene
     from .simulator import RunConfig, UserModel, run_many, summarise
-    from .simulator.report import format_table
+    from .simulator.report import format_per_user, format_table
     from .simulator.runner import FixedScene, GeneratedScene
 
     for m in args.methods:
@@ -60,6 +62,8 @@ def cmd_simulate(args) -> int:
     for s in args.strategies:
         if s not in STRATEGIES:
             raise SystemExit(f"pihr: unknown strategy {s!r}; choose from {', '.join(STRATEGIES)}")
+    if args.moves is None:
+        args.moves = 25 if (args.generate or "").upper() == "TWO-USER" else 50
     if args.seeds < 1 or args.moves < 1:
         raise SystemExit("pihr: --seeds and --moves must be at least 1")
     if args.scene:
@@ -78,16 +82,21 @@ def cmd_simulate(args) -> int:
         factory = GeneratedScene(kind, args.moves, thresholds)
         label = f"scene {kind}"
     model = UserModel(placement_noise=args.noise)
+    several = len(factory(args.seed_start).users) > 1 or len(args.strategies) > 1
     configs = []
     for m in args.methods:
         for s in (args.strategies if m == "pihr" else ["equivalent"]):
-            configs.append(RunConfig(method=m, strategy=s, user_model=model))
+            configs.append(RunConfig(method=m, strategy=s, user_model=model, named_strategy=several))
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     runs = run_many(factory, configs, seeds, workers=args.workers, progress=False if args.no_progress else None)
     summary = summarise(runs)
     title = f"{label}, thresholds {thresholds.name} ({thresholds.angular_deg:g}°, {thresholds.translation:g}), " \
             f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves" + ("" if args.scene else " per user")
-    print(format_table(runs, title=title))
+    conditions = [c.condition for c in configs]
+    reference = "pihr/weighted" if "pihr/weighted" in conditions else None
+    print(format_table(runs, title=title, reference=reference))
+    if len(runs[0]["users"]) > 1:
+        print("\n" + format_per_user(runs))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         doc = {"command": " ".join(["pihr"] + args.argv), "scene": label, "threshold": thresholds.name,

@@ -743,4 +743,6 @@ def test_captured_object_leaves_the_board_after_its_move():
             queue.extend(hands["u1"].send(Grabbed) if o.phase == "pick" else hands["u1"].send(Placed, None))
     assert s.cursor == 1
     assert s.removed == {s.object_index["V5"]}
-    assert s._weights(s.users["u1"])[s.object_index["V5"]] == 0.0
+    view, kept = s._view()  # the engine no longer sees it
+    assert s.object_index["V5"] not in kept and view.n_objects == len(spec.objects) - 1
+    assert "V5" not in view.object_ids

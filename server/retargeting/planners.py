@@ -150,6 +150,17 @@ class CC1(_Base):
 
 def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-9) -> np.ndarray:
     """Point minimising the sum of distances to ``points`` (Weiszfeld's iteration from the centroid)."""
+    # A data point is the median iff the unit vectors to the other points sum to at most its
+    # multiplicity (Kuhn). Weiszfeld's iterates only approach such a point, slowly (mm short
+    # after 200 steps), and never land on it, so test the data points first.
+    for x in points:
+        d = np.linalg.norm(points - x, axis=1)
+        others = d >= tol
+        if not others.any():
+            return x.copy()
+        pull = ((points[others] - x) / d[others, None]).sum(axis=0)
+        if np.linalg.norm(pull) <= np.count_nonzero(~others):
+            return x.copy()
     y = points.mean(axis=0)
     for _ in range(iterations):
         d = np.linalg.norm(points - y, axis=1)
@@ -206,8 +217,17 @@ class PIHR(_Base):
         d = valid_proxy_distance(props, objects, s.ratio_d, s.search_tol)
         return d, reset_region_radius(d, self.thresholds, s.ratio_r, s.k_samples, s.search_tol)
 
-    def _weights(self, scene: Scene, weights) -> np.ndarray:
-        return np.ones(scene.n_objects) if weights is None else np.asarray(weights, dtype=float)
+    def _weights(self, scene: Scene, weights, d_valid: float, r_region: float) -> np.ndarray:
+        """Object weights: none (all 1), an array, or a callable ``(D, R) -> array`` for strategies
+        that need this interaction's scene parameters (the weighted strategy)."""
+        if weights is None:
+            return np.ones(scene.n_objects)
+        if callable(weights):
+            weights = weights(d_valid, r_region)
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (scene.n_objects,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError(f"weights must be {scene.n_objects} finite non-negative numbers")
+        return w
 
     def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None):
         s = self.settings
@@ -221,7 +241,7 @@ class PIHR(_Base):
         if idx.size == 0:
             idx = np.array([_nearest_prop(scene, obj, mask)])
             fallback = "nearest_free_prop"
-        w = self._weights(scene, weights)
+        w = self._weights(scene, weights, d_valid, r_region)
         rest = np.arange(scene.n_objects) != obj
         cands = props[idx]
         pc = proxy_closeness(cands, objects[rest], w[rest], props, d_valid, scene.n_props)
@@ -254,7 +274,7 @@ class PIHR(_Base):
             decision = self._placed(scene, prop, obj, loc + ref, ref, real + ref, virt + ref, d_valid=d_valid,
                                     r_region=r_region, fallback="nearest_free_location" if found else "table_full")
             return decision
-        w = self._weights(scene, weights)
+        w = self._weights(scene, weights, d_valid, r_region)
         rest = np.arange(scene.n_objects) != obj
         objs, w_rest = objects[rest], w[rest]
         pc = proxy_closeness(cands, objs, w_rest, others, d_valid, scene.n_props)

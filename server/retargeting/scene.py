@@ -81,6 +81,12 @@ class Scene:
         objects[index] = position
         return replace(self, objects=objects)
 
+    def only_objects(self, keep: np.ndarray) -> "Scene":
+        """The scene with only the objects where ``keep`` is true (e.g. pieces still on the board)."""
+        keep = np.asarray(keep, dtype=bool)
+        return replace(self, objects=self.objects[keep],
+                       object_ids=tuple(i for i, k in zip(self.object_ids, keep) if k))
+
     def translated(self, delta) -> "Scene":
         d = np.asarray(delta, dtype=float)
         return replace(self, table=self.table.translated(d), props=self.props + d, objects=self.objects + d)

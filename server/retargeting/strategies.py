@@ -1,21 +1,94 @@
-"""Object weights for the current user's proxy importance (DESIGN §8).
+"""Object weights for the current user's proxy importance when users share the props (DESIGN §8,
+the paper's §3.4).
 
-``equivalent`` weighs every object 1; ``ownership`` the current user's objects (and unowned ones)
-1 and the others 0.
+- ``equivalent``: every object 1 (no ownership: e.g. two users building one house).
+- ``ownership``: the current user's objects (and unowned ones) 1, every other object 0.
+- ``weighted``: own 1; another user's object within R of the midpoint of that user's virtual and
+  real hands ``w1``, that user's other objects ``w2``; then, for balance, the objects of the user
+  with the lowest proxy closeness are multiplied by ``w3`` and those of the highest by ``1/w3``.
+
+A user's proxy closeness is the sum over that user's objects of the PC terms −d·√rank of the
+props within D of the object; an object that no prop covers counts −D·√|props|, the lowest a
+term can be (the same rule as DESIGN §6 for PC, so that a user with uncovered objects is not
+taken for the best-served one).
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from dataclasses import dataclass
+from typing import Mapping, Sequence
 
 import numpy as np
 
-STRATEGIES = ("equivalent", "ownership")
+STRATEGIES = ("equivalent", "ownership", "weighted")
 
 
-def object_weights(strategy: str, owners: Sequence[str | None], user: str) -> np.ndarray:
+@dataclass(frozen=True)
+class WeightedParams:
+    w1: float = 0.5
+    """Weight of another user's object within R of that user's hands (0 < w2 < w1 < 1)."""
+    w2: float = 0.2
+    """Weight of another user's other objects."""
+    w3: float = 1.5
+    """Balance factor (> 1) for the users with the lowest and highest proxy closeness."""
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.w2 <= self.w1 <= 1.0 and self.w3 >= 1.0):
+            raise ValueError(f"weighted strategy needs 0 ≤ w2 ≤ w1 ≤ 1 and w3 ≥ 1, got {self}")
+
+
+def user_closeness(props: np.ndarray, objects: np.ndarray, owners: Sequence[str | None], users: Sequence[str],
+                   d_valid: float, active: np.ndarray | None = None) -> dict[str, float]:
+    """Each user's proxy closeness (see the module's docstring); vectorised over prop × object."""
+    diff = props[:, None, :] - objects[None, :, :]
+    d = np.sqrt((diff ** 2).sum(axis=2))  # (K, M)
+    rank = 1.0 + (d[None, :, :] < d[:, None, :]).sum(axis=1)  # rank of prop k for object m
+    covered = d < d_valid
+    terms = np.where(covered, -d * np.sqrt(rank), 0.0).sum(axis=0)  # (M,)
+    terms = np.where(covered.any(axis=0), terms, -d_valid * np.sqrt(props.shape[0]))
+    if active is not None:
+        terms = np.where(active, terms, 0.0)
+    own = np.array([o for o in owners], dtype=object)
+    return {u: float(terms[own == u].sum()) for u in users}
+
+
+def object_weights(strategy: str, owners: Sequence[str | None], user: str, *,
+                   hands: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+                   props: np.ndarray | None = None, objects: np.ndarray | None = None,
+                   d_valid: float | None = None, r_region: float | None = None,
+                   params: WeightedParams = WeightedParams(), active: np.ndarray | None = None) -> np.ndarray:
+    """Weights (M,) of the objects for ``user``'s decision. ``weighted`` needs the users' hands
+    (real, virtual) by user, the layout and the scene parameters D and R."""
+    own = np.array([o in (None, user) for o in owners])
     if strategy == "equivalent":
-        return np.ones(len(owners))
-    if strategy == "ownership":
-        return np.array([1.0 if o in (None, user) else 0.0 for o in owners])
-    raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+        w = np.ones(len(owners))
+    elif strategy == "ownership":
+        w = own.astype(float)
+    elif strategy == "weighted":
+        if hands is None or props is None or objects is None or d_valid is None or r_region is None:
+            raise ValueError("the weighted strategy needs hands, props, objects, D and R")
+        w = np.where(own, 1.0, params.w2)
+        for other, (real, virtual) in hands.items():
+            if other == user:
+                continue
+            mid = (np.asarray(real, dtype=float) + np.asarray(virtual, dtype=float)) / 2.0
+            near = np.linalg.norm(objects - mid, axis=1) <= r_region
+            theirs = np.array([o == other for o in owners])
+            w = np.where(theirs & near, params.w1, w)
+        users = list(dict.fromkeys([u for u in owners if u is not None] + [user]))
+        closeness = user_closeness(props, objects, owners, users, d_valid, active)
+        if len(users) > 1:
+            lo = min(closeness.values())
+            hi = max(closeness.values())
+            if hi > lo:
+                owner_arr = np.array(owners, dtype=object)
+                for u, c in closeness.items():
+                    if c == lo:
+                        w = np.where(owner_arr == u, w * params.w3, w)
+                    elif c == hi:
+                        w = np.where(owner_arr == u, w / params.w3, w)
+    else:
+        raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+    if active is not None:
+        w = np.where(active, w, 0.0)
+    return w

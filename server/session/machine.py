@@ -22,7 +22,7 @@ from typing import Callable
 import numpy as np
 
 from ..retargeting import Decision, Planner, Redirection, Scene, gains
-from ..retargeting.strategies import object_weights
+from ..retargeting.strategies import WeightedParams, object_weights
 from ..scenario import SceneSpec
 from .events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Pose, ResetClear,
                      ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
@@ -42,6 +42,8 @@ class SessionConfig:
     """A grab (or a placement) is detected when the real hand comes this close to the planned
     prop (or location); clients may also say so."""
     detect_from_pose: bool = True
+    weighted: WeightedParams = field(default_factory=WeightedParams)
+    """w1, w2, w3 of the weighted strategy."""
 
 
 @dataclass
@@ -154,11 +156,28 @@ class Session:
 
     # --- planning -------------------------------------------------------------------------
 
-    def _weights(self, user: UserState) -> np.ndarray:
-        w = object_weights(self.config.strategy, self.owners, user.id)
-        if self.removed:
-            w[list(self.removed)] = 0.0
-        return w
+    def _view(self) -> tuple[Scene, np.ndarray]:
+        """The engine's view: the scene without the objects taken off the board, and the indices
+        of the objects it keeps."""
+        if not self.removed:
+            return self.scene, np.arange(self.scene.n_objects)
+        keep = np.ones(self.scene.n_objects, dtype=bool)
+        keep[list(self.removed)] = False
+        return self.scene.only_objects(keep), np.flatnonzero(keep)
+
+    def _weights(self, user: UserState, kept: np.ndarray):
+        """This user's object weights for the objects in the engine's view (DESIGN §8): an
+        array, or for the weighted strategy a function of this interaction's D and R."""
+        owners = [self.owners[i] for i in kept]
+        if self.config.strategy != "weighted":
+            return object_weights(self.config.strategy, owners, user.id)
+        hands = {u.id: (u.hand_real.copy(), u.hand_virtual.copy()) for u in self.users.values()}
+        props, objects = self.scene.props.copy(), self.scene.objects[kept]
+
+        def weights(d_valid: float, r_region: float) -> np.ndarray:
+            return object_weights("weighted", owners, user.id, hands=hands, props=props, objects=objects,
+                                  d_valid=d_valid, r_region=r_region, params=self.config.weighted)
+        return weights
 
     def _available(self, user: UserState) -> np.ndarray:
         mask = np.ones(self.scene.n_props, dtype=bool)
@@ -208,10 +227,12 @@ class Session:
         available = self._available(user)
         if not available.any():
             return [Error(user.id, "no_free_prop", "every prop is held by another user")]
+        view, kept = self._view()
         t0 = self.timer()
-        decision = self.planner.select(self.scene, obj, user.hand_real, user.hand_virtual,
-                                       available=available, weights=self._weights(user))
+        decision = self.planner.select(view, int(np.searchsorted(kept, obj)), user.hand_real, user.hand_virtual,
+                                       available=available, weights=self._weights(user, kept))
         user.plan_ms = (self.timer() - t0) * 1e3
+        decision.obj = obj
         user.obj, user.prop, user.plan, user.target = obj, decision.prop, decision, target
         user.move = move
         user.move_start_t, user.move_distance, user.move_resets = t, 0.0, 0
@@ -221,12 +242,14 @@ class Session:
         return self._start_redirection(user, decision, "pick", t) + [StateChanged()]
 
     def _plan_place(self, user: UserState, target: np.ndarray, t: float) -> list[Out]:
+        view, kept = self._view()
         t0 = self.timer()
-        decision = self.planner.place(self.scene, user.prop, user.obj, target,
+        decision = self.planner.place(view, user.prop, int(np.searchsorted(kept, user.obj)), target,
                                       origin_real=self.scene.props[user.prop],
                                       origin_virtual=self.scene.objects[user.obj],
-                                      weights=self._weights(user), next_from_virtual=user.rest_point)
+                                      weights=self._weights(user, kept), next_from_virtual=user.rest_point)
         user.plan_ms = (self.timer() - t0) * 1e3
+        decision.obj = user.obj
         user.plan, user.target = decision, target
         return self._start_redirection(user, decision, "place", t)
 

@@ -83,3 +83,21 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
             else:
                 out.append(f"  {row['condition']:<22} {ms:>18} {'':>10} {'':>9} {'':>8}")
     return "\n".join(out)
+
+
+def format_per_user(runs: list[dict]) -> str:
+    """Per condition and user: reset rate and hand distance per move, mean ± sd over seeds."""
+    methods = list(dict.fromkeys(r["method"] for r in runs))
+    users = list(runs[0]["users"])
+    out = ["Per user  (reset rate; hand distance per move, m)",
+           f"  {'condition':<22} " + " ".join(f"{u + ' reset':>16} {u + ' dist':>13}" for u in users)]
+    for m in methods:
+        rs = [r for r in runs if r["method"] == m]
+        cells = []
+        for u in users:
+            rr = np.array([r["users"][u]["reset_rate"] for r in rs])
+            hd = np.array([r["users"][u]["hand_distance_per_move_m"] for r in rs])
+            sd = (lambda a: a.std(ddof=1) if len(a) > 1 else 0.0)
+            cells.append(f"{rr.mean():>8.3f} ± {sd(rr):.3f} {hd.mean():>6.2f} ± {sd(hd):.2f}")
+        out.append(f"  {m:<22} " + " ".join(cells))
+    return "\n".join(out)

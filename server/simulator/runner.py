@@ -17,6 +17,7 @@ import numpy as np
 
 from ..retargeting import EngineSettings, Thresholds, make_planner
 from ..retargeting.geometry import footprint_fits, nearest_free_location
+from ..retargeting.strategies import WeightedParams
 from ..scenario import SceneSpec, generate
 from ..session import (Grabbed, MoveDone, Placed, Plan, Pose, ResetDone, Session, SessionConfig,
                        SessionDone, Error)
@@ -29,12 +30,17 @@ class RunConfig:
     strategy: str = "equivalent"
     settings: EngineSettings = field(default_factory=EngineSettings)
     user_model: UserModel = field(default_factory=UserModel)
+    weighted: WeightedParams = field(default_factory=WeightedParams)
+    named_strategy: bool = False
+    """Name the condition ``pihr/equivalent`` too (multi-user comparisons)."""
 
     @property
     def condition(self) -> str:
-        """Name of the condition in summaries: ``pihr``, or ``pihr/weighted`` with a strategy
-        other than the single-user default."""
-        return self.method if self.strategy == "equivalent" else f"{self.method}/{self.strategy}"
+        """Name of the condition in summaries: ``pihr``, or ``pihr/weighted`` etc. with a strategy
+        other than the single-user default (or always, with ``named_strategy``)."""
+        if self.method != "pihr" or (self.strategy == "equivalent" and not self.named_strategy):
+            return self.method
+        return f"{self.method}/{self.strategy}"
 
 
 class SimulationError(RuntimeError):
@@ -47,7 +53,7 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
     # The bots say grabbed/placed/reset_done themselves; pose detection stays off so that an
     # event never races a detection.
     session = Session(spec, planner, SessionConfig(strategy=config.strategy, mode="script",
-                                                   detect_from_pose=False))
+                                                   detect_from_pose=False, weighted=config.weighted))
     model = config.user_model
     noise = np.random.default_rng(np.random.SeedSequence([int(seed), 2]))
     clock = 0.0
