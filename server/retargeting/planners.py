@@ -127,8 +127,11 @@ class _Base:
         wanted = np.asarray(wanted, dtype=float)
         if footprint_fits(wanted[None], size, scene.table, others, other_sizes)[0]:
             return wanted, None
-        loc, found = nearest_free_location(wanted, size, scene.table, others, other_sizes, s.free_search_step)
-        return loc, ("nearest_free_location" if found else "table_full")
+        # Searched in a frame centred on ``wanted``, as PIHR does, so that translating the scene
+        # translates the result exactly, ties between equally near places included.
+        loc, found = nearest_free_location(np.zeros(2), size, scene.table.translated(-wanted), others - wanted,
+                                           other_sizes, s.free_search_step)
+        return loc + wanted, ("nearest_free_location" if found else "table_full")
 
 
 class CC1(_Base):
@@ -271,9 +274,10 @@ class PIHR(_Base):
         cands = grid_candidates(tgt, d_valid, s.cell, size, table, others, other_sizes)
         if cands.shape[0] == 0:
             loc, found = nearest_free_location(tgt, size, table, others, other_sizes, s.free_search_step)
-            decision = self._placed(scene, prop, obj, loc + ref, ref, real + ref, virt + ref, d_valid=d_valid,
+            # gains in the target's frame too, then moved back: exact under translation
+            decision = self._placed(scene, prop, obj, loc, tgt, real, virt, d_valid=d_valid,
                                     r_region=r_region, fallback="nearest_free_location" if found else "table_full")
-            return decision
+            return decision.translated(ref)
         w = self._weights(scene, weights, d_valid, r_region)
         rest = np.arange(scene.n_objects) != obj
         objs, w_rest = objects[rest], w[rest]
