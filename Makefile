@@ -24,6 +24,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/decisions.py --json runs/bench/decisions.json
+	$(BIN)/python bench/decisions.py --seed 1 --candidates 850 950 --json runs/bench/decisions-900.json
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

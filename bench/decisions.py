@@ -64,17 +64,18 @@ def build_scene(seed: int = SEED):
     return Scene(Table(TABLE), np.array(props), objects), rng
 
 
-def choose_target(planner, scene, prop, obj, rng):
-    """The first target drawn from the seed whose candidate grid has 600–900 cells."""
+def choose_target(planner, scene, prop, obj, rng, wanted=None):
+    """The first target drawn from the seed whose candidate grid has the wanted number of cells."""
+    lo, hi = wanted or CANDIDATE_RANGE
     import numpy as np
 
     for _ in range(10_000):
         target = rng.uniform(0.0, 1.0, 2) * TABLE
         dec = planner.place(scene, prop, obj, target)
         n = 0 if dec.candidates is None else len(dec.candidates)
-        if CANDIDATE_RANGE[0] <= n <= CANDIDATE_RANGE[1]:
+        if lo <= n <= hi:
             return np.asarray(target), n
-    raise RuntimeError("no target with 600-900 candidates; change the seed")
+    raise RuntimeError(f"no target with {lo}-{hi} candidates; change the seed or --candidates")
 
 
 def timed(fn, repeats: int, warmup: int) -> dict:
@@ -124,6 +125,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ref-repeats", type=int, default=50, help="timed reference calls per decision")
     ap.add_argument("--seed", type=int, default=SEED, help="scene and target seed")
     ap.add_argument("--no-tune", action="store_true", help="leave glibc's allocator thresholds alone")
+    ap.add_argument("--candidates", type=int, nargs=2, default=list(CANDIDATE_RANGE), metavar=("MIN", "MAX"),
+                    help="placement candidate count wanted (default %(default)s)")
     args = ap.parse_args(argv)
 
     tuned = False if args.no_tune else runtime.tune_allocator()
@@ -148,7 +151,7 @@ def main(argv=None) -> int:
                                    d_valid=sel.d_valid, r_region=sel.r_region)
     # -- placement: the selected prop and object to a target with 600-900 candidates
     prop = sel.prop
-    target, n_cands = choose_target(planner, scene, prop, obj, rng)
+    target, n_cands = choose_target(planner, scene, prop, obj, rng, args.candidates)
     size = scene.table.size
 
     def ref_place(**kw):
