@@ -134,14 +134,18 @@ class _Base:
         return loc + wanted, ("nearest_free_location" if found else "table_full")
 
 
-class CC1(_Base):
-    """Nearest prop; placement keeps the prop's offset to its object (DESIGN §7)."""
-
-    name = "cc1"
+class _NearestProp(_Base):
+    """Both baselines pick the free prop nearest the selected object."""
 
     def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None):
         return self._selected(scene, obj, _nearest_prop(scene, obj, _available(scene, available)),
                               hand_real, hand_virtual)
+
+
+class CC1(_NearestProp):
+    """Nearest prop; placement keeps the prop's offset to its object (DESIGN §7)."""
+
+    name = "cc1"
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
               next_from_virtual=None):
@@ -151,32 +155,24 @@ class CC1(_Base):
         return self._placed(scene, prop, obj, loc, target, real, virt, fallback=fallback)
 
 
-def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-9) -> np.ndarray:
-    """Point minimising the sum of distances to ``points`` (Weiszfeld's iteration from the centroid)."""
-    # A data point is the median iff the unit vectors to the other points sum to at most its
-    # multiplicity (Kuhn). Weiszfeld's iterates only approach such a point, slowly (mm short
-    # after 200 steps), and never land on it, so test the data points first.
-    for x in points:
-        d = np.linalg.norm(points - x, axis=1)
-        others = d >= tol
-        if not others.any():
-            return x.copy()
-        pull = ((points[others] - x) / d[others, None]).sum(axis=0)
-        if np.linalg.norm(pull) <= np.count_nonzero(~others):
-            return x.copy()
+def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-7) -> np.ndarray:
+    """Point minimising the sum of distances to ``points`` (Weiszfeld's iteration from the centroid).
+
+    A data point is the median iff the unit vectors from it to the other points sum to at most
+    its multiplicity (Kuhn). Weiszfeld's iterates only creep towards such a point (millimetres
+    short after 200 steps), so the data points are tested first, all at once."""
+    points = np.asarray(points, dtype=float)
+    diff = points[None, :, :] - points[:, None, :]  # [i, j] = p_j − p_i
+    dist = np.linalg.norm(diff, axis=2)
+    same = dist < tol
+    unit = np.where(same[..., None], 0.0, diff / np.where(same, 1.0, dist)[..., None])
+    optimal = np.linalg.norm(unit.sum(axis=1), axis=1) <= same.sum(axis=1)
+    if optimal.any():
+        return points[int(np.argmax(optimal))].copy()
     y = points.mean(axis=0)
     for _ in range(iterations):
-        d = np.linalg.norm(points - y, axis=1)
-        if np.any(d < tol):  # on a data point: Weiszfeld's step is undefined; that point is optimal
-            near = points[d < tol][0]  # enough for our use (ties are broken deterministically)
-            others = points[d >= tol]
-            if others.shape[0] == 0:
-                return near
-            pull = ((others - near) / np.linalg.norm(others - near, axis=1)[:, None]).sum(axis=0)
-            if np.linalg.norm(pull) <= np.count_nonzero(d < tol):
-                return near
-            d = np.where(d < tol, tol, d)
-        w = 1.0 / d
+        r = points - y
+        w = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->i", r, r)), tol)  # no data point is optimal
         y_new = (points * w[:, None]).sum(axis=0) / w.sum()
         if np.linalg.norm(y_new - y) < tol:
             return y_new
@@ -184,14 +180,10 @@ def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-
     return y
 
 
-class CC2(_Base):
+class CC2(_NearestProp):
     """Nearest prop; placement at the geometric median of all objects after the move (DESIGN §7)."""
 
     name = "cc2"
-
-    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None):
-        return self._selected(scene, obj, _nearest_prop(scene, obj, _available(scene, available)),
-                              hand_real, hand_virtual)
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
               next_from_virtual=None):
