@@ -87,7 +87,16 @@ def main() -> int:
             entry.update(w1=cfg.weighted.w1, w2=cfg.weighted.w2, w3=cfg.weighted.w3,
                          role="top" if i < len(picks) else ("design_default" if i == len(picks) else "no_balance"))
         confirm.append(entry)
-    best = min([c for c in confirm if c.get("role") == "top"], key=lambda c: (c["reset_rate"], c["hand_distance_per_move_m"]))
+    # The default: among the confirmed cells that keep the paper's 0 < w2 < w1 < 1 < w3, the
+    # lowest mean reset rate over all the seeds it ran on (sweep and fresh seeds together).
+    by_key = {(r["w1"], r["w2"], r["w3"]): r for r in weighted}
+    for c in confirm:
+        first = by_key.get((c.get("w1"), c.get("w2"), c.get("w3")))
+        if first is not None:
+            c["reset_rate_all_seeds"] = (first["reset_rate"] * len(seeds) + c["reset_rate"] * len(fresh)) / (
+                len(seeds) + len(fresh))
+    eligible = [c for c in confirm if "reset_rate_all_seeds" in c and 0 < c["w2"] < c["w1"] < 1 < c["w3"]]
+    best = min(eligible, key=lambda c: (c["reset_rate_all_seeds"], c["hand_distance_per_move_m"]))
     elapsed = time.perf_counter() - t0
     doc = {"command": "python bench/sweep_weights.py " + " ".join(sys.argv[1:]), "threshold": args.threshold,
            "seeds": args.seeds, "moves_per_user": args.moves, "elapsed_s": elapsed, "best": best,
@@ -106,12 +115,15 @@ def main() -> int:
                      f"{r['hand_distance_per_move_m']:.3f} | {r['completion_time_s']:.1f} |")
     lines += ["", f"Confirmation on {len(fresh)} fresh seeds ({fresh.start}–{fresh.stop - 1}): the top "
               f"{CONFIRM_TOP} cells, DESIGN.md's defaults, and the best cell without balancing (w3 = 1).", "",
-              "| condition | w1 | w2 | w3 | role | reset rate ± sem | hand distance / move (m) | time (s) |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| condition | w1 | w2 | w3 | role | reset rate ± sem | all seeds | hand distance / move (m) | time (s) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for r in confirm:
-        lines.append(f"| {r['condition']} | {r.get('w1', '')} | {r.get('w2', '')} | {r.get('w3', '')} | {r.get('role', '')} | "
-                     f"{r['reset_rate']:.4f} ± {r['reset_rate_sem']:.4f} | {r['hand_distance_per_move_m']:.3f} | "
-                     f"{r['completion_time_s']:.1f} |")
+        all_seeds = f"{r['reset_rate_all_seeds']:.4f}" if "reset_rate_all_seeds" in r else ""
+        lines.append(f"| {r['condition']} | {r.get('w1', '')} | {r.get('w2', '')} | {r.get('w3', '')} | "
+                     f"{r.get('role', '')} | {r['reset_rate']:.4f} ± {r['reset_rate_sem']:.4f} | {all_seeds} | "
+                     f"{r['hand_distance_per_move_m']:.3f} | {r['completion_time_s']:.1f} |")
+    lines += ["", f"Default chosen: w1 = {best['w1']:g}, w2 = {best['w2']:g}, w3 = {best['w3']:g} (the lowest "
+              "reset rate over all its seeds among the confirmed cells with 0 < w2 < w1 < 1 < w3)."]
     table = "\n".join(lines)
     print(table)
     print(f"\nbest (on the fresh seeds, among the top cells): w1={best['w1']:g} w2={best['w2']:g} w3={best['w3']:g}"

@@ -25,11 +25,15 @@ STRATEGIES = ("equivalent", "ownership", "weighted")
 
 @dataclass(frozen=True)
 class WeightedParams:
-    w1: float = 0.5
+    """Defaults from the sweep on the two-user study (``bench/sweep_weights.py``,
+    ``docs/weights-sweep.md``); DESIGN.md's starting values were w1 = 0.5, w2 = 0.2, w3 = 1.5,
+    which the sweep cannot tell apart from these (within one standard error)."""
+
+    w1: float = 0.3
     """Weight of another user's object within R of that user's hands (0 < w2 < w1 < 1)."""
     w2: float = 0.2
     """Weight of another user's other objects."""
-    w3: float = 1.5
+    w3: float = 1.25
     """Balance factor (> 1) for the users with the lowest and highest proxy closeness."""
 
     def __post_init__(self) -> None:
