@@ -117,14 +117,15 @@ CLUSTER_RADIUS = 0.30
 """Scene C: props are laid out in a square of this half-side around a random centre (m)."""
 
 
-def generate(kind: str, seed: int, moves: int = 50, thresholds: Thresholds | None = None,
+def generate(kind: str, seed: int, moves: int | None = None, thresholds: Thresholds | None = None,
              n_objects: int = 10, n_props: int = 5, table_size: Point = (2.0, 2.0)) -> SceneSpec:
-    """The paper's single-user study scenes (its §4, Fig. 8): objects uniform on the table,
+    """The paper's single-user study scenes (its §4, Fig. 8; 50 moves by default): objects uniform on the table,
     props uniform (scene U) or clustered (scene C), reset point at the bottom-right corner,
     and a script of random objects to random targets, all laid out from ``seed``."""
     kind = kind.upper()
     if kind == "TWO-USER":
-        return generate_two_user(seed, moves, thresholds, n_objects, n_props, table_size)
+        return generate_two_user(seed, 25 if moves is None else moves, thresholds, n_objects, n_props, table_size)
+    moves = 50 if moves is None else moves
     if kind not in ("U", "C"):
         raise ValueError(f"unknown generated scene {kind!r}; choose U, C or two-user")
     rng = _seq(seed, 0)
