@@ -150,11 +150,6 @@ def test_weighted_no_balance_when_closeness_is_equal():
     assert object_weights("weighted", ["u1", "u2"], "u1", hands=far, **kw) == pytest.approx([1.0, 0.25])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "server/retargeting/strategies.py object_weights: the w3 balance compares the users' "
-    "closeness with exact float equality (`hi > lo`, `c == lo`), so two users whose layouts are "
-    "mirror images get ×w3 / ÷w3 on rounding noise: here u1 −0.32756678708318400, "
-    "u2 −0.32756678708318393"))
 def test_weighted_no_balance_for_mirror_image_users():
     """A chess-like mirror about y = 1: u1's piece at (0.58, 0.58) with a prop at (0.3, 0.75),
     u2's piece at (0.58, 1.42) with a prop at (0.3, 1.25). Both users are served exactly
@@ -233,3 +228,157 @@ def test_planner_calls_the_weights_with_its_own_d_and_r():
     assert sel.prop == planner.select(scene, 0, (1.0, 0.2), (1.0, 0.2)).prop
     with pytest.raises(ValueError):
         planner.select(scene, 0, (1.0, 0.2), (1.0, 0.2), weights=lambda d, r: np.ones(3))
+
+
+# --- the paper's Fig. 7 -----------------------------------------------------------------------
+#
+# Two users share R1–R3 on the 2 m table (T2: 15°, 1.2). User1 owns V1–V3 and has just picked V1
+# with R1 (R1 at (1.00, 0.24), V1 at (0.98, 0.18): almost no offset) to carry it up the middle of
+# the table to V1' = (0.99, 0.91). User2 owns V4–V6 and rests at the right edge, hands at
+# (1.92, 1.17), real = virtual. The scene's D comes out ≈ 0.29 (the 5th-nearest of the 18
+# prop–object pairs, 0.288) and R ≈ 1.10:
+#   - V4 (1.22, 1.09) is 0.71 from user2's hands, inside R: weight w1; V5 (0.63, 0.52) and
+#     V6 (0.36, 1.86) are 1.45 and 1.71 away, outside: w2. User2's objects are the worse proxied
+#     (closeness −0.90 against user1's −0.58), so user2's weights are ×w3 and user1's ÷w3.
+#   - User2's next move is V4. With R1 and no reset, R1 must stand 0.59–0.85 m from user2's
+#     hands and within 15° of the direction to V4: a patch around V4, 0.12–0.28 m right of V1'
+#     (x 1.08–1.26), towards the edge of the placement disc (radius D around V1'). Everywhere
+#     else R1 needs a reset for V4; R2 (0.55, 0.64) and R3 (1.44, 1.23) need one from user2's
+#     hands whatever happens.
+#   - R3 stands beside V4 at about the offset of that patch from V1' (R3 − V4 ≈ (0.22, 0.14)), so
+#     from R1 in the patch the next redirection to the pair (R3, V4) needs no reset: V4's pairs
+#     give the patch its PR. R2 stands beside V2 (0.45, 0.91) and V5, and their pairs give PR to
+#     spots left of V1'. User1's own V2 and V3 (1.66, 1.28) are 0.54 and 0.77 from V1': only 7
+#     of the 293 candidates cover V2 (none in the patch), none V3, so PC hardly tells the
+#     candidates apart for ownership, while 110 cover V4.
+# Equivalent: V4's pairs are worth no more than V2's and V5's, PR ties (0.1) and PN, lowest at V1'
+#   itself, keeps R1 at V1': (1.02, 0.97), 0.92 m from user2's hands against 0.71 m virtually:
+#   g = 1.31 > 1.2, a reset for V4.
+# Ownership: V4–V6 weigh 0, so only V2's pairs make PR, on the left: R1 goes to (0.90, 0.88),
+#   g = 1.5 for V4, a reset.
+# Weighted: V4's pairs weigh w1·w3 = 0.75, V5's and V6's only w2·w3 = 0.3: the patch's PR wins
+#   over its larger PN and R1 goes to (1.17, 1.06): for V4, θ = 1.8°, g = 1.08, no reset, and
+#   user2's next pick is offered R1 without one.
+# Every point moved at random by up to ~1 cm (σ) keeps this in 99 draws out of 100 (checked while
+# choosing the layout); `test_fig7_survives_small_displacements` replays a few draws of σ = 5 mm.
+
+FIG7 = {
+    "R1": (1.00, 0.24), "R2": (0.55, 0.64), "R3": (1.44, 1.23),
+    "V1": (0.98, 0.18), "V2": (0.45, 0.91), "V3": (1.66, 1.28),
+    "V4": (1.22, 1.09), "V5": (0.63, 0.52), "V6": (0.36, 1.86),
+    "V1'": (0.99, 0.91), "hand2": (1.92, 1.17),
+}
+FIG7_OWNERS = ["u1", "u1", "u1", "u2", "u2", "u2"]
+FIG7_PARAMS = [WeightedParams(0.5, 0.2, 1.5), WeightedParams(0.8, 0.1, 1.5), WeightedParams(0.5, 0.2, 1.25)]
+"""Given explicitly (the first is today's default): the test must not move with the defaults."""
+
+
+def fig7_scene(layout) -> Scene:
+    return Scene(Table((2.0, 2.0)), arr(*(layout[k] for k in ("R1", "R2", "R3"))),
+                 arr(*(layout[f"V{i}"] for i in range(1, 7))))
+
+
+def fig7_place(layout, strategy, params):
+    """User1's placement of V1 (R1) at V1', and user2's pick of V4 right after it."""
+    scene = fig7_scene(layout)
+    planner = PIHR(T2)
+    hand2 = np.asarray(layout["hand2"], dtype=float)
+    hands = {"u1": (scene.props[0], scene.objects[0]), "u2": (hand2, hand2)}
+    used = {}
+
+    def weights(d_valid, r_region):
+        used["w"] = object_weights(strategy, FIG7_OWNERS, "u1", hands=hands, props=scene.props,
+                                   objects=scene.objects, d_valid=d_valid, r_region=r_region, params=params)
+        return used["w"]
+
+    place = planner.place(scene, 0, 0, layout["V1'"], origin_real=scene.props[0],
+                          origin_virtual=scene.objects[0], weights=weights)
+    after = scene.with_prop(0, place.location).with_object(0, layout["V1'"])
+    hands_after = {"u1": (place.location, np.asarray(layout["V1'"], dtype=float)), "u2": (hand2, hand2)}
+
+    def weights2(d_valid, r_region):
+        return object_weights(strategy, FIG7_OWNERS, "u2", hands=hands_after, props=after.props,
+                              objects=after.objects, d_valid=d_valid, r_region=r_region, params=params)
+
+    pick = planner.select(after, 3, hand2, hand2, weights=weights2)
+    theta, g = gains(hand2, hand2, place.location, layout["V4"])
+    return place, pick, bool(needs_reset(theta, g, T2)), used["w"]
+
+
+@pytest.mark.parametrize("params", FIG7_PARAMS, ids=lambda p: f"w1={p.w1},w2={p.w2},w3={p.w3}")
+def test_fig7_weighted_leaves_r1_for_user2s_next_object(params):
+    hand2 = np.asarray(FIG7["hand2"])
+    reset_for_v4 = {}
+    for strategy in STRATEGIES:
+        place, pick, reset, w = fig7_place(FIG7, strategy, params)
+        reset_for_v4[strategy] = reset
+        # R1 from each placement candidate to V4: does user2's pick need a reset?
+        theta, g = gains(hand2, hand2, place.candidates, FIG7["V4"])
+        usable = ~needs_reset(theta, g, T2)
+        assert usable.any() and (~usable).any()
+        best_usable = place.importance[usable].max()
+        best_other = place.importance[~usable].max()
+        if strategy == "weighted":
+            # V4 near user2's hands, V5 and V6 far; user2 the worse served: ×w3, user1 ÷w3.
+            w1, w2, w3 = params.w1, params.w2, params.w3
+            assert w == pytest.approx([1 / w3] * 3 + [w1 * w3, w2 * w3, w2 * w3])
+            assert best_usable > best_other + 0.05
+            assert pick.prop == 0 and not pick.needs_reset  # user2 is offered R1, no reset
+        else:
+            assert best_other > best_usable + 0.05
+            assert pick.needs_reset  # whichever prop user2 is offered for V4
+    assert reset_for_v4 == {"equivalent": True, "ownership": True, "weighted": False}
+
+
+def test_fig7_survives_small_displacements():
+    rng = np.random.default_rng(2024)
+    for _ in range(6):
+        layout = {k: tuple(np.asarray(v) + rng.normal(0.0, 0.005, 2)) for k, v in FIG7.items()}
+        outcome = {s: fig7_place(layout, s, FIG7_PARAMS[0]) for s in STRATEGIES}
+        assert {s: outcome[s][2] for s in STRATEGIES} == \
+            {"equivalent": True, "ownership": True, "weighted": False}, layout
+        assert outcome["weighted"][1].prop == 0 and not outcome["weighted"][1].needs_reset
+        assert outcome["equivalent"][1].needs_reset and outcome["ownership"][1].needs_reset
+
+
+def fig7_session(strategy, params):
+    from server.scenario import ObjectSpec, PropSpec, SceneSpec, UserSpec
+    from server.session import Session, SessionConfig
+
+    spec = SceneSpec("fig7", Table((2.0, 2.0)), T2,
+                     (UserSpec("u1", (1.95, 0.05), hand=FIG7["R1"]), UserSpec("u2", (0.05, 1.95), hand=FIG7["hand2"])),
+                     tuple(PropSpec(k, FIG7[k]) for k in ("R1", "R2", "R3")),
+                     tuple(ObjectSpec(f"V{i}", FIG7[f"V{i}"], FIG7_OWNERS[i - 1]) for i in range(1, 7)))
+    return Session(spec, PIHR(T2), SessionConfig(strategy=strategy, mode="free", detect_from_pose=False,
+                                                 weighted=params))
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_fig7_through_the_session(strategy):
+    """The same situation played through the session in free mode: user1 picks V1 (R1), places it
+    at V1' where the planner said; then user2 picks V4 and is offered R1 without a reset under
+    the weighted strategy only."""
+    from server.session import Error, Grabbed, Pick, Place, Placed, Plan, ResetDone
+
+    def plan_of(outs):
+        assert not [o for o in outs if isinstance(o, Error)], outs
+        plans = [o for o in outs if isinstance(o, Plan)]
+        assert len(plans) == 1
+        return plans[0]
+
+    s = fig7_session(strategy, FIG7_PARAMS[0])
+    pick1 = plan_of(s.handle(Pick("u1", 1.0, "V1")))
+    assert pick1.prop == "R1"
+    if pick1.reset:
+        s.handle(ResetDone("u1", 2.0))
+    s.handle(Grabbed("u1", 3.0))
+    place1 = plan_of(s.handle(Place("u1", 4.0, FIG7["V1'"])))
+    direct, _, reset_for_v4, _ = fig7_place(FIG7, strategy, FIG7_PARAMS[0])
+    assert np.allclose(place1.physical_target, direct.location, atol=1e-9)
+    s.handle(Placed("u1", 5.0))
+    pick2 = plan_of(s.handle(Pick("u2", 6.0, "V4")))
+    if strategy == "weighted":
+        assert (pick2.prop, pick2.reset) == ("R1", False)
+    else:
+        assert pick2.reset
+    assert reset_for_v4 == (strategy != "weighted")

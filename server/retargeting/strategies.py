@@ -21,6 +21,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 STRATEGIES = ("equivalent", "ownership", "weighted")
+CLOSENESS_TIE = 1e-9
+"""Relative difference under which two users' proxy closeness counts as equal."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,8 @@ class WeightedParams:
     """Balance factor (> 1) for the users with the lowest and highest proxy closeness."""
 
     def __post_init__(self) -> None:
+        # The paper's strategy has 0 < w2 < w1 < 1 < w3; the closed bounds are allowed for
+        # experiments (w3 = 1 turns the balance off, w2 = w1 the near/far distinction).
         if not (0.0 <= self.w2 <= self.w1 <= 1.0 and self.w3 >= 1.0):
             raise ValueError(f"weighted strategy needs 0 ≤ w2 ≤ w1 ≤ 1 and w3 ≥ 1, got {self}")
 
@@ -84,12 +88,14 @@ def object_weights(strategy: str, owners: Sequence[str | None], user: str, *,
         if len(users) > 1:
             lo = min(closeness.values())
             hi = max(closeness.values())
-            if hi > lo:
+            # Closeness values equal but for rounding (mirror-image layouts) are ties: no balance.
+            tol = CLOSENESS_TIE * max(1.0, abs(lo), abs(hi))
+            if hi - lo > tol:
                 owner_arr = np.array(owners, dtype=object)
                 for u, c in closeness.items():
-                    if c == lo:
+                    if c - lo <= tol:
                         w = np.where(owner_arr == u, w * params.w3, w)
-                    elif c == hi:
+                    elif hi - c <= tol:
                         w = np.where(owner_arr == u, w / params.w3, w)
     else:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")

@@ -156,14 +156,20 @@ class Session:
 
     # --- planning -------------------------------------------------------------------------
 
-    def _view(self) -> tuple[Scene, np.ndarray]:
-        """The engine's view: the scene without the objects taken off the board, and the indices
-        of the objects it keeps."""
+    def _view(self, user: UserState | None = None) -> tuple[Scene, np.ndarray]:
+        """The engine's view for ``user``'s decision: a prop another user is carrying to a planned
+        placement stands there already (its spot is reserved; its pick-up spot is free), and the
+        objects taken off the board are gone. Returns the view and the indices of the objects it
+        keeps."""
+        scene = self.scene
+        for other in self.users.values():
+            if other is not user and other.phase in ("reset_place", "carrying") and other.plan is not None:
+                scene = scene.with_prop(other.prop, other.plan.location)
         if not self.removed:
-            return self.scene, np.arange(self.scene.n_objects)
-        keep = np.ones(self.scene.n_objects, dtype=bool)
+            return scene, np.arange(scene.n_objects)
+        keep = np.ones(scene.n_objects, dtype=bool)
         keep[list(self.removed)] = False
-        return self.scene.only_objects(keep), np.flatnonzero(keep)
+        return scene.only_objects(keep), np.flatnonzero(keep)
 
     def _weights(self, user: UserState, kept: np.ndarray):
         """This user's object weights for the objects in the engine's view (DESIGN §8): an
@@ -172,7 +178,8 @@ class Session:
         if self.config.strategy != "weighted":
             return object_weights(self.config.strategy, owners, user.id)
         hands = {u.id: (u.hand_real.copy(), u.hand_virtual.copy()) for u in self.users.values()}
-        props, objects = self.scene.props.copy(), self.scene.objects[kept]
+        view, _ = self._view(user)
+        props, objects = view.props.copy(), self.scene.objects[kept]
 
         def weights(d_valid: float, r_region: float) -> np.ndarray:
             return object_weights("weighted", owners, user.id, hands=hands, props=props, objects=objects,
@@ -227,7 +234,7 @@ class Session:
         available = self._available(user)
         if not available.any():
             return [Error(user.id, "no_free_prop", "every prop is held by another user")]
-        view, kept = self._view()
+        view, kept = self._view(user)
         t0 = self.timer()
         decision = self.planner.select(view, int(np.searchsorted(kept, obj)), user.hand_real, user.hand_virtual,
                                        available=available, weights=self._weights(user, kept))
@@ -242,7 +249,7 @@ class Session:
         return self._start_redirection(user, decision, "pick", t) + [StateChanged()]
 
     def _plan_place(self, user: UserState, target: np.ndarray, t: float) -> list[Out]:
-        view, kept = self._view()
+        view, kept = self._view(user)
         t0 = self.timer()
         decision = self.planner.place(view, user.prop, int(np.searchsorted(kept, user.obj)), target,
                                       origin_real=self.scene.props[user.prop],
