@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from outputs import of, one
 
 from server.cli import main
 from server.retargeting import PRESETS, Table, make_planner, object_weights
@@ -38,16 +39,6 @@ def config(method, strategy) -> RunConfig:
 
 def condition_id(c) -> str:
     return c[0] if c[0] != "pihr" else f"pihr/{c[1]}"
-
-
-def of(outs, kind) -> list:
-    return [o for o in outs if isinstance(o, kind)]
-
-
-def one(outs, kind):
-    found = of(outs, kind)
-    assert len(found) == 1, f"expected one {kind.__name__} in {outs}"
-    return found[0]
 
 
 def snapshot(s: Session) -> dict:

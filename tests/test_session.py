@@ -11,6 +11,7 @@ from collections import deque
 
 import numpy as np
 import pytest
+from outputs import of, one
 
 from server.retargeting import PRESETS, Table, gains, make_planner, needs_reset
 from server.scenario import MoveSpec, ObjectSpec, PropSpec, SceneSpec, UserSpec
@@ -68,16 +69,6 @@ def two_user_scene(n_props: int = 2) -> SceneSpec:
 
 def session(spec, method="cc1", **config) -> Session:
     return Session(spec, make_planner(method, spec.thresholds), SessionConfig(**config))
-
-
-def of(outs, kind) -> list:
-    return [o for o in outs if isinstance(o, kind)]
-
-
-def one(outs, kind):
-    found = of(outs, kind)
-    assert len(found) == 1, f"expected one {kind.__name__} in {outs}"
-    return found[0]
 
 
 class Hand:
