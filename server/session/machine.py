@@ -86,7 +86,6 @@ class UserState:
     late_event_ok: str | None = None
     """``grabbed``/``placed`` when the pose already detected it: the client's late event is ignored."""
     last_pose_t: float | None = None
-    connected: bool = True
     stats: dict = field(default_factory=lambda: {"moves": 0, "redirections": 0, "resets": 0,
                                                  "hand_distance": 0.0, "first_t": None, "last_t": None})
 
