@@ -7,13 +7,18 @@ import numpy as np
 from .scene import Table
 
 
+EDGE_SLACK = 1e-12
+"""A footprint flush with the table's edge is on the table even when rounding puts it a few ulps
+over (e.g. a centre computed as edge + half a side, then tested as centre − half a side)."""
+
+
 def footprint_fits(points, size: float, table: Table, others, other_sizes) -> np.ndarray:
     """Mask of ``points`` (N, 2) where a square prop of side ``size`` stays on the table and
     overlaps none of the ``others`` (K, 2) squares of sides ``other_sizes`` (K,).
     Squares that only touch do not overlap."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     half = size / 2.0
-    on_table = np.all((pts - half >= table.lo) & (pts + half <= table.hi), axis=1)
+    on_table = np.all((pts - half >= table.lo - EDGE_SLACK) & (pts + half <= table.hi + EDGE_SLACK), axis=1)
     others = np.asarray(others, dtype=float).reshape(-1, 2)
     if others.shape[0] == 0:
         return on_table
@@ -53,8 +58,8 @@ def _free_mask(xs: np.ndarray, ys: np.ndarray, size: float, table: Table, others
     """[row (y), col (x)] mask of the grid points xs × ys where the prop fits (``footprint_fits``
     on the grid, from per-axis tests: squares overlap iff they overlap on both axes)."""
     half = size / 2.0
-    ok_x = (xs - half >= table.lo[0]) & (xs + half <= table.hi[0])
-    ok_y = (ys - half >= table.lo[1]) & (ys + half <= table.hi[1])
+    ok_x = (xs - half >= table.lo[0] - EDGE_SLACK) & (xs + half <= table.hi[0] + EDGE_SLACK)
+    ok_y = (ys - half >= table.lo[1] - EDGE_SLACK) & (ys + half <= table.hi[1] + EDGE_SLACK)
     keep = ok_y[:, None] & ok_x[None, :]
     others = np.asarray(others, dtype=float).reshape(-1, 2)
     if others.shape[0]:

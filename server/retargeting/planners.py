@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
+from scipy.optimize import minimize
 
 from .gains import Thresholds, gains, needs_reset
 from .geometry import footprint_fits, grid_candidates, nearest_free_location
@@ -155,12 +156,14 @@ class CC1(_NearestProp):
         return self._placed(scene, prop, obj, loc, target, real, virt, fallback=fallback)
 
 
-def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-7) -> np.ndarray:
-    """Point minimising the sum of distances to ``points`` (Weiszfeld's iteration from the centroid).
+def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-9) -> np.ndarray:
+    """Point minimising the sum of distances to ``points``.
 
     A data point is the median iff the unit vectors from it to the other points sum to at most
-    its multiplicity (Kuhn). Weiszfeld's iterates only creep towards such a point (millimetres
-    short after 200 steps), so the data points are tested first, all at once."""
+    its multiplicity (Kuhn): those are tested first, all at once. Otherwise the sum is smooth
+    near the optimum, and scipy's L-BFGS-B with the analytic gradient finds it from the centroid
+    (Weiszfeld's iteration crawls when the points are nearly collinear: centimetres off after
+    200 steps)."""
     points = np.asarray(points, dtype=float)
     diff = points[None, :, :] - points[:, None, :]  # [i, j] = p_j − p_i
     dist = np.linalg.norm(diff, axis=2)
@@ -169,15 +172,18 @@ def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-
     optimal = np.linalg.norm(unit.sum(axis=1), axis=1) <= same.sum(axis=1)
     if optimal.any():
         return points[int(np.argmax(optimal))].copy()
-    y = points.mean(axis=0)
-    for _ in range(iterations):
-        r = points - y
-        w = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->i", r, r)), tol)  # no data point is optimal
-        y_new = (points * w[:, None]).sum(axis=0) / w.sum()
-        if np.linalg.norm(y_new - y) < tol:
-            return y_new
-        y = y_new
-    return y
+
+    origin = points[0]  # solved relative to a data point: translating the points translates the answer
+    local = points - origin
+
+    def total(y: np.ndarray) -> tuple[float, np.ndarray]:
+        r = y - local
+        d = np.maximum(np.sqrt(np.einsum("ij,ij->i", r, r)), tol)
+        return float(d.sum()), (r / d[:, None]).sum(axis=0)
+
+    result = minimize(total, local.mean(axis=0), jac=True, method="L-BFGS-B",
+                      options={"maxiter": iterations, "gtol": 1e-12, "ftol": 1e-15})
+    return np.asarray(result.x, dtype=float) + origin
 
 
 class CC2(_NearestProp):
