@@ -1,0 +1,176 @@
+"""The pihr wire protocol: JSON text frames, each an object with a ``type``.
+
+Positions are ``[x, y, z]`` in metres in the table frame (DESIGN §1: x right, y away from the
+user, z up); the engine decides on x, y and a warp offset has z = 0.
+
+Unknown fields: a message **from a client** with a field this version does not know is refused
+(``error {code: "bad_message"}``), so that a misspelt field never passes silently; messages
+**from the server** may gain fields in later versions, and clients must ignore fields they do
+not know. Names and fields listed here are never renamed.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+PROTOCOL_VERSION = "1.0"
+
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e4, le=1e4)]
+"""A coordinate in metres: finite and within 10 km of the table's origin (absurd values refused)."""
+Vec3 = tuple[Finite, Finite, Finite]
+Id = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$")]
+
+
+class _FromClient(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class _FromServer(BaseModel):
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+
+# --- client → server --------------------------------------------------------------------------
+
+class Hello(_FromClient):
+    """First message of every connection."""
+    type: Literal["hello"] = "hello"
+    protocol: Annotated[str, Field(max_length=16)]
+    session: Id | None = None
+    """May be left out when the server runs one session."""
+    user: Id
+    token: Annotated[str, Field(min_length=1, max_length=256)]
+
+
+class PoseMsg(_FromClient):
+    """The hand's (and optionally the tracked props') positions; answered by one ``offset``."""
+    type: Literal["pose"] = "pose"
+    seq: Annotated[int, Field(strict=True, ge=0, le=2**53)]
+    t: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
+    hand: Vec3
+    props: Annotated[dict[Id, Vec3], Field(max_length=256)] | None = None
+
+
+class PickMsg(_FromClient):
+    """Free mode: the object the user will move."""
+    type: Literal["pick"] = "pick"
+    object: Id
+
+
+class PlaceMsg(_FromClient):
+    """Free mode: where the held object goes."""
+    type: Literal["place"] = "place"
+    target: Vec3
+
+
+class GrabbedMsg(_FromClient):
+    type: Literal["grabbed"] = "grabbed"
+
+
+class PlacedMsg(_FromClient):
+    type: Literal["placed"] = "placed"
+    position: Vec3 | None = None
+    """Where the prop really stands, when the client knows."""
+
+
+class ResetDoneMsg(_FromClient):
+    type: Literal["reset_done"] = "reset_done"
+
+
+class Bye(_FromClient):
+    type: Literal["bye"] = "bye"
+
+
+# --- server → client --------------------------------------------------------------------------
+
+class Thresholds(_FromServer):
+    angular_deg: float
+    translation: float
+    name: str
+
+
+class Welcome(_FromServer):
+    type: Literal["welcome"] = "welcome"
+    protocol: str
+    user: str
+    scene: dict
+    """The scene as in its TOML file (table, users, props, objects), positions as [x, y]."""
+    thresholds: Thresholds
+
+
+class TaskMsg(_FromServer):
+    """Script mode: what to move where."""
+    type: Literal["task"] = "task"
+    object: str
+    target: Vec3
+    move: int | None = None
+
+
+class PlanMsg(_FromServer):
+    """A redirection to perform: clients that warp locally (Unity/HaRT) need only this."""
+    type: Literal["plan"] = "plan"
+    phase: Literal["pick", "place"]
+    object: str
+    prop: str
+    physical_target: Vec3
+    virtual_target: Vec3
+    origin_real: Vec3
+    origin_virtual: Vec3
+    reset: bool
+    """True when the user must touch the reset point first."""
+    reset_point: Vec3
+
+
+class OffsetMsg(_FromServer):
+    """The answer to one pose: virtual hand = real hand + offset."""
+    type: Literal["offset"] = "offset"
+    seq: int
+    offset: Vec3
+    virtual_hand: Vec3
+
+
+class ResetPromptMsg(_FromServer):
+    type: Literal["reset_prompt"] = "reset_prompt"
+    reset_point: Vec3
+
+
+class ResetClearMsg(_FromServer):
+    type: Literal["reset_clear"] = "reset_clear"
+
+
+class StateMsg(_FromServer):
+    """To every user on every change."""
+    type: Literal["state"] = "state"
+    props: dict[str, Vec3]
+    objects: dict[str, Vec3]
+    users: dict[str, dict]
+
+
+class ErrorMsg(_FromServer):
+    type: Literal["error"] = "error"
+    code: str
+    message: str
+
+
+ClientMessage = Annotated[Union[Hello, PoseMsg, PickMsg, PlaceMsg, GrabbedMsg, PlacedMsg, ResetDoneMsg, Bye],
+                          Field(discriminator="type")]
+ServerMessage = Annotated[Union[Welcome, TaskMsg, PlanMsg, OffsetMsg, ResetPromptMsg, ResetClearMsg, StateMsg,
+                                ErrorMsg], Field(discriminator="type")]
+
+CLIENT_MESSAGES: tuple[type[BaseModel], ...] = (Hello, PoseMsg, PickMsg, PlaceMsg, GrabbedMsg, PlacedMsg,
+                                                ResetDoneMsg, Bye)
+SERVER_MESSAGES: tuple[type[BaseModel], ...] = (Welcome, TaskMsg, PlanMsg, OffsetMsg, ResetPromptMsg,
+                                                ResetClearMsg, StateMsg, ErrorMsg)
+
+client_message = TypeAdapter(ClientMessage)
+server_message = TypeAdapter(ServerMessage)
+
+
+def parse_client(text: str | bytes) -> BaseModel:
+    """One client frame → its message; raises pydantic.ValidationError on anything else."""
+    return client_message.validate_json(text)
+
+
+def parse_server(text: str | bytes) -> BaseModel:
+    return server_message.validate_json(text)
