@@ -1,0 +1,179 @@
+"""The SyncManager: the protocol around the pure session (the paper's SyncManager, still sans-I/O).
+
+A frame in (with the connection it came on and the server's clock), the frames to send out.
+The app (sockets, asyncio) only moves text; this class validates every frame at the edge,
+authenticates users, translates between wire messages and session events, and addresses the
+answers: to one connection, to one user, or to everybody. One client's garbage gets that client
+an ``error`` and changes nothing else.
+"""
+
+from __future__ import annotations
+
+import hmac
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+from pydantic import BaseModel, ValidationError
+
+from protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg,
+                      PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Thresholds,
+                      Welcome, parse_client)
+
+from .scene_file import scene_to_dict
+from .session import (Error, Grabbed, Offset, Pick, Place, Placed, Plan, Pose, ResetClear, ResetDone, ResetPrompt,
+                      Session, StateChanged, Task)
+
+MAX_FRAME_BYTES = 64 * 1024
+"""Frames larger than this are refused (the app closes the connection with code 1009)."""
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """One frame to send: to a connection (``conn``), to a user's connection (``user``), or to
+    every connected user (both None)."""
+
+    message: BaseModel
+    conn: str | None = None
+    user: str | None = None
+
+
+def _v3(p, z: float = 0.0) -> tuple[float, float, float]:
+    p = np.asarray(p, dtype=float).reshape(-1)
+    return (float(p[0]), float(p[1]), float(p[2]) if p.size > 2 else z)
+
+
+class SyncManager:
+    def __init__(self, session: Session, tokens: dict[str, str], session_id: str = "default") -> None:
+        missing = [u for u in session.users if u not in tokens]
+        if missing:
+            raise ValueError(f"no token for users {missing}")
+        self.session = session
+        self.tokens = dict(tokens)
+        self.session_id = session_id
+        self.conn_user: dict[str, str] = {}
+        self.user_conn: dict[str, str] = {}
+        self.hand_z: dict[str, float] = {}
+
+    # --- connections ------------------------------------------------------------------------
+
+    def disconnect(self, conn: str) -> list[Outgoing]:
+        """A connection went away (closed or vanished): the user's state is kept for its return."""
+        user = self.conn_user.pop(conn, None)
+        if user is not None and self.user_conn.get(user) == conn:
+            del self.user_conn[user]
+        return []
+
+    def receive(self, conn: str, frame: str | bytes, now: float) -> list[Outgoing]:
+        if len(frame) > MAX_FRAME_BYTES:
+            return [self._error(conn, "too_large", f"frame of {len(frame)} bytes; the limit is {MAX_FRAME_BYTES}")]
+        try:
+            msg = parse_client(frame)
+        except ValidationError as e:
+            first = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid"}
+            where = ".".join(str(x) for x in first.get("loc", ()))
+            return [self._error(conn, "bad_message", f"{where}: {first.get('msg')}" if where else first.get("msg"))]
+        if isinstance(msg, Hello):
+            return self._hello(conn, msg, now)
+        user = self.conn_user.get(conn)
+        if user is None:
+            return [self._error(conn, "hello_first", "say hello (with your user and token) first")]
+        if isinstance(msg, Bye):
+            return self.disconnect(conn)
+        return self._event(user, msg, now)
+
+    def _error(self, conn: str, code: str, message: str) -> Outgoing:
+        return Outgoing(ErrorMsg(code=code, message=message), conn=conn)
+
+    def _hello(self, conn: str, msg: Hello, now: float) -> list[Outgoing]:
+        if msg.protocol.split(".")[0] != PROTOCOL_VERSION.split(".")[0]:
+            return [self._error(conn, "protocol", f"this server speaks protocol {PROTOCOL_VERSION}, not {msg.protocol}")]
+        if msg.session not in (None, self.session_id):
+            return [self._error(conn, "unknown_session", f"no session {msg.session!r} here")]
+        if conn in self.conn_user:
+            return [self._error(conn, "already_joined", f"this connection is already {self.conn_user[conn]}")]
+        expected = self.tokens.get(msg.user)
+        if expected is None or not hmac.compare_digest(expected.encode(), msg.token.encode()):
+            return [self._error(conn, "auth", "unknown user or wrong token")]
+        out: list[Outgoing] = []
+        old = self.user_conn.get(msg.user)
+        if old is not None:  # the user is back on a new connection: the old one is dropped
+            out.append(self._error(old, "replaced", "this user connected again elsewhere"))
+            self.conn_user.pop(old, None)
+        self.conn_user[conn] = msg.user
+        self.user_conn[msg.user] = conn
+        s = self.session
+        th = s.spec.thresholds
+        out.append(Outgoing(Welcome(protocol=PROTOCOL_VERSION, user=msg.user, scene=scene_to_dict(s.spec),
+                                    thresholds=Thresholds(angular_deg=th.angular_deg, translation=th.translation,
+                                                          name=th.name)), conn=conn))
+        out.append(Outgoing(self.state(), conn=conn))
+        u = s.users[msg.user]
+        if u.plan is not None:  # mid-move: the returning user gets its plan again
+            out.append(Outgoing(self._plan(msg.user, u.plan, "pick" if u.phase in ("reset_pick", "reaching") else "place",
+                                           u.phase.startswith("reset_")), conn=conn))
+        if not s.started and all(uid in self.user_conn for uid in s.users):
+            out += self._translate(s.start(now))
+        return out
+
+    # --- events -------------------------------------------------------------------------------
+
+    def _event(self, user: str, msg: BaseModel, now: float) -> list[Outgoing]:
+        if isinstance(msg, PoseMsg):
+            self.hand_z[user] = msg.hand[2]
+            props = None if msg.props is None else {k: (v[0], v[1]) for k, v in msg.props.items()}
+            event = Pose(user, now, (msg.hand[0], msg.hand[1]), msg.seq, props)
+        elif isinstance(msg, PickMsg):
+            event = Pick(user, now, msg.object)
+        elif isinstance(msg, PlaceMsg):
+            event = Place(user, now, (msg.target[0], msg.target[1]))
+        elif isinstance(msg, GrabbedMsg):
+            event = Grabbed(user, now)
+        elif isinstance(msg, PlacedMsg):
+            event = Placed(user, now, None if msg.position is None else (msg.position[0], msg.position[1]))
+        elif isinstance(msg, ResetDoneMsg):
+            event = ResetDone(user, now)
+        else:  # pragma: no cover - every client message type is handled above
+            return [Outgoing(ErrorMsg(code="bad_message", message=f"unexpected {msg.type}"), user=user)]
+        return self._translate(self.session.handle(event))
+
+    def _plan(self, user: str, decision, phase: str, reset: bool) -> PlanMsg:
+        s = self.session
+        return PlanMsg(phase=phase, object=s.spec.objects[decision.obj].id, prop=s.spec.props[decision.prop].id,
+                       physical_target=_v3(decision.location), virtual_target=_v3(decision.virtual_target),
+                       origin_real=_v3(decision.origin_real), origin_virtual=_v3(decision.origin_virtual),
+                       reset=reset, reset_point=_v3(s.users[user].reset_point))
+
+    def _translate(self, outs: Iterable) -> list[Outgoing]:
+        frames: list[Outgoing] = []
+        changed = False
+        for o in outs:
+            if isinstance(o, Offset):
+                z = self.hand_z.get(o.user, 0.0)
+                frames.append(Outgoing(OffsetMsg(seq=o.seq, offset=_v3(o.offset), virtual_hand=_v3(o.virtual_hand, z)),
+                                       user=o.user))
+            elif isinstance(o, Plan):
+                frames.append(Outgoing(self._plan(o.user, o.decision, o.phase, o.reset), user=o.user))
+            elif isinstance(o, Task):
+                frames.append(Outgoing(TaskMsg(object=o.object, target=_v3(o.target), move=o.move), user=o.user))
+            elif isinstance(o, ResetPrompt):
+                frames.append(Outgoing(ResetPromptMsg(reset_point=_v3(o.reset_point)), user=o.user))
+            elif isinstance(o, ResetClear):
+                frames.append(Outgoing(ResetClearMsg(), user=o.user))
+            elif isinstance(o, Error):
+                frames.append(Outgoing(ErrorMsg(code=o.code, message=o.message), user=o.user))
+            elif isinstance(o, StateChanged):
+                changed = True
+        if changed:
+            frames.append(Outgoing(self.state()))
+        return frames
+
+    def state(self) -> StateMsg:
+        s = self.session
+        props = {p.id: _v3(s.scene.props[i]) for i, p in enumerate(s.spec.props)}
+        objects = {o.id: _v3(s.scene.objects[i]) for i, o in enumerate(s.spec.objects) if i not in s.removed}
+        users = {uid: {"phase": u.phase, "connected": uid in self.user_conn, "hand_real": list(_v3(u.hand_real)),
+                       "hand_virtual": list(_v3(u.hand_virtual)), "moves": u.stats["moves"],
+                       "resets": u.stats["resets"], "redirections": u.stats["redirections"]}
+                 for uid, u in s.users.items()}
+        return StateMsg(props=props, objects=objects, users=users)
