@@ -106,6 +106,56 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _add_serve(sub) -> None:
+    p = sub.add_parser("serve", help="run the haptic server for a session (WebSocket /ws)",
+                       description="Serve one session: users connect over WebSocket at /ws, say hello with "
+                                   "their token, and get plans, offsets and reset prompts.")
+    p.add_argument("--scene", type=Path, required=True, help="scene file (TOML)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback only)")
+    p.add_argument("--port", type=int, default=8765)
+    p.add_argument("--method", default="pihr", choices=sorted(METHODS))
+    p.add_argument("--strategy", default="weighted", choices=STRATEGIES)
+    p.add_argument("--mode", default="script", choices=["script", "free"])
+    p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
+    p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
+    p.set_defaults(func=cmd_serve)
+
+
+def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None):
+    """The SyncManager for ``spec``: each user's token from the scene file, else a new random one."""
+    import secrets
+
+    from .retargeting import make_planner
+    from .session import Session, SessionConfig
+    from .sync import SyncManager
+
+    make = token_factory or (lambda: secrets.token_urlsafe(12))
+    tokens = {u.id: u.token if u.token else make() for u in spec.users}
+    session = Session(spec, make_planner(method, spec.thresholds), SessionConfig(strategy=strategy, mode=mode))
+    return SyncManager(session, tokens), tokens
+
+
+def cmd_serve(args) -> int:
+    import uvicorn
+
+    from .app import UVICORN_WS_SETTINGS, create_app
+    from .scenario import generate_script
+    from .scene_file import load_scene
+
+    spec = load_scene(args.scene)
+    if args.mode == "script" and not spec.script:
+        spec = spec.with_script(generate_script(spec, args.seed, args.moves))
+    sync, tokens = build_sync(spec, args.method, args.strategy, args.mode)
+    print(f"pihr: session {spec.name!r}, {args.method}/{args.strategy}, {args.mode} mode, "
+          f"{len(spec.script)} scripted moves")
+    print(f"pihr: listening on ws://{args.host}:{args.port}/ws  (health: http://{args.host}:{args.port}/health)")
+    for user, token in tokens.items():
+        print(f"pihr: user {user} token {token}")
+    sys.stdout.flush()
+    uvicorn.run(create_app(sync), host=args.host, port=args.port, log_level="warning", **UVICORN_WS_SETTINGS)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from .runtime import tune_allocator
     from .scene_file import SceneFileError
@@ -114,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="pihr", description="Proxy-importance haptic retargeting server and tools.")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
+    _add_serve(sub)
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     args.argv = argv

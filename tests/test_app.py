@@ -112,3 +112,18 @@ def test_a_frame_over_the_limit_is_closed_with_1009_and_the_server_stays_up(serv
     assert code == 1009
     health = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=5).read())
     assert health["status"] == "ok"
+
+
+def test_serve_takes_tokens_from_the_scene_file_or_makes_new_ones(tmp_path):
+    from server.cli import build_sync
+    from server.scene_file import dump_scene, load_scene
+
+    spec = generate("two-user", 0, 1)
+    text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "u1-secret-token"\n', 1)
+    path = tmp_path / "scene.toml"
+    path.write_text(text)
+    made = iter(["fresh-token-1", "fresh-token-2"])
+    sync, tokens = build_sync(load_scene(path), "pihr", "weighted", "script", lambda: next(made))
+    assert tokens == {"u1": "u1-secret-token", "u2": "fresh-token-1"}
+    ok = sync.receive("c", json.dumps({"type": "hello", "protocol": "1.0", "user": "u1", "token": "u1-secret-token"}), 0.0)
+    assert ok[0].message.type == "welcome"
