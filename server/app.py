@@ -10,25 +10,37 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import json
 import time
 
 from fastapi import FastAPI, WebSocket, WebSocketDisconnect
 
+from .eventlog import EventLog
 from .sync import MAX_FRAME_BYTES, Outgoing, SyncManager
 
 UVICORN_WS_SETTINGS = {"ws_max_size": MAX_FRAME_BYTES, "ws_ping_interval": 20.0, "ws_ping_timeout": 20.0}
 """Passed to ``uvicorn.Config``: the frame limit and the WebSocket keep-alive ping."""
 
 
-def create_app(sync: SyncManager) -> FastAPI:
+LOGGED = {"welcome": "join", "task": "task", "plan": "plan", "reset_prompt": "reset_prompt",
+          "reset_clear": "reset_done", "error": "error"}
+"""Frames the server sends that go to the log, and the event kind they are logged as."""
+LOGGED_IN = {"grabbed", "placed", "reset_done", "pick", "place", "bye"}
+"""Client frames logged as events (poses go to the pose table)."""
+
+
+def create_app(sync: SyncManager, log: EventLog | None = None) -> FastAPI:
     app = FastAPI(title="pihr", description="Proxy-importance haptic retargeting server")
     queues: dict[str, asyncio.Queue] = {}
     ids = itertools.count(1)
     t0 = time.monotonic()
 
-    def dispatch(frames: list[Outgoing]) -> None:
+    def dispatch(frames: list[Outgoing], now: float) -> None:
         for f in frames:
             text = f.message.model_dump_json()
+            kind = LOGGED.get(f.message.type)
+            if log is not None and kind is not None:  # committed before the frame goes out
+                log.record(now, f.user or sync.conn_user.get(f.conn or ""), kind, f.message.model_dump())
             if f.conn is not None:
                 targets = [f.conn]
             elif f.user is not None:
@@ -52,6 +64,13 @@ def create_app(sync: SyncManager) -> FastAPI:
     def metrics() -> dict:
         return sync.session.metrics()
 
+    @app.get("/events")
+    def events(after: int = 0, limit: int = 100, kind: str | None = None) -> dict:
+        """The session log, oldest first; page with ``after`` = the last id you have."""
+        if log is None:
+            return {"events": [], "logging": False}
+        return {"events": log.events(after, limit, kind), "logging": True}
+
     @app.websocket("/ws")
     async def ws(websocket: WebSocket) -> None:
         await websocket.accept()
@@ -67,12 +86,35 @@ def create_app(sync: SyncManager) -> FastAPI:
         try:
             while True:
                 text = await websocket.receive_text()
-                dispatch(sync.receive(conn, text, time.monotonic() - t0))
+                now = time.monotonic() - t0
+                frames = sync.receive(conn, text, now)
+                if log is not None and conn in sync.conn_user:
+                    _log_in(log, sync.conn_user[conn], text, frames, now)
+                dispatch(frames, now)
         except WebSocketDisconnect:
             pass
         finally:
-            dispatch(sync.disconnect(conn))
+            user = sync.conn_user.get(conn)
+            now = time.monotonic() - t0
+            if log is not None and user is not None:
+                log.record(now, user, "leave", {"conn": conn})
+            dispatch(sync.disconnect(conn), now)
             queues.pop(conn, None)
             task.cancel()
 
     return app
+
+
+def _log_in(log: EventLog, user: str, text: str, frames: list[Outgoing], now: float) -> None:
+    """Log an accepted client frame: poses in the pose table, the other kinds as events."""
+    if any(f.message.type == "error" for f in frames):
+        return  # refused frames are logged through their error
+    try:
+        data = json.loads(text)
+    except ValueError:
+        return
+    kind = data.get("type")
+    if kind == "pose":
+        log.pose(now, user, int(data["seq"]), data["hand"])
+    elif kind in LOGGED_IN:
+        log.record(now, user, kind, data)

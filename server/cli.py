@@ -118,6 +118,8 @@ def _add_serve(sub) -> None:
     p.add_argument("--mode", default="script", choices=["script", "free"])
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
+    p.add_argument("--db", type=Path, default=None,
+                   help="SQLite session log (default runs/<scene name>.db)")
     p.set_defaults(func=cmd_serve)
 
 
@@ -146,13 +148,20 @@ def cmd_serve(args) -> int:
     if args.mode == "script" and not spec.script:
         spec = spec.with_script(generate_script(spec, args.seed, args.moves))
     sync, tokens = build_sync(spec, args.method, args.strategy, args.mode)
+    from .eventlog import EventLog
+    db = args.db or Path("runs") / f"{spec.name}.db"
+    log = EventLog(db)
+    print(f"pihr: session log {db}")
     print(f"pihr: session {spec.name!r}, {args.method}/{args.strategy}, {args.mode} mode, "
           f"{len(spec.script)} scripted moves")
     print(f"pihr: listening on ws://{args.host}:{args.port}/ws  (health: http://{args.host}:{args.port}/health)")
     for user, token in tokens.items():
         print(f"pihr: user {user} token {token}")
     sys.stdout.flush()
-    uvicorn.run(create_app(sync), host=args.host, port=args.port, log_level="warning", **UVICORN_WS_SETTINGS)
+    try:
+        uvicorn.run(create_app(sync, log), host=args.host, port=args.port, log_level="warning", **UVICORN_WS_SETTINGS)
+    finally:
+        log.close()
     return 0
 
 

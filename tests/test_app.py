@@ -14,6 +14,7 @@ import uvicorn
 import websockets
 
 from server.app import UVICORN_WS_SETTINGS, create_app
+from server.eventlog import EventLog
 from server.retargeting import make_planner
 from server.scenario import generate
 from server.session import Session, SessionConfig
@@ -22,11 +23,12 @@ from server.sync import MAX_FRAME_BYTES, SyncManager
 
 
 @pytest.fixture
-def served():
+def served(tmp_path):
     spec = generate("two-user", 3, 3)
     session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig(detect_from_pose=False))
     sync = SyncManager(session, {u.id: f"token-{u.id}" for u in spec.users})
-    config = uvicorn.Config(create_app(sync), host="127.0.0.1", port=0, log_level="warning", **UVICORN_WS_SETTINGS)
+    log = EventLog(tmp_path / "session.db")
+    config = uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=0, log_level="warning", **UVICORN_WS_SETTINGS)
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
@@ -35,9 +37,10 @@ def served():
         assert time.monotonic() < deadline, "uvicorn did not start"
         time.sleep(0.02)
     port = server.servers[0].sockets[0].getsockname()[1]
-    yield spec, sync, port
+    yield spec, sync, port, log
     server.should_exit = True
     thread.join(10)
+    log.close()
 
 
 async def _bot(url, user, spec, rest, done: asyncio.Event):
@@ -71,7 +74,7 @@ async def _bot(url, user, spec, rest, done: asyncio.Event):
 
 
 def test_two_bots_over_websockets_decide_as_the_simulator(served):
-    spec, sync, port = served
+    spec, sync, port, log = served
     url = f"ws://127.0.0.1:{port}/ws"
 
     async def main():
@@ -94,10 +97,26 @@ def test_two_bots_over_websockets_decide_as_the_simulator(served):
     assert health["status"] == "ok"
     metrics = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read())
     assert metrics["redirections"] == 2 * len(spec.script) and metrics["resets"] == sim["resets"]
+    # the log: every plan, reset, grab and placement, committed; poses batched; pages by id
+    log.flush()
+    plans = log.events(kind="plan", limit=1000)
+    assert len(plans) == 2 * len(spec.script)
+    assert len(log.events(kind="reset_prompt", limit=1000)) == sim["resets"]
+    assert len(log.events(kind="grabbed", limit=1000)) == len(spec.script)
+    assert len(log.events(kind="placed", limit=1000)) == len(spec.script)
+    assert len(log.events(kind="join", limit=1000)) == 2 and log.pose_count() > 0
+    assert log.integrity() == "ok"
+    page1 = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/events?limit=5", timeout=5).read())["events"]
+    page2 = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/events?limit=5&after={page1[-1]['id']}",
+                                              timeout=5).read())["events"]
+    assert len(page1) == 5 and page2[0]["id"] > page1[-1]["id"]
+    again = EventLog(log.path)  # a second reader sees every committed event
+    assert [e["id"] for e in again.events(limit=1000)] == [e["id"] for e in log.events(limit=1000)]
+    again.close()
 
 
 def test_a_frame_over_the_limit_is_closed_with_1009_and_the_server_stays_up(served):
-    spec, sync, port = served
+    spec, sync, port, log = served
     url = f"ws://127.0.0.1:{port}/ws"
 
     async def main():

@@ -58,8 +58,8 @@ def gains_of_moves(p: np.ndarray, v: np.ndarray, eps: float = EPS) -> tuple[np.n
     # Components as contiguous arrays: the inner loops then run over the long axis.
     px, py = (np.array(p[..., i]) for i in (0, 1))  # copies: contiguous, 0-d kept
     vx, vy = (np.array(v[..., i]) for i in (0, 1))
-    lp = np.sqrt(px * px + py * py)
-    lv = np.sqrt(vx * vx + vy * vy)
+    lp = np.hypot(px, py)  # hypot, as the reference and math.hypot: the same ε boundary, to the ulp
+    lv = np.hypot(vx, vy)
     small_p = lp < eps
     small_v = lv < eps
     with np.errstate(divide="ignore", invalid="ignore"):
