@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import itertools
-import json
 import time
 
 from fastapi import FastAPI, WebSocket, WebSocketDisconnect
@@ -87,9 +86,14 @@ def create_app(sync: SyncManager, log: EventLog | None = None) -> FastAPI:
             while True:
                 text = await websocket.receive_text()
                 now = time.monotonic() - t0
-                frames = sync.receive(conn, text, now)
-                if log is not None and conn in sync.conn_user:
-                    _log_in(log, sync.conn_user[conn], text, frames, now)
+                msg = sync.parse(conn, text)
+                if isinstance(msg, Outgoing):  # refused at the edge: only the error goes out (and to the log)
+                    dispatch([msg], now)
+                    continue
+                user = sync.conn_user.get(conn)  # before the message: a bye unbinds the connection
+                frames = sync.handle(conn, msg, now)
+                if log is not None and user is not None:
+                    _log_in(log, user, msg, frames, now)
                 dispatch(frames, now)
         except WebSocketDisconnect:
             pass
@@ -105,16 +109,11 @@ def create_app(sync: SyncManager, log: EventLog | None = None) -> FastAPI:
     return app
 
 
-def _log_in(log: EventLog, user: str, text: str, frames: list[Outgoing], now: float) -> None:
-    """Log an accepted client frame: poses in the pose table, the other kinds as events."""
+def _log_in(log: EventLog, user: str, msg, frames: list[Outgoing], now: float) -> None:
+    """Log an accepted client message: poses in the pose table, the other kinds as events."""
     if any(f.message.type == "error" for f in frames):
-        return  # refused frames are logged through their error
-    try:
-        data = json.loads(text)
-    except ValueError:
-        return
-    kind = data.get("type")
-    if kind == "pose":
-        log.pose(now, user, int(data["seq"]), data["hand"])
-    elif kind in LOGGED_IN:
-        log.record(now, user, kind, data)
+        return  # refused messages are logged through their error
+    if msg.type == "pose":
+        log.pose(now, user, msg.seq, msg.hand)
+    elif msg.type in LOGGED_IN:
+        log.record(now, user, msg.type, msg.model_dump(exclude_none=True))

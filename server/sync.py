@@ -65,14 +65,23 @@ class SyncManager:
         return []
 
     def receive(self, conn: str, frame: str | bytes, now: float) -> list[Outgoing]:
+        """One frame in, the frames to send out: ``parse`` then ``handle``."""
+        parsed = self.parse(conn, frame)
+        return [parsed] if isinstance(parsed, Outgoing) else self.handle(conn, parsed, now)
+
+    def parse(self, conn: str, frame: str | bytes) -> BaseModel | Outgoing:
+        """The frame's message, or the error to send back for it."""
         if len(frame) > MAX_FRAME_BYTES:
-            return [self._error(conn, "too_large", f"frame of {len(frame)} bytes; the limit is {MAX_FRAME_BYTES}")]
+            return self._error(conn, "too_large", f"frame of {len(frame)} bytes; the limit is {MAX_FRAME_BYTES}")
         try:
-            msg = parse_client(frame)
+            return parse_client(frame)
         except ValidationError as e:
             first = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid"}
             where = ".".join(str(x) for x in first.get("loc", ()))
-            return [self._error(conn, "bad_message", f"{where}: {first.get('msg')}" if where else first.get("msg"))]
+            return self._error(conn, "bad_message", f"{where}: {first.get('msg')}" if where else first.get("msg"))
+
+    def handle(self, conn: str, msg: BaseModel, now: float) -> list[Outgoing]:
+        """A parsed message from ``conn``."""
         if isinstance(msg, Hello):
             return self._hello(conn, msg, now)
         user = self.conn_user.get(conn)
