@@ -94,6 +94,11 @@ class UserState:
         return self.hand_virtual - self.hand_real
 
 
+_HANDLERS = {Pose: "_pose", Pick: "_pick", Place: "_place", Grabbed: "_grabbed", Placed: "_placed",
+             ResetDone: "_reset_done"}
+"""Event type → the Session method that handles it (built once, not per pose)."""
+
+
 class Session:
     def __init__(self, spec: SceneSpec, planner: Planner, config: SessionConfig | None = None,
                  timer: Callable[[], float] = time.perf_counter) -> None:
@@ -133,11 +138,10 @@ class Session:
         user = self.users.get(event.user)
         if user is None:
             return [Error(event.user, "unknown_user", f"no user {event.user!r} in this session")]
-        handler = {Pose: self._pose, Pick: self._pick, Place: self._place, Grabbed: self._grabbed,
-                   Placed: self._placed, ResetDone: self._reset_done}.get(type(event))
-        if handler is None:
+        name = _HANDLERS.get(type(event))
+        if name is None:
             return [Error(event.user, "bad_event", f"unknown event {type(event).__name__}")]
-        return handler(user, event)
+        return getattr(self, name)(user, event)
 
     # --- script ---------------------------------------------------------------------------
 
