@@ -14,10 +14,10 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# The main job on embedded defaults: the paper's single-user study, scene U at T2, PIHR
-# against CC1 and CC2 (the live chess demo replaces this once the server exists).
+# The main job on embedded defaults: the server and two bot users playing the chess scene over
+# real WebSockets on loopback, one line per move, then the summary table.
 demo: $(STAMP)
-	$(BIN)/pihr simulate --generate U --threshold T2 --methods pihr,cc1,cc2 --seeds 10 --json runs/demo.json
+	$(BIN)/pihr demo --json runs/demo.json
 
 test: $(STAMP)
 	$(BIN)/python -m pytest tests

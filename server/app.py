@@ -15,31 +15,27 @@ import time
 from fastapi import FastAPI, WebSocket, WebSocketDisconnect
 
 from .eventlog import EventLog
+from .journal import Journal
 from .sync import MAX_FRAME_BYTES, Outgoing, SyncManager
 
 UVICORN_WS_SETTINGS = {"ws_max_size": MAX_FRAME_BYTES, "ws_ping_interval": 20.0, "ws_ping_timeout": 20.0}
 """Passed to ``uvicorn.Config``: the frame limit and the WebSocket keep-alive ping."""
 
 
-LOGGED = {"welcome": "join", "task": "task", "plan": "plan", "reset_prompt": "reset_prompt",
-          "reset_clear": "reset_done", "error": "error"}
-"""Frames the server sends that go to the log, and the event kind they are logged as."""
-LOGGED_IN = {"grabbed", "placed", "reset_done", "pick", "place", "bye"}
-"""Client frames logged as events (poses go to the pose table)."""
-
-
-def create_app(sync: SyncManager, log: EventLog | None = None) -> FastAPI:
+def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = False) -> FastAPI:
+    """The app around ``sync`` (already resumed from ``log`` when it is a restart, see
+    ``journal.open_log``). ``echo`` adds ``/echo``, a bare echo WebSocket on the same stack, the
+    baseline of ``bench/server_rtt.py``."""
     app = FastAPI(title="pihr", description="Proxy-importance haptic retargeting server")
     queues: dict[str, asyncio.Queue] = {}
     ids = itertools.count(1)
-    t0 = time.monotonic()
+    journal = Journal(log, sync) if log is not None else None
+    # Session time goes on from where the log stopped, so that times stay monotonic over restarts.
+    t0 = time.monotonic() - (log.last_time() if log is not None else 0.0)
 
-    def dispatch(frames: list[Outgoing], now: float) -> None:
+    def dispatch(frames: list[Outgoing]) -> None:
         for f in frames:
             text = f.message.model_dump_json()
-            kind = LOGGED.get(f.message.type)
-            if log is not None and kind is not None:  # committed before the frame goes out
-                log.record(now, f.user or sync.conn_user.get(f.conn or ""), kind, f.message.model_dump())
             if f.conn is not None:
                 targets = [f.conn]
             elif f.user is not None:
@@ -57,7 +53,8 @@ def create_app(sync: SyncManager, log: EventLog | None = None) -> FastAPI:
 
     @app.get("/session")
     def session_state() -> dict:
-        return sync.state().model_dump()
+        return {**sync.state().model_dump(), "cursor": sync.session.cursor, "started": sync.session.started,
+                "done": sync.session.done}
 
     @app.get("/metrics")
     def metrics() -> dict:
@@ -86,34 +83,39 @@ def create_app(sync: SyncManager, log: EventLog | None = None) -> FastAPI:
             while True:
                 text = await websocket.receive_text()
                 now = time.monotonic() - t0
-                msg = sync.parse(conn, text)
-                if isinstance(msg, Outgoing):  # refused at the edge: only the error goes out (and to the log)
-                    dispatch([msg], now)
+                refused = sync.throttle(conn, now)
+                if refused is None:
+                    msg = sync.parse(conn, text)
+                    if isinstance(msg, Outgoing):  # refused at the edge: only the error goes out
+                        msg, refused = None, [msg]
+                if refused is not None:
+                    if journal is not None and refused:
+                        journal.commit(now, sync.conn_user.get(conn), None, refused)
+                    dispatch(refused)
                     continue
                 user = sync.conn_user.get(conn)  # before the message: a bye unbinds the connection
                 frames = sync.handle(conn, msg, now)
-                if log is not None and user is not None:
-                    _log_in(log, user, msg, frames, now)
-                dispatch(frames, now)
+                if journal is not None:  # committed before any answer goes out
+                    journal.commit(now, user, msg, frames)
+                dispatch(frames)
         except WebSocketDisconnect:
             pass
         finally:
             user = sync.conn_user.get(conn)
-            now = time.monotonic() - t0
-            if log is not None and user is not None:
-                log.record(now, user, "leave", {"conn": conn})
-            dispatch(sync.disconnect(conn), now)
+            if journal is not None and user is not None:
+                journal.leave(time.monotonic() - t0, user, conn)
+            dispatch(sync.disconnect(conn))
             queues.pop(conn, None)
             task.cancel()
 
+    if echo:
+        @app.websocket("/echo")
+        async def echo_ws(websocket: WebSocket) -> None:
+            await websocket.accept()
+            try:
+                while True:
+                    await websocket.send_text(await websocket.receive_text())
+            except WebSocketDisconnect:
+                pass
+
     return app
-
-
-def _log_in(log: EventLog, user: str, msg, frames: list[Outgoing], now: float) -> None:
-    """Log an accepted client message: poses in the pose table, the other kinds as events."""
-    if any(f.message.type == "error" for f in frames):
-        return  # refused messages are logged through their error
-    if msg.type == "pose":
-        log.pose(now, user, msg.seq, msg.hand)
-    elif msg.type in LOGGED_IN:
-        log.record(now, user, msg.type, msg.model_dump(exclude_none=True))

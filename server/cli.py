@@ -119,12 +119,15 @@ def _add_serve(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
     p.add_argument("--db", type=Path, default=None,
-                   help="SQLite session log (default runs/<scene name>.db)")
+                   help="SQLite session log (default runs/<scene name>.db); a server started again on the "
+                        "same log resumes its session")
+    p.add_argument("--echo", action="store_true", help="also serve /echo, a bare echo WebSocket (latency baseline)")
     p.set_defaults(func=cmd_serve)
 
 
-def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None):
-    """The SyncManager for ``spec``: each user's token from the scene file, else a new random one."""
+def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None, known_tokens=None):
+    """The SyncManager for ``spec``: each user's token from the scene file, else the one the log
+    remembers (``known_tokens``), else a new random one."""
     import secrets
 
     from .retargeting import make_planner
@@ -132,7 +135,8 @@ def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None):
     from .sync import SyncManager
 
     make = token_factory or (lambda: secrets.token_urlsafe(12))
-    tokens = {u.id: u.token if u.token else make() for u in spec.users}
+    known = known_tokens or {}
+    tokens = {u.id: u.token or known.get(u.id) or make() for u in spec.users}
     session = Session(spec, make_planner(method, spec.thresholds), SessionConfig(strategy=strategy, mode=mode))
     return SyncManager(session, tokens), tokens
 
@@ -144,14 +148,24 @@ def cmd_serve(args) -> int:
     from .scenario import generate_script
     from .scene_file import load_scene
 
+    from .eventlog import EventLog
+    from .journal import LogMismatch, identity, open_log, stored_tokens
+
     spec = load_scene(args.scene)
     if args.mode == "script" and not spec.script:
         spec = spec.with_script(generate_script(spec, args.seed, args.moves))
-    sync, tokens = build_sync(spec, args.method, args.strategy, args.mode)
-    from .eventlog import EventLog
     db = args.db or Path("runs") / f"{spec.name}.db"
     log = EventLog(db)
-    print(f"pihr: session log {db}")
+    sync, tokens = build_sync(spec, args.method, args.strategy, args.mode, known_tokens=stored_tokens(log))
+    try:
+        resumed = open_log(log, sync, identity(sync, args.method, args.strategy, args.mode))
+    except LogMismatch as e:
+        log.close()
+        print(f"pihr: {e}", file=sys.stderr)
+        return 2
+    s = sync.session
+    print(f"pihr: session log {db}" + (f" (resumed: move {s.cursor + 1} of {len(spec.script)}, "
+                                        f"{len(s.interactions)} redirections so far)" if resumed else ""))
     print(f"pihr: session {spec.name!r}, {args.method}/{args.strategy}, {args.mode} mode, "
           f"{len(spec.script)} scripted moves")
     print(f"pihr: listening on ws://{args.host}:{args.port}/ws  (health: http://{args.host}:{args.port}/health)")
@@ -159,10 +173,134 @@ def cmd_serve(args) -> int:
         print(f"pihr: user {user} token {token}")
     sys.stdout.flush()
     try:
-        uvicorn.run(create_app(sync, log), host=args.host, port=args.port, log_level="warning", **UVICORN_WS_SETTINGS)
+        uvicorn.run(create_app(sync, log, echo=args.echo), host=args.host, port=args.port, log_level="warning", **UVICORN_WS_SETTINGS)
     finally:
         log.close()
     return 0
+
+
+DEMO_SCENE = Path(__file__).resolve().parent.parent / "config" / "scenes" / "chess.toml"
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="the server and two bot users playing chess over WebSockets (make demo)",
+                       description="Start the server on loopback and two scripted users that play the chess "
+                                   "scene over real WebSockets, one line per move, then the summary table of "
+                                   "`pihr simulate` beside the simulator's run of the same session.")
+    p.add_argument("--scene", type=Path, default=DEMO_SCENE, help="scene file (default: the chess scene)")
+    p.add_argument("--method", default="pihr", choices=sorted(METHODS))
+    p.add_argument("--strategy", default="weighted", choices=STRATEGIES)
+    p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
+    p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
+    p.add_argument("--speed", type=float, default=8.0,
+                   help="how much faster than a person the bots move (default 8; 1 = real time)")
+    p.add_argument("--rate", type=float, default=60.0, help="poses per second (bot time) while a hand moves")
+    p.add_argument("--port", type=int, default=0, help="port (default: any free one)")
+    p.add_argument("--db", type=Path, default=Path("runs") / "demo.db", help="session log (started afresh)")
+    p.add_argument("--json", type=Path, help="write the live run and the simulated ones to this JSON file")
+    p.set_defaults(func=cmd_demo)
+
+
+def cmd_demo(args) -> int:
+    import asyncio
+
+    from .scenario import generate_script
+    from .scene_file import load_scene
+
+    if args.speed <= 0 or args.rate <= 0:
+        raise SystemExit("pihr: --speed and --rate must be positive")
+    spec = load_scene(args.scene)
+    if not spec.script:
+        spec = spec.with_script(generate_script(spec, args.seed, args.moves))
+    for suffix in ("", "-wal", "-shm"):
+        Path(str(args.db) + suffix).unlink(missing_ok=True)
+    return asyncio.run(_demo(spec, args))
+
+
+async def _demo(spec, args) -> int:
+    import asyncio
+    import time
+
+    import uvicorn
+
+    from clients.bot import ScriptedUser
+    from clients.netbot import play
+    from protocol import PlanMsg, TaskMsg
+
+    from .app import UVICORN_WS_SETTINGS, create_app
+    from .eventlog import EventLog
+    from .journal import identity, open_log
+    from .simulator import RunConfig, UserModel, run_one
+    from .simulator.report import format_per_user, format_table
+    from .simulator.runner import run_record
+
+    sync, tokens = build_sync(spec, args.method, args.strategy, "script")
+    log = EventLog(args.db)
+    open_log(log, sync, identity(sync, args.method, args.strategy, "script"))
+    config = uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=args.port, log_level="warning",
+                            **UVICORN_WS_SETTINGS)
+    server = uvicorn.Server(config)
+    serving = asyncio.create_task(server.serve())
+    while not server.started:
+        if serving.done():
+            serving.result()
+            raise SystemExit("pihr: the server did not start")
+        await asyncio.sleep(0.01)
+    port = server.servers[0].sockets[0].getsockname()[1]
+    url = f"ws://127.0.0.1:{port}/ws"
+    n = len(spec.script)
+    print(f"pihr demo: {spec.name!r}, {args.method}/{args.strategy}, {len(spec.users)} users, {n} moves; "
+          f"server {url}, log {args.db}; bots at {args.speed:g}× a person's speed")
+    model = UserModel()
+    bots = [ScriptedUser(u.id, tokens[u.id], movement_time=model.movement_time, reset_pause=model.reset_pause,
+                         rate_hz=args.rate) for u in spec.users]
+    tasks: dict[str, TaskMsg] = {}
+    t_start = time.monotonic()
+
+    def live(bot, msg) -> None:
+        if isinstance(msg, TaskMsg):
+            tasks[bot.user] = msg
+        elif isinstance(msg, PlanMsg) and msg.phase == "place":
+            task = tasks.get(bot.user)
+            rec = bot.moves[-1]
+            move = task.move if task is not None else None
+            label = f"{(move or 0) + 1:>3}/{n}" if move is not None else "  ?"
+            print(f"  move {label}  {bot.user}  {msg.object:<6} prop {msg.prop:<4} "
+                  f"to ({msg.virtual_target[0]:.2f}, {msg.virtual_target[1]:.2f})  "
+                  f"resets {rec.resets}  (total {sum(u.stats['resets'] for u in sync.session.users.values())})  "
+                  f"t {time.monotonic() - t_start:6.1f} s", flush=True)
+
+    try:
+        nets = await play(url, bots, lambda: sync.session.done, speed=args.speed, on_message=live,
+                          timeout=max(600.0, 20.0 * n / args.speed))
+    finally:
+        server.should_exit = True
+        await serving
+        log.close()
+    ms = [i.decision_ms for i in sync.session.interactions]
+    live_run = run_record(sync.session, f"{args.method}/{args.strategy} (wire)", args.seed, ms)
+    sim = run_one(spec, RunConfig(args.method, args.strategy, named_strategy=True), args.seed)
+    sim["method"] += " (sim)"
+    base = run_one(spec, RunConfig("cc1"), args.seed)
+    base["method"] += " (sim)"
+    same = live_run["decisions"] == sim["decisions"]
+    print()
+    print(format_table([live_run, sim, base], reference=live_run["method"],
+                       title=f"scene {spec.name}, thresholds {spec.thresholds.name}, {n} moves, one session "
+                             f"(completion time: live at {args.speed:g}× speed; simulated at a person's speed)"))
+    print("\n" + format_per_user([live_run, sim, base]))
+    offsets = sum(len(b.offsets) for b in nets)
+    in_order = all(b.offsets_in_order for b in nets)
+    print(f"\nover the wire: {offsets} poses answered, each once and in order: {'yes' if in_order else 'NO'}; "
+          f"decision time p50 {live_run['decision_ms']['p50']:.2f} ms, p99 {live_run['decision_ms']['p99']:.2f} ms")
+    print(f"same decisions as `pihr simulate` on this scene, method and seed: {'yes' if same else 'NO'} "
+          f"({len(live_run['decisions'])} redirections, {live_run['resets']} resets)")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"command": " ".join(["pihr"] + args.argv), "runs": [live_run, sim, base]},
+                                        indent=1))
+        print(f"wrote {args.json}")
+    return 0 if same and in_order else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -174,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_serve(sub)
+    _add_demo(sub)
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     args.argv = argv

@@ -1,9 +1,12 @@
 """The session's durable log: SQLite (stdlib ``sqlite3``) in WAL mode.
 
 Every event the server acknowledges (joins, leaves, plans, reset prompts, resets, grabs,
-placements, errors) is one row, committed before the answer goes out. Poses come too often for a
-commit each, so they are batched: ``pose`` rows are written with the next event, or once
-``POSE_BATCH`` of them are waiting, or on ``flush()``.
+placements, errors) is one row, committed before the answer goes out, in the same transaction
+as the session's resumable state (one row, replaced) and the new interactions: a server killed
+at any instant restarts from a state that matches its log. Poses come too often for a commit
+each, so they are batched: ``pose`` rows are written with the next event, or once ``POSE_BATCH``
+of them are waiting or the oldest is ``POSE_FLUSH_S`` old, or on ``flush()``. A crash loses at
+most those unwritten poses, never an event.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from pathlib import Path
 
 POSE_BATCH = 256
 """Poses buffered before they are written without waiting for the next event."""
+POSE_FLUSH_S = 0.5
+"""...or once the oldest buffered pose is this old (session seconds)."""
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS events (
@@ -32,6 +37,20 @@ CREATE TABLE IF NOT EXISTS poses (
     x REAL NOT NULL, y REAL NOT NULL, z REAL NOT NULL
 );
 CREATE INDEX IF NOT EXISTS events_kind ON events(kind);
+CREATE TABLE IF NOT EXISTS state (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    event_id INTEGER,
+    t REAL NOT NULL,
+    data TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS interactions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    data TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS meta (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
 """
 
 
@@ -44,27 +63,78 @@ class EventLog:
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(SCHEMA)
         self._poses: list[tuple] = []
+        self._oldest_pose_t = 0.0
         self._lock = threading.Lock()
 
     def record(self, t: float, user: str | None, kind: str, data: dict) -> int:
         """Write one event (and the poses waiting before it) in one transaction; returns its id."""
+        return self.commit(t, [(user, kind, data)])
+
+    def commit(self, t: float, events: list[tuple[str | None, str, dict]], state: dict | None = None,
+               interactions: list[dict] = ()) -> int | None:
+        """Write ``events`` (user, kind, data), the waiting poses, the new ``interactions`` and the
+        session's ``state`` in one transaction; returns the last event's id."""
         with self._lock:
             cur = self._db.cursor()
             cur.execute("BEGIN")
-            self._write_poses(cur)
-            cur.execute("INSERT INTO events (t, user, kind, data) VALUES (?, ?, ?, ?)",
-                        (t, user, kind, json.dumps(data, separators=(",", ":"))))
-            cur.execute("COMMIT")
-            return int(cur.lastrowid)
+            try:
+                self._write_poses(cur)
+                last = None
+                for user, kind, data in events:
+                    cur.execute("INSERT INTO events (t, user, kind, data) VALUES (?, ?, ?, ?)",
+                                (t, user, kind, _json(data)))
+                    last = int(cur.lastrowid)
+                cur.executemany("INSERT INTO interactions (data) VALUES (?)", [(_json(i),) for i in interactions])
+                if state is not None:
+                    cur.execute("INSERT OR REPLACE INTO state (id, event_id, t, data) VALUES (1, ?, ?, ?)",
+                                (last, t, _json(state)))
+                cur.execute("COMMIT")
+            except BaseException:
+                cur.execute("ROLLBACK")
+                raise
+            return last
 
     def pose(self, t: float, user: str, seq: int, hand) -> None:
         with self._lock:
+            if not self._poses:
+                self._oldest_pose_t = t
             self._poses.append((t, user, seq, float(hand[0]), float(hand[1]), float(hand[2])))
-            if len(self._poses) >= POSE_BATCH:
+            if len(self._poses) >= POSE_BATCH or t - self._oldest_pose_t >= POSE_FLUSH_S:
                 cur = self._db.cursor()
                 cur.execute("BEGIN")
                 self._write_poses(cur)
                 cur.execute("COMMIT")
+
+    # --- resuming -----------------------------------------------------------------------------
+
+    def state(self) -> tuple[dict, float] | None:
+        """The last committed session state and its time, or None for a new log."""
+        with self._lock:
+            row = self._db.execute("SELECT data, t FROM state WHERE id = 1").fetchone()
+        return None if row is None else (json.loads(row[0]), float(row[1]))
+
+    def interactions(self) -> list[dict]:
+        with self._lock:
+            rows = self._db.execute("SELECT data FROM interactions ORDER BY id").fetchall()
+        return [json.loads(r[0]) for r in rows]
+
+    def last_time(self) -> float:
+        """The latest time in the log (events or poses); 0 for a new log."""
+        with self._lock:
+            a = self._db.execute("SELECT MAX(t) FROM events").fetchone()[0]
+            b = self._db.execute("SELECT MAX(t) FROM poses").fetchone()[0]
+        return max([x for x in (a, b) if x is not None], default=0.0)
+
+    def meta(self) -> dict[str, str]:
+        with self._lock:
+            return dict(self._db.execute("SELECT key, value FROM meta").fetchall())
+
+    def set_meta(self, values: dict[str, str]) -> None:
+        with self._lock:
+            cur = self._db.cursor()
+            cur.execute("BEGIN")
+            cur.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", list(values.items()))
+            cur.execute("COMMIT")
 
     def _write_poses(self, cur: sqlite3.Cursor) -> None:
         if self._poses:
@@ -72,6 +142,7 @@ class EventLog:
             self._poses.clear()
 
     def flush(self) -> None:
+        """Write the waiting poses now."""
         with self._lock:
             cur = self._db.cursor()
             cur.execute("BEGIN")
@@ -104,3 +175,8 @@ class EventLog:
         self.flush()
         with self._lock:
             self._db.close()
+
+
+def _json(data) -> str:
+    """Compact JSON; Python's reader takes back the inf a degenerate gain may hold."""
+    return json.dumps(data, separators=(",", ":"))

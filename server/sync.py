@@ -29,6 +29,17 @@ MAX_FRAME_BYTES = 64 * 1024
 
 
 @dataclass(frozen=True)
+class Limits:
+    """Per-connection flood limits: a token bucket of ``burst`` messages refilled at
+    ``messages_per_second`` (a tracker at 120 Hz with its events sits far below). A message over
+    the limit is dropped unanswered; the connection hears one ``rate_limited`` error per second
+    of flooding, not one per dropped frame."""
+
+    messages_per_second: float = 400.0
+    burst: float = 800.0
+
+
+@dataclass(frozen=True)
 class Outgoing:
     """One frame to send: to a connection (``conn``), to a user's connection (``user``), or to
     every connected user (both None)."""
@@ -38,13 +49,22 @@ class Outgoing:
     user: str | None = None
 
 
+def public_scene(spec) -> dict:
+    """The scene as clients see it: the scene file's content without any user's token."""
+    scene = scene_to_dict(spec)
+    for u in scene["users"]:
+        u.pop("token", None)
+    return scene
+
+
 def _v3(p, z: float = 0.0) -> tuple[float, float, float]:
     p = np.asarray(p, dtype=float).reshape(-1)
     return (float(p[0]), float(p[1]), float(p[2]) if p.size > 2 else z)
 
 
 class SyncManager:
-    def __init__(self, session: Session, tokens: dict[str, str], session_id: str = "default") -> None:
+    def __init__(self, session: Session, tokens: dict[str, str], session_id: str = "default",
+                 limits: Limits | None = None) -> None:
         missing = [u for u in session.users if u not in tokens]
         if missing:
             raise ValueError(f"no token for users {missing}")
@@ -54,20 +74,45 @@ class SyncManager:
         self.conn_user: dict[str, str] = {}
         self.user_conn: dict[str, str] = {}
         self.hand_z: dict[str, float] = {}
+        self.limits = limits or Limits()
+        self._buckets: dict[str, list[float]] = {}
+        """conn → [tokens left, time of the last refill, time of the last rate_limited error]."""
 
     # --- connections ------------------------------------------------------------------------
 
     def disconnect(self, conn: str) -> list[Outgoing]:
         """A connection went away (closed or vanished): the user's state is kept for its return."""
+        self._buckets.pop(conn, None)
         user = self.conn_user.pop(conn, None)
         if user is not None and self.user_conn.get(user) == conn:
             del self.user_conn[user]
         return []
 
     def receive(self, conn: str, frame: str | bytes, now: float) -> list[Outgoing]:
-        """One frame in, the frames to send out: ``parse`` then ``handle``."""
+        """One frame in, the frames to send out: ``throttle``, ``parse``, then ``handle``."""
+        refused = self.throttle(conn, now)
+        if refused is not None:
+            return refused
         parsed = self.parse(conn, frame)
         return [parsed] if isinstance(parsed, Outgoing) else self.handle(conn, parsed, now)
+
+    def throttle(self, conn: str, now: float) -> list[Outgoing] | None:
+        """None when ``conn`` may send this message; else what to answer (an error at most once a
+        second) for the message, which is dropped."""
+        lim = self.limits
+        bucket = self._buckets.get(conn)
+        if bucket is None:
+            bucket = self._buckets[conn] = [lim.burst, now, -np.inf]
+        bucket[0] = min(lim.burst, bucket[0] + (now - bucket[1]) * lim.messages_per_second)
+        bucket[1] = now
+        if bucket[0] >= 1.0:
+            bucket[0] -= 1.0
+            return None
+        if now - bucket[2] < 1.0:
+            return []
+        bucket[2] = now
+        return [self._error(conn, "rate_limited",
+                            f"over {lim.messages_per_second:g} messages per second: messages are being dropped")]
 
     def parse(self, conn: str, frame: str | bytes) -> BaseModel | Outgoing:
         """The frame's message, or the error to send back for it."""
@@ -113,7 +158,7 @@ class SyncManager:
         self.user_conn[msg.user] = conn
         s = self.session
         th = s.spec.thresholds
-        out.append(Outgoing(Welcome(protocol=PROTOCOL_VERSION, user=msg.user, scene=scene_to_dict(s.spec),
+        out.append(Outgoing(Welcome(protocol=PROTOCOL_VERSION, user=msg.user, scene=public_scene(s.spec),
                                     thresholds=Thresholds(angular_deg=th.angular_deg, translation=th.translation,
                                                           name=th.name)), conn=conn))
         out.append(Outgoing(self.state(), conn=conn))

@@ -88,10 +88,17 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
                 events.append(Pose(out.user, clock, tuple(rest_real)))
         for ev in events:
             queue.extend(session.handle(ev))
+    return run_record(session, config.condition, seed, decision_ms)
+
+
+def run_record(session: Session, condition: str, seed: int, decision_ms: list[float]) -> dict:
+    """One run's figures and decisions, as the summaries and the JSON hold them (the simulator's
+    runs and a live session's alike)."""
+    spec = session.spec
     m = session.metrics()
     ms = np.asarray(decision_ms) if decision_ms else np.zeros(1)
     return {
-        "method": config.condition,
+        "method": condition,
         "seed": int(seed),
         "scene": spec.name,
         "threshold": spec.thresholds.name,

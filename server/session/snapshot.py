@@ -1,0 +1,99 @@
+"""The session's state as plain JSON data, and back: what a restarted server resumes from.
+
+Everything that a decision or an offset depends on is here (props, objects, captures, the script
+cursor, each user's phase, plan, warp and carried offset, the counters), with every float as it
+was, so that a restored session answers the next pose exactly as the one that was killed would
+have. The plan is kept without its candidates (the "why" data is in the log, not needed to go
+on). The interactions are not part of it: the log keeps them one row each.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..retargeting import Decision, Redirection
+from .machine import Session
+
+SNAPSHOT_VERSION = 1
+
+
+def _arr(a) -> list | None:
+    return None if a is None else np.asarray(a, dtype=float).tolist()
+
+
+def _np(a) -> np.ndarray | None:
+    return None if a is None else np.asarray(a, dtype=float)
+
+
+_PLAN_ARRAYS = ("location", "virtual_target", "origin_real", "origin_virtual")
+_PLAN_SCALARS = ("method", "kind", "prop", "obj", "theta", "gain", "needs_reset", "fallback")
+_REDIRECTION = ("origin", "origin_offset", "real_target", "virtual_target")
+_USER_ARRAYS = ("hand_real", "hand_virtual", "target", "idle_offset")
+_USER_SCALARS = ("phase", "obj", "prop", "move", "move_start_t", "move_distance", "move_resets", "plan_ms",
+                 "late_event_ok", "last_pose_t")
+
+
+def _plan(d: Decision | None) -> dict | None:
+    if d is None:
+        return None
+    out = {k: _arr(getattr(d, k)) for k in _PLAN_ARRAYS}
+    out.update({k: getattr(d, k) for k in _PLAN_SCALARS})
+    out["needs_reset"] = bool(out["needs_reset"])
+    out["theta"], out["gain"] = float(out["theta"]), float(out["gain"])
+    return out
+
+
+def _unplan(data: dict | None) -> Decision | None:
+    if data is None:
+        return None
+    return Decision(**{k: _np(data[k]) for k in _PLAN_ARRAYS}, **{k: data[k] for k in _PLAN_SCALARS})
+
+
+def snapshot(session: Session) -> dict:
+    """The session's resumable state (JSON-ready)."""
+    users = {}
+    for uid, u in session.users.items():
+        entry = {k: _arr(getattr(u, k)) for k in _USER_ARRAYS}
+        entry.update({k: getattr(u, k) for k in _USER_SCALARS})
+        entry["redirection"] = None if u.redirection is None else \
+            {k: _arr(getattr(u.redirection, k)) for k in _REDIRECTION}
+        entry["plan"] = _plan(u.plan)
+        entry["stats"] = dict(u.stats)
+        users[uid] = entry
+    return {"version": SNAPSHOT_VERSION, "props": _arr(session.scene.props), "objects": _arr(session.scene.objects),
+            "held": {str(k): v for k, v in session.held.items()}, "removed": sorted(session.removed),
+            "cursor": session.cursor, "started": session.started, "done": session.done, "users": users}
+
+
+class SnapshotMismatch(ValueError):
+    """The snapshot was taken of another scene (other users, props or objects)."""
+
+
+def restore(session: Session, data: dict) -> Session:
+    """Put ``data`` (from :func:`snapshot`) into ``session``, a fresh session on the same scene."""
+    if data.get("version") != SNAPSHOT_VERSION:
+        raise SnapshotMismatch(f"snapshot version {data.get('version')!r}; this server reads {SNAPSHOT_VERSION}")
+    props, objects = np.asarray(data["props"], dtype=float), np.asarray(data["objects"], dtype=float)
+    if props.shape != session.scene.props.shape or objects.shape != session.scene.objects.shape \
+            or set(data["users"]) != set(session.users):
+        raise SnapshotMismatch("the log was written for another scene (users, props or objects differ)")
+    scene = session.scene
+    for i, p in enumerate(props):
+        scene = scene.with_prop(i, p)
+    for i, o in enumerate(objects):
+        scene = scene.with_object(i, o)
+    session.scene = scene
+    session.held = {int(k): v for k, v in data["held"].items()}
+    session.removed = set(int(i) for i in data["removed"])
+    session.cursor, session.started, session.done = int(data["cursor"]), bool(data["started"]), bool(data["done"])
+    for uid, entry in data["users"].items():
+        u = session.users[uid]
+        for k in _USER_ARRAYS:
+            setattr(u, k, _np(entry[k]))
+        for k in _USER_SCALARS:
+            setattr(u, k, entry[k])
+        r = entry["redirection"]
+        u.redirection = None if r is None else Redirection(*(_np(r[k]) for k in _REDIRECTION))
+        u.plan = _unplan(entry["plan"])
+        u.stats = dict(entry["stats"])
+    return session
