@@ -21,8 +21,8 @@ from typing import Callable
 
 from pydantic import BaseModel
 
-from protocol import (PROTOCOL_VERSION, GrabbedMsg, Hello, PlacedMsg, PlanMsg, PoseMsg, ResetDoneMsg, StateMsg,
-                      TaskMsg, Welcome)
+from protocol import (PROTOCOL_VERSION, GrabbedMsg, Hello, PickMsg, PlacedMsg, PlaceMsg, PlanMsg, PoseMsg, ResetDoneMsg,
+                      StateMsg, TaskMsg, Welcome)
 
 
 @dataclass(frozen=True)
@@ -51,13 +51,16 @@ class ScriptedUser:
     def __init__(self, user: str, token: str, *, session: str | None = None,
                  movement_time: Callable[[float], float] = lambda d: 0.0, reset_pause: float = 0.0,
                  rate_hz: float | None = None, settle_radius: float = 0.06, hand_z: float = 0.0,
-                 send_events: bool = True) -> None:
+                 send_events: bool = True, free_moves: list[tuple[str, tuple[float, float]]] | None = None) -> None:
         self.user, self.token, self.session = user, token, session
         self.movement_time, self.reset_pause = movement_time, reset_pause
         self.rate_hz, self.settle_radius, self.hand_z = rate_hz, settle_radius, hand_z
         self.send_events = send_events
         """Say grabbed/placed/reset_done too (a server may also detect them from the pose)."""
         self.hand: tuple[float, float] | None = None
+        """Where the hand is once the steps handed out so far are sent."""
+        self.sent_hand: tuple[float, float] | None = None
+        """Where the last pose actually sent put it (see :meth:`sent`)."""
         self.rest_point: tuple[float, float] | None = None
         self.carried = (0.0, 0.0)
         """Virtual − real offset carried since the last placement."""
@@ -65,9 +68,24 @@ class ScriptedUser:
         self.task: TaskMsg | None = None
         self.moves: list[MoveRecord] = []
         self.welcomed = False
-        self.done_plans: set[tuple] = set()
+        self.last_plan: PlanMsg | None = None
+        self.free_moves = list(free_moves or [])
+        """Free mode: the (object, target) moves this user makes in turn, saying ``pick``/``place``."""
+        self.free_next = 0
+        """Index of the free move under way (or next)."""
+        self._resync = False
+        """Set by ``welcome``: the next ``state`` tells where the server sees this user."""
 
     # --- in -----------------------------------------------------------------------------------
+
+    def sent(self, step: Step) -> None:
+        """The transport sent ``step``."""
+        if isinstance(step.message, PoseMsg):
+            self.sent_hand = (step.message.hand[0], step.message.hand[1])
+
+    def connection_lost(self) -> None:
+        """The steps not sent are gone with the connection: plan again from where the hand is."""
+        self.hand = self.sent_hand
 
     def hello(self) -> Step:
         return Step(0.0, Hello(protocol=PROTOCOL_VERSION, session=self.session, user=self.user, token=self.token))
@@ -91,16 +109,29 @@ class ScriptedUser:
         if self.hand is None:
             self.hand = tuple(me.get("hand") or me["reset_point"])[:2]
         self.rest_point = tuple(me["rest_point"]) if me.get("rest_point") else None
-        self._returning_checked = False
+        self._resync = True
         self.welcomed = True
         return []
 
-    def _state(self, msg: StateMsg) -> list[Step]:
-        """After a (re)connection, a user the server sees on its way back to rest goes there."""
-        if getattr(self, "_returning_checked", True):
+    def _free_pick(self) -> list[Step]:
+        if self.free_next >= len(self.free_moves):
             return []
-        self._returning_checked = True
+        obj, _ = self.free_moves[self.free_next]
+        if not self.moves or self.moves[-1].move != self.free_next:
+            self.moves.append(MoveRecord(self.free_next, obj))
+        return [Step(0.0, PickMsg(object=obj))]
+
+    def _state(self, msg: StateMsg) -> list[Step]:
+        """The first state after a (re)connection says where the server sees this user: on its way
+        back to rest (go there), or in free mode idle or holding (say the pick or place again)."""
+        if not self._resync:
+            return []
+        self._resync = False
         me = msg.users.get(self.user, {})
+        if self.free_moves and me.get("phase") == "idle":
+            return self._free_pick()  # (again) the move under way: the server has no plan of it
+        if self.free_moves and me.get("phase") == "holding":
+            return [Step(0.0, PlaceMsg(target=(*self.free_moves[self.free_next][1], 0.0)))]
         if me.get("phase") == "returning" and self.rest_point is not None:
             real, virtual = me["hand_real"], me["hand_virtual"]
             self.carried = (virtual[0] - real[0], virtual[1] - real[1])
@@ -108,30 +139,37 @@ class ScriptedUser:
         return []
 
     def _plan(self, msg: PlanMsg) -> list[Step]:
-        key = (msg.phase, msg.object, msg.prop, msg.physical_target, msg.reset)
-        if key in self.done_plans and self.hand is not None and _dist(self.hand, msg.physical_target) == 0.0:
-            return []  # a plan sent again on reconnection that this bot already carried out
-        self.done_plans.add(key)
+        # A plan the server sends again (on reconnection) is one it has not seen carried out: do it
+        # (again) from where the hand is; moving to where the hand already is costs nothing.
+        again = self.last_plan is not None and self.last_plan.model_dump(exclude={"reset"}) == \
+            msg.model_dump(exclude={"reset"})
+        self.last_plan = msg
         if not self.moves or self.moves[-1].object != msg.object:
             self.moves.append(MoveRecord(self.task.move if self.task else None, msg.object))
         record = self.moves[-1]
-        record.props.append(msg.prop)
+        if not again:
+            record.props.append(msg.prop)
         steps: list[Step] = []
         if msg.reset:
-            record.resets += 1
+            record.resets += 0 if again else 1
             steps += self._go(msg.reset_point[:2], pause=self.reset_pause)
             if self.send_events:
                 steps.append(Step(0.0, ResetDoneMsg()))
         steps += self._go(msg.physical_target[:2])
         if msg.phase == "pick":
-            if self.send_events:
+            if self.send_events or self.free_moves:
                 steps.append(Step(0.0, GrabbedMsg()))
+            if self.free_moves:
+                steps.append(Step(0.0, PlaceMsg(target=(*self.free_moves[self.free_next][1], 0.0))))
             return steps
-        if self.send_events:
+        if self.send_events or self.free_moves:
             steps.append(Step(0.0, PlacedMsg()))
         self.carried = (msg.virtual_target[0] - msg.physical_target[0], msg.virtual_target[1] - msg.physical_target[1])
         if self.rest_point is not None:
             steps += self._go((self.rest_point[0] - self.carried[0], self.rest_point[1] - self.carried[1]))
+        if self.free_moves:
+            self.free_next += 0 if again else 1  # a plan done again is the move already counted
+            steps += self._free_pick()
         return steps
 
     # --- out ----------------------------------------------------------------------------------

@@ -42,6 +42,8 @@ class NetBot:
     async def run(self, stop: asyncio.Event, drop_after: Callable[[BaseModel], bool] | None = None) -> bool:
         """Play until ``stop`` is set (returns True) or, with ``drop_after``, until the connection is
         dropped without a close right after a message that makes it true (returns False)."""
+        self.bot.connection_lost()  # nothing of an earlier connection is still to be sent
+        self._steps = asyncio.Queue()
         async with websockets.connect(self.url, open_timeout=10, close_timeout=2) as ws:
             self._steps.put_nowait(self.bot.hello())
             reader = asyncio.create_task(self._read(ws, drop_after))
@@ -81,6 +83,7 @@ class NetBot:
             if step.delay > 0:
                 await asyncio.sleep(step.delay / self.speed)
             await ws.send(step.message.model_dump_json(exclude_none=True))
+            self.bot.sent(step)
 
 
 async def play(url: str, bots: list[ScriptedUser], finished: Callable[[], bool], speed: float = 1.0,

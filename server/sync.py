@@ -163,6 +163,9 @@ class SyncManager:
                                                           name=th.name)), conn=conn))
         out.append(Outgoing(self.state(), conn=conn))
         u = s.users[msg.user]
+        if u.move is not None and u.target is not None and u.obj is not None:  # mid-move: its task again
+            out.append(Outgoing(TaskMsg(object=s.spec.objects[u.obj].id, target=_v3(u.target), move=u.move),
+                                conn=conn))
         if u.plan is not None:  # mid-move: the returning user gets its plan again
             out.append(Outgoing(self._plan(msg.user, u.plan, "pick" if u.phase in ("reset_pick", "reaching") else "place",
                                            u.phase.startswith("reset_")), conn=conn))

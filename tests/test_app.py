@@ -13,6 +13,9 @@ import pytest
 import uvicorn
 import websockets
 
+from clients.bot import ScriptedUser
+from clients.netbot import NetBot, play
+from protocol import PlanMsg
 from server.app import UVICORN_WS_SETTINGS, create_app
 from server.eventlog import EventLog
 from server.retargeting import make_planner
@@ -43,54 +46,12 @@ def served(tmp_path):
     log.close()
 
 
-async def _bot(url, user, spec, rest, done: asyncio.Event):
-    async with websockets.connect(url) as ws:
-        await ws.send(json.dumps({"type": "hello", "protocol": "1.0", "user": user, "token": f"token-{user}"}))
-        seq = 0
-
-        async def pose(p):
-            nonlocal seq
-            seq += 1
-            await ws.send(json.dumps({"type": "pose", "seq": seq, "t": 0.0, "hand": [float(p[0]), float(p[1]), 0.0]}))
-
-        while not done.is_set():
-            try:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 0.5))
-            except asyncio.TimeoutError:
-                continue
-            assert msg["type"] != "error", msg
-            if msg["type"] != "plan":
-                continue
-            if msg["reset"]:
-                await pose(msg["reset_point"])
-                await ws.send(json.dumps({"type": "reset_done"}))
-            await pose(msg["physical_target"])
-            if msg["phase"] == "pick":
-                await ws.send(json.dumps({"type": "grabbed"}))
-            else:
-                await ws.send(json.dumps({"type": "placed"}))
-                off = np.subtract(msg["virtual_target"][:2], msg["physical_target"][:2])
-                await pose(np.asarray(rest) - off)
-
-
 def test_two_bots_over_websockets_decide_as_the_simulator(served):
     spec, sync, port, log = served
     url = f"ws://127.0.0.1:{port}/ws"
-
-    async def main():
-        done = asyncio.Event()
-        bots = [asyncio.create_task(_bot(url, u.id, spec, u.rest_point, done)) for u in spec.users]
-        deadline = time.monotonic() + 60
-        while not sync.session.done:
-            assert time.monotonic() < deadline, "the session did not finish"
-            for b in bots:
-                if b.done() and b.exception():
-                    raise b.exception()
-            await asyncio.sleep(0.05)
-        done.set()
-        await asyncio.gather(*bots)
-
-    asyncio.run(main())
+    bots = [ScriptedUser(u.id, f"token-{u.id}", rate_hz=240.0, movement_time=lambda d: 0.01) for u in spec.users]
+    nets = asyncio.run(play(url, bots, lambda: sync.session.done, timeout=60))
+    assert all(n.offsets and n.offsets_in_order for n in nets)  # every pose answered once, in order
     sim = run_one(spec, RunConfig("pihr"), 3)
     assert [[i.phase, i.object, i.prop, bool(i.needs_reset)] for i in sync.session.interactions] == sim["decisions"]
     health = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=5).read())
@@ -146,3 +107,114 @@ def test_serve_takes_tokens_from_the_scene_file_or_makes_new_ones(tmp_path):
     assert tokens == {"u1": "u1-secret-token", "u2": "fresh-token-1"}
     ok = sync.receive("c", json.dumps({"type": "hello", "protocol": "1.0", "user": "u1", "token": "u1-secret-token"}), 0.0)
     assert ok[0].message.type == "welcome"
+
+
+def _serve(sync, log=None):
+    config = uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=0, log_level="warning", **UVICORN_WS_SETTINGS)
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        assert time.monotonic() < deadline, "uvicorn did not start"
+        time.sleep(0.02)
+    return server, thread, server.servers[0].sockets[0].getsockname()[1]
+
+
+def _session_json(port):
+    return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/session", timeout=5).read())
+
+
+async def _wait(pred, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < deadline, "timed out"
+        await asyncio.sleep(0.01)
+
+
+def test_a_user_who_vanishes_mid_move_gets_the_state_back_and_the_other_goes_on(served):
+    """Script mode: u1 drops without a close right after its pick plan of move 3; while it is away
+    u2 keeps being answered; u1 comes back, gets its task and plan again, and the session ends
+    with the simulator's decisions."""
+    spec, sync, port, log = served
+    url = f"ws://127.0.0.1:{port}/ws"
+    u1, u2 = (ScriptedUser(u.id, f"token-{u.id}", movement_time=lambda d: 0.005) for u in spec.users)
+
+    async def main():
+        stop = asyncio.Event()
+        n2 = NetBot(url, u2)
+        t2 = asyncio.create_task(n2.run(stop))
+        n1 = NetBot(url, u1)
+        dropped = await n1.run(stop, drop_after=lambda m: isinstance(m, PlanMsg) and m.phase == "pick"
+                               and sync.session.cursor >= 2)
+        assert dropped is False
+        await _wait(lambda: "u1" not in sync.user_conn)
+        state = _session_json(port)
+        assert state["users"]["u1"]["connected"] is False and state["users"]["u1"]["phase"] in ("reaching", "reset_pick")
+        before = len(n2.offsets)
+        for _ in range(20):  # u2, not on turn, is still answered pose by pose
+            n2._steps.put_nowait(u2.pose(u2.hand))
+        await _wait(lambda: len(n2.offsets) >= before + 20)
+        assert n2.offsets_in_order
+        back = NetBot(url, u1, on_message=lambda b, m: heard.append(m))
+        heard: list = []
+        t1 = asyncio.create_task(back.run(stop))
+        await _wait(lambda: sync.session.done, 60)
+        stop.set()
+        await asyncio.gather(t1, t2)
+        kinds = [m.type for m in heard[:5]]
+        assert kinds[:2] == ["welcome", "state"] and "task" in kinds and "plan" in kinds
+
+    asyncio.run(main())
+    sim = run_one(spec, RunConfig("pihr"), 3)
+    assert [[i.phase, i.object, i.prop, bool(i.needs_reset)] for i in sync.session.interactions] == sim["decisions"]
+    leaves = log.events(kind="leave", limit=100)
+    assert any(e["user"] == "u1" for e in leaves)
+
+
+def test_free_mode_two_users_at_once_with_one_dropping_out(tmp_path):
+    """Free mode: both users move their own pieces at the same time; u1 vanishes mid-move and comes
+    back; u2 finishes its moves meanwhile; every piece ends where its user put it."""
+    spec = generate("two-user", 4, 1)
+    session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig(strategy="weighted", mode="free"))
+    sync = SyncManager(session, {u.id: f"token-{u.id}" for u in spec.users})
+    server, thread, port = _serve(sync, EventLog(tmp_path / "free.db"))
+    rng = np.random.default_rng(4)
+    moves = {}
+    for u in spec.users:
+        mine = [o.id for o in spec.objects if o.owner == u.id]
+        targets = [tuple(t) for t in rng.uniform(0.5, 1.5, (4, 2))]
+        moves[u.id] = list(zip([mine[i % len(mine)] for i in range(4)], targets))
+    bots = {u: ScriptedUser(u, f"token-{u}", movement_time=lambda d: 0.005, free_moves=moves[u]) for u in moves}
+    url = f"ws://127.0.0.1:{port}/ws"
+
+    async def main():
+        stop = asyncio.Event()
+        n2 = NetBot(url, bots["u2"])
+        t2 = asyncio.create_task(n2.run(stop))
+        n1 = NetBot(url, bots["u1"])
+        assert await n1.run(stop, drop_after=lambda m: isinstance(m, PlanMsg) and m.phase == "place"
+                            and bots["u1"].free_next == 1) is False
+        away = sync.session.users["u2"].stats["moves"]
+        await _wait(lambda: sync.session.users["u2"].stats["moves"] == 4)  # u2 goes on alone
+        assert "u1" not in sync.user_conn and sync.session.users["u1"].phase != "idle"
+        t1 = asyncio.create_task(NetBot(url, bots["u1"]).run(stop))
+        await _wait(lambda: sync.session.users["u1"].stats["moves"] == 4, 30)
+        stop.set()
+        await asyncio.gather(t1, t2)
+        return away
+
+    try:
+        away = asyncio.run(main())
+    finally:
+        server.should_exit = True
+        thread.join(10)
+    assert away < 4
+    s = sync.session
+    for u, ms in moves.items():
+        last = {}
+        for obj, target in ms:
+            last[obj] = target
+        for obj, target in last.items():
+            assert np.allclose(s.scene.objects[s.object_index[obj]], target)
+    assert s.metrics()["moves"] == 8 and not s.held

@@ -14,6 +14,7 @@ from server.retargeting import make_planner
 from server.scenario import generate
 from server.session import Session, SessionConfig
 from server.simulator import RunConfig, run_one
+from clients.bot import ScriptedUser
 from server.sync import MAX_FRAME_BYTES, SyncManager
 
 
@@ -83,46 +84,26 @@ def test_a_returning_user_takes_over_and_gets_the_state_and_its_plan():
 
 
 def _play(m: SyncManager, spec) -> None:
-    """Two scripted bots over the SyncManager, following every plan as the simulator's bots do."""
-    users = [u.id for u in spec.users]
-    conns = {u: f"conn-{u}" for u in users}
-    queue = deque()
-    for u in users:
-        queue.extend(m.receive(conns[u], hello(u), 0.0))
-    seq = {u: 0 for u in users}
+    """Two scripted bots (clients.bot, sans-I/O) over the SyncManager, every frame through JSON."""
+    bots = {u.id: ScriptedUser(u.id, f"token-{u.id}", hand_z=0.05) for u in spec.users}
+    conns = {u: f"conn-{u}" for u in bots}
+    users_of = {c: u for u, c in conns.items()}
+    pending = deque((u, bots[u].hello()) for u in bots)
     now = 0.0
-
-    def send(u, frame):
-        nonlocal now
+    while pending:
+        u, step = pending.popleft()
         now += 1.0
-        return m.receive(conns[u], json.dumps(frame), now)
-
-    def pose(u, p):
-        seq[u] += 1
-        out = send(u, {"type": "pose", "seq": seq[u], "t": now, "hand": [float(p[0]), float(p[1]), 0.05]})
-        offsets = [f.message for f in out if isinstance(f.message, OffsetMsg)]
-        assert len(offsets) == 1 and offsets[0].seq == seq[u]  # one answer per pose, echoing its seq
-        return out
-
-    while queue:
-        f = queue.popleft()
-        msg = f.message
-        assert not isinstance(msg, ErrorMsg), msg
-        if not isinstance(msg, PlanMsg):
-            continue
-        u = f.user
-        if msg.reset:
-            queue.extend(pose(u, msg.reset_point))
-            queue.extend(send(u, {"type": "reset_done"}))
-        queue.extend(pose(u, msg.physical_target))
-        if msg.phase == "pick":
-            queue.extend(send(u, {"type": "grabbed"}))
-        else:
-            queue.extend(send(u, {"type": "placed"}))
-            rest = m.session.users[u].rest_point
-            if rest is not None:  # back to rest, the virtual hand on it
-                off = np.subtract(msg.virtual_target[:2], msg.physical_target[:2])
-                queue.extend(pose(u, np.asarray(rest) - off))
+        out = m.receive(conns[u], step.message.model_dump_json(exclude_none=True), now)
+        bots[u].sent(step)
+        if step.message.type == "pose":  # one answer per pose, echoing its seq
+            offsets = [f.message for f in out if isinstance(f.message, OffsetMsg)]
+            assert len(offsets) == 1 and offsets[0].seq == step.message.seq
+        for f in out:
+            msg = parse_server(f.message.model_dump_json())  # every frame out is a valid server message
+            assert not isinstance(msg, ErrorMsg), msg
+            targets = [f.user] if f.user else [users_of[f.conn]] if f.conn else list(m.user_conn)
+            for t in targets:
+                pending.extend((t, s) for s in bots[t].receive(msg))
 
 
 @pytest.mark.parametrize("strategy", ["equivalent", "weighted"])
