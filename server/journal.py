@@ -75,6 +75,9 @@ class Journal:
 
     def commit(self, now: float, user: str | None, msg: BaseModel | None, frames: list[Outgoing]) -> None:
         """Log one handled message (``msg`` None: a frame refused at the edge) and its answers."""
+        if msg is not None and msg.type == "pose" and len(frames) == 1 and frames[0].message.type == "offset":
+            self.log.pose(now, user, msg.seq, msg.hand)  # the common case, every pose: no event, no change
+            return
         events: list[tuple[str | None, str, dict]] = []
         refused = any(f.message.type == "error" for f in frames)
         if msg is not None and user is not None and not refused:

@@ -58,8 +58,8 @@ def public_scene(spec) -> dict:
 
 
 def _v3(p, z: float = 0.0) -> tuple[float, float, float]:
-    p = np.asarray(p, dtype=float).reshape(-1)
-    return (float(p[0]), float(p[1]), float(p[2]) if p.size > 2 else z)
+    """A point (2-D on the table, or 3-D) as the wire's [x, y, z]."""
+    return (float(p[0]), float(p[1]), float(p[2]) if len(p) > 2 else z)
 
 
 class SyncManager:
@@ -81,11 +81,13 @@ class SyncManager:
     # --- connections ------------------------------------------------------------------------
 
     def disconnect(self, conn: str) -> list[Outgoing]:
-        """A connection went away (closed or vanished): the user's state is kept for its return."""
+        """A connection went away (closed or vanished): the user's state is kept for its return,
+        and everybody else is told (``state``, the user no longer ``connected``)."""
         self._buckets.pop(conn, None)
         user = self.conn_user.pop(conn, None)
         if user is not None and self.user_conn.get(user) == conn:
             del self.user_conn[user]
+            return [Outgoing(self.state())]  # the others see the user gone
         return []
 
     def receive(self, conn: str, frame: str | bytes, now: float) -> list[Outgoing]:
@@ -103,7 +105,7 @@ class SyncManager:
         bucket = self._buckets.get(conn)
         if bucket is None:
             bucket = self._buckets[conn] = [lim.burst, now, -np.inf]
-        bucket[0] = min(lim.burst, bucket[0] + (now - bucket[1]) * lim.messages_per_second)
+        bucket[0] = min(lim.burst, bucket[0] + max(0.0, now - bucket[1]) * lim.messages_per_second)
         bucket[1] = now
         if bucket[0] >= 1.0:
             bucket[0] -= 1.0
@@ -136,6 +138,10 @@ class SyncManager:
             return self.disconnect(conn)
         return self._event(user, msg, now)
 
+    def refuse(self, conn: str, code: str, message: str) -> Outgoing:
+        """The error for a frame the edge refused before parsing (e.g. a binary frame)."""
+        return self._error(conn, code, message)
+
     def _error(self, conn: str, code: str, message: str) -> Outgoing:
         return Outgoing(ErrorMsg(code=code, message=message), conn=conn)
 
@@ -161,7 +167,7 @@ class SyncManager:
         out.append(Outgoing(Welcome(protocol=PROTOCOL_VERSION, user=msg.user, scene=public_scene(s.spec),
                                     thresholds=Thresholds(angular_deg=th.angular_deg, translation=th.translation,
                                                           name=th.name)), conn=conn))
-        out.append(Outgoing(self.state(), conn=conn))
+        out.append(Outgoing(self.state()))  # to everybody: the user is connected
         u = s.users[msg.user]
         if u.move is not None and u.target is not None and u.obj is not None:  # mid-move: its task again
             out.append(Outgoing(TaskMsg(object=s.spec.objects[u.obj].id, target=_v3(u.target), move=u.move),
@@ -205,10 +211,10 @@ class SyncManager:
         frames: list[Outgoing] = []
         changed = False
         for o in outs:
-            if isinstance(o, Offset):
+            if isinstance(o, Offset):  # every pose: built without re-validating the server's own floats
                 z = self.hand_z.get(o.user, 0.0)
-                frames.append(Outgoing(OffsetMsg(seq=o.seq, offset=_v3(o.offset), virtual_hand=_v3(o.virtual_hand, z)),
-                                       user=o.user))
+                frames.append(Outgoing(OffsetMsg.model_construct(type="offset", seq=o.seq, offset=_v3(o.offset),
+                                                                 virtual_hand=_v3(o.virtual_hand, z)), user=o.user))
             elif isinstance(o, Plan):
                 frames.append(Outgoing(self._plan(o.user, o.decision, o.phase, o.reset), user=o.user))
             elif isinstance(o, Task):

@@ -218,3 +218,22 @@ def test_free_mode_two_users_at_once_with_one_dropping_out(tmp_path):
         for obj, target in last.items():
             assert np.allclose(s.scene.objects[s.object_index[obj]], target)
     assert s.metrics()["moves"] == 8 and not s.held
+
+
+def test_the_round_trip_benchmark_runs_and_every_pose_is_answered(tmp_path):
+    """bench/server_rtt.py end to end, briefly (its figures are for the closing note, not asserted)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "rtt.json"
+    repo = Path(__file__).resolve().parent.parent
+    subprocess.run([sys.executable, str(repo / "bench" / "server_rtt.py"), "--users", "3", "--duration", "1",
+                    "--block", "0.5", "--rate", "60", "--json", str(out)], check=True, timeout=120, cwd=repo,
+                   capture_output=True)
+    doc = json.loads(out.read_text())
+    r = doc["results"][0]
+    assert r["users"] == 3 and r["redirecting_users"] == 3
+    assert r["unanswered"] == {"pihr": 0, "echo": 0}
+    assert r["pihr"]["n"] >= 3 * 60 * 0.8 and r["echo"]["n"] >= 3 * 60 * 0.8
+    assert r["p50_ratio"] == r["pihr"]["p50_ms"] / r["echo"]["p50_ms"]

@@ -121,3 +121,20 @@ def test_redirection_fields():
     assert np.array_equal(red.target_offset, [0, 3])
     with pytest.raises(Exception):
         red.origin = np.zeros(2)  # frozen
+
+
+def test_the_per_pose_float_path_is_the_vectorised_warp():
+    """``offset_at`` (plain floats, run for every pose) against ``offset`` (numpy), including the
+    origin, the target and a redirection that starts on its target."""
+    from server.retargeting import Redirection
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        r0, v0, r1, v1 = rng.uniform(0, 2, (4, 2))
+        red = Redirection.between(r0, v0, r1, v1)
+        hands = np.vstack([rng.uniform(-0.5, 2.5, (20, 2)), r0, r1])
+        for h in hands:
+            assert np.allclose(red.offset_at(*h), red.offset(h), rtol=0, atol=1e-12)
+        assert red.offset_at(*r1) == tuple(v1 - r1)  # exact on the target
+    same = Redirection.between((1.0, 1.0), (1.2, 1.0), (1.0, 1.0), (1.1, 1.0))
+    assert np.allclose(same.offset_at(1.0, 1.0), (0.1, 0.0))

@@ -117,7 +117,11 @@ class Client:
         return msg
 
     async def expect(self, kind: str) -> dict:
+        """The next frame of ``kind``; ``state`` broadcasts (another user joining or leaving, say)
+        may come in between and are skipped, unless a ``state`` is what is expected."""
         msg = await self.recv()
+        while msg["type"] == "state" and kind != "state":
+            msg = await self.recv()
         assert msg["type"] == kind, f"expected {kind}, got {msg}"
         return msg
 
@@ -157,6 +161,8 @@ class SteadyUser:
         self.answered_at: list[float] = []
         self.latencies: list[float] = []
         self.others: list[dict] = []
+        self.states: list[dict] = []
+        """``state`` broadcasts (other connections joining or leaving send one)."""
         self._stop = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
 
@@ -174,8 +180,19 @@ class SteadyUser:
                 self.answered.append(msg["seq"])
                 self.answered_at.append(now)
                 self.latencies.append(now - self.sent[msg["seq"]])
+            elif msg["type"] == "state":
+                self.states.append(msg)
             else:
                 self.others.append(msg)
+
+    async def answered_again(self) -> None:
+        """Wait until one more pose than now has been answered."""
+        n = len(self.answered)
+        deadline = time.monotonic() + TIMEOUT
+        while len(self.answered) <= n:
+            assert time.monotonic() < deadline, "the steady user is no longer answered"
+            assert not self._tasks[1].done(), self._tasks[1].exception()
+            await asyncio.sleep(0.002)
 
     def start(self) -> None:
         self._tasks = [asyncio.create_task(self._send()), asyncio.create_task(self._read())]
@@ -192,6 +209,9 @@ class SteadyUser:
         self._tasks[1].cancel()
         assert self.answered == sorted(self.sent), "the steady user missed or reordered offsets"
         assert [m.get("code") for m in self.others] == list(expected_errors), self.others
+        # joins and leaves are broadcast, but the garbage moved nothing on the table
+        assert all((m["props"], m["objects"]) == (self.states[0]["props"], self.states[0]["objects"])
+                   for m in self.states)
 
 
 def run(coro, timeout: float = 25.0):
@@ -246,6 +266,7 @@ JOINED = [  # sent after a successful hello: (id, frame, error code)
     ("hand-huge-int", '{"type":"pose","seq":1,"t":0,"hand":[1' + "0" * 400 + ',0,0]}', "bad_message"),
     ("t-nan", '{"type":"pose","seq":1,"t":NaN,"hand":[0,0,0]}', "bad_message"),
     ("hand-1e9-metres", pose(hand=[1e9, 0.0, 0.0]), "bad_message"),
+    ("hand-just-over-10-km", pose(hand=[1.0, -10000.5, 0.0]), "bad_message"),
     ("props-nan", '{"type":"pose","seq":1,"t":0,"hand":[0,0,0],"props":{"R1":[NaN,0,0]}}', "bad_message"),
     ("props-bad-id", pose(props={"R 1": [0.5, 0.5, 0.0]}), "bad_message"),
     ("props-not-a-dict", pose(props=[[0.5, 0.5, 0.0]]), "bad_message"),
@@ -258,6 +279,7 @@ JOINED = [  # sent after a successful hello: (id, frame, error code)
     ("placed-nan", '{"type":"placed","position":[NaN,0,0]}', "bad_message"),
     ("pick-bad-id", json.dumps({"type": "pick", "object": "V1; DROP TABLE events"}), "bad_message"),
     ("pick-id-too-long", json.dumps({"type": "pick", "object": "V" * 65}), "bad_message"),
+    ("pick-non-ascii-id", json.dumps({"type": "pick", "object": "V\u00fc1"}), "bad_message"),
     ("replayed-hello", hello(), "already_joined"),
     ("hello-as-the-other-user", hello(user="u2", token="token-u2"), "already_joined"),
     ("pick-another-users-object", json.dumps({"type": "pick", "object": "V6"}), "not_owner"),
@@ -293,34 +315,56 @@ CASES = ([pytest.param("free", True, f, c, id=i) for i, f, c in JOINED]
          + [pytest.param("script", True, f, c, id=i) for i, f, c in SCRIPT])
 
 
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory):
+    """One server per mode for the many one-frame cases; each case leaves it as it found it."""
+    with contextlib.ExitStack() as stack:
+        servers: dict[str, Served] = {}
+
+        def get(mode: str) -> Served:
+            if mode not in servers:
+                servers[mode] = stack.enter_context(serving(tmp_path_factory.mktemp(mode), mode))
+            return servers[mode]
+        yield get
+
+
+async def nobody_connected(s: Served) -> None:
+    deadline = time.monotonic() + TIMEOUT
+    while (await s.aget("/health"))["users_connected"]:
+        assert time.monotonic() < deadline, "a closed connection still holds its user"
+        await asyncio.sleep(0.01)
+
+
 @pytest.mark.parametrize("mode, joined, frame, code", CASES)
-def test_a_bad_frame_gets_one_error_is_logged_and_the_connection_stays_usable(tmp_path, mode, joined, frame, code):
-    with serving(tmp_path, mode) as s:
-        async def main():
-            async with Client.connect(s) as c:
-                if joined:
-                    await c.hello()
-                    await c.answered_pose()
-                await c.send(frame)
-                await c.expect_error(code)
-                if not joined:
-                    await c.hello()  # the same connection can still join...
-                await c.answered_pose()  # ...and is answered, seq for seq
+def test_a_bad_frame_gets_one_error_is_logged_and_the_connection_stays_usable(shared, mode, joined, frame, code):
+    s = shared(mode)
+
+    async def main():
+        await nobody_connected(s)
+        before = await s.aget("/session")
+        async with Client.connect(s) as c:
+            if joined:
+                await c.hello()
                 await c.answered_pose()
-            return c.errors
+            await c.send(frame)
+            await c.expect_error(code)
+            if not joined:
+                await c.hello()  # the same connection can still join...
+            await c.answered_pose()  # ...and is answered, seq for seq
+            await c.answered_pose()
+        await nobody_connected(s)
+        return before, await s.aget("/session"), c.errors
 
-        errors = run(main())
-        assert [e["code"] for e in errors] == [code]
-        rows = s.error_rows()
-        assert [r["data"]["code"] for r in rows] == [code]
-        assert rows[0]["user"] == ("u1" if joined else None)
-        assert s.get("/events?kind=error")["events"] == rows
-        assert s.get("/health")["status"] == "ok"
+    last = max([r["id"] for r in s.error_rows()], default=0)
+    before, after, errors = run(main())
+    assert after == before  # the refused frame changed nothing in the session
+    assert [e["code"] for e in errors] == [code]
+    rows = s.log.events(after=last, kind="error")
+    assert [(r["data"]["code"], r["data"]["message"]) for r in rows] == [(code, errors[0]["message"])]
+    assert rows[0]["user"] == ("u1" if joined else None)
+    assert s.get(f"/events?kind=error&after={last}")["events"] == rows
 
 
-@pytest.mark.xfail(strict=True, reason="server bug: a binary WebSocket frame is not answered with an error; "
-                                       "server/app.py calls websocket.receive_text(), which raises KeyError('text') "
-                                       "on a bytes message, so the handler dies and the connection is closed (1011)")
 def test_a_binary_frame_gets_bad_message_and_the_connection_stays_usable(served):
     async def main():
         async with Client.connect(served) as c:
@@ -343,10 +387,12 @@ def test_garbage_from_one_user_disturbs_neither_the_other_user_nor_the_scene_and
             await good.hello("u2")
             steady = SteadyUser(good)
             steady.start()
+            expected: list[tuple[str, str | None]] = []  # (code, user) of every error frame sent
             # before hello, on the connection that will then join as u1
             for _, frame, code in FRESH:
                 await bad.send(frame)
                 await bad.expect_error(code)
+                expected.append((code, None))
             await bad.hello("u1")
             await bad.answered_pose()
             before = await s.aget("/session")
@@ -354,6 +400,8 @@ def test_garbage_from_one_user_disturbs_neither_the_other_user_nor_the_scene_and
                 await bad.send(frame)
                 await bad.expect_error(code)
                 await bad.answered_pose()
+                expected.append((code, "u1"))
+                await steady.answered_again()  # u2 is answered between any two bad frames
             # other connections fail to join meanwhile
             for _, frame, code in FRESH:
                 async with Client.connect(s) as stranger:
@@ -362,23 +410,24 @@ def test_garbage_from_one_user_disturbs_neither_the_other_user_nor_the_scene_and
                     await stranger.send(pose())  # still not joined: still answered
                     await stranger.expect_error("hello_first")
                     bad.errors += stranger.errors
+                    expected += [(code, None), ("hello_first", None)]
+                await steady.answered_again()
             after = await s.aget("/session")
             await steady.stop()
-            assert len(steady.answered) >= 20, "the steady user was not exercised"
+            assert len(steady.answered) >= len(JOINED) + len(FRESH)
             assert max(steady.latencies) < 1.0, max(steady.latencies)
-            return before, after, bad.errors, good.errors
+            return before, after, bad.errors, good.errors, expected
 
-    before, after, errors, good_errors = run(main())
+    before, after, errors, good_errors, expected = run(main())
     assert after == before  # props, objects, every user's phase, hands and counts, cursor
     assert all(u["phase"] == "idle" and u["connected"] for u in after["users"].values())
     assert good_errors == []
-    sent = [e["code"] for e in errors]
-    assert len(sent) == len(FRESH) * 3 + len(JOINED)
-    # the log: one error row per error frame that went out, in order, with its code and message
+    assert [e["code"] for e in errors] == [c for c, _ in expected]
+    assert len(errors) == len(FRESH) * 3 + len(JOINED)
+    # the log: one error row per error frame that went out, in order, with its code, message and user
     rows = s.error_rows()
     assert [(r["data"]["code"], r["data"]["message"]) for r in rows] == [(e["code"], e["message"]) for e in errors]
-    assert [r["user"] for r in rows if r["data"]["code"] in {c for _, _, c in JOINED} - {"bad_message"}] \
-        == ["u1"] * sum(c != "bad_message" for _, _, c in JOINED)
+    assert [(r["data"]["code"], r["user"]) for r in rows] == expected
     assert s.get("/events?kind=error&limit=1000")["events"] == rows
 
 
@@ -502,7 +551,7 @@ def test_a_flood_is_throttled_without_starving_the_other_user(served):
                 while True:
                     msg = await u1.recv(timeout=3600)
                     frames.append((time.monotonic(), msg))
-                    if msg["type"] == "offset" and msg["seq"] > FLOOD:
+                    if msg["type"] == "offset" and msg["seq"] == FLOOD + 20:
                         return
 
             reader = asyncio.create_task(read())

@@ -15,6 +15,7 @@ to measure how long each decision took, which never changes a decision.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -92,6 +93,10 @@ class UserState:
     @property
     def offset(self) -> np.ndarray:
         return self.hand_virtual - self.hand_real
+
+
+def _dist(a, b) -> float:
+    return math.hypot(float(a[0]) - float(b[0]), float(a[1]) - float(b[1]))
 
 
 _HANDLERS = {Pose: "_pose", Pick: "_pick", Place: "_place", Grabbed: "_grabbed", Placed: "_placed",
@@ -284,19 +289,24 @@ class Session:
             return [Error(user.id, "off_table", f"target {tuple(target)} is off the table")]
         return self._plan_place(user, target, ev.t)
 
-    def _move_hand(self, user: UserState, hand: np.ndarray, t: float) -> None:
+    def _move_hand(self, user: UserState, x: float, y: float, t: float) -> None:
+        """Plain floats, no numpy call but the two small arrays stored: this runs for every pose."""
         if user.phase not in ("idle", "returning"):
-            user.move_distance += float(np.linalg.norm(hand - user.hand_real))
-        user.hand_real = hand
-        user.hand_virtual = hand + (user.idle_offset if user.redirection is None else user.redirection.offset(hand))
+            user.move_distance += math.hypot(x - float(user.hand_real[0]), y - float(user.hand_real[1]))
+        if user.redirection is None:
+            ox, oy = float(user.idle_offset[0]), float(user.idle_offset[1])
+        else:
+            ox, oy = user.redirection.offset_at(x, y)
+        user.hand_real = np.array((x, y))
+        user.hand_virtual = np.array((x + ox, y + oy))
         user.last_pose_t = t
 
     def _pose(self, user: UserState, ev: Pose) -> list[Out]:
-        hand = np.asarray(ev.hand, dtype=float)[:2]
-        if not np.all(np.isfinite(hand)):
+        x, y = float(ev.hand[0]), float(ev.hand[1])
+        if not (math.isfinite(x) and math.isfinite(y)):
             return [Error(user.id, "bad_pose", "hand position must be finite")]
         out: list[Out] = []
-        self._move_hand(user, hand, ev.t)
+        self._move_hand(user, x, y, ev.t)
         changed = False
         if ev.props:
             for pid, pos in ev.props.items():
@@ -309,13 +319,13 @@ class Session:
                     changed = True
         after: list[Out] = []
         if user.phase == "returning":
-            if np.linalg.norm(user.hand_virtual - user.rest_point) <= self.config.reset_radius:
+            if _dist(user.hand_virtual, user.rest_point) <= self.config.reset_radius:
                 after += self._at_rest(user, ev.t)
         elif self.config.detect_from_pose:
-            if user.phase.startswith("reset_") and np.linalg.norm(hand - user.reset_point) <= self.config.reset_radius:
+            if user.phase.startswith("reset_") and _dist((x, y), user.reset_point) <= self.config.reset_radius:
                 after += self._finish_reset(user, ev.t)
             elif user.phase in ("reaching", "carrying") and \
-                    np.linalg.norm(hand - user.plan.location) <= self.config.grab_radius:
+                    _dist((x, y), user.plan.location) <= self.config.grab_radius:
                 kind = "grabbed" if user.phase == "reaching" else "placed"
                 after += self._grab(user, ev.t) if kind == "grabbed" else self._put(user, ev.t, None)
                 user.late_event_ok = kind
