@@ -237,3 +237,14 @@ def test_the_round_trip_benchmark_runs_and_every_pose_is_answered(tmp_path):
     assert r["unanswered"] == {"pihr": 0, "echo": 0}
     assert r["pihr"]["n"] >= 3 * 60 * 0.8 and r["echo"]["n"] >= 3 * 60 * 0.8
     assert r["p50_ratio"] == r["pihr"]["p50_ms"] / r["echo"]["p50_ms"]
+
+
+def test_openapi_lists_the_rest_api_and_docs_are_served(served):
+    spec, sync, port, log = served
+    api = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/openapi.json", timeout=5).read())
+    assert {"/health", "/session", "/metrics", "/events"} <= set(api["paths"])
+    assert {p["name"] for p in api["paths"]["/events"]["get"]["parameters"]} == {"after", "limit", "kind"}
+    page = urllib.request.urlopen(f"http://127.0.0.1:{port}/docs", timeout=5)
+    assert page.status == 200 and b"swagger" in page.read().lower()
+    state = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/session", timeout=5).read())
+    assert state["started"] is False and state["cursor"] == 0 and set(state["users"]) == {"u1", "u2"}
