@@ -25,12 +25,7 @@ from server.simulator import RunConfig, run_one
 from server.sync import MAX_FRAME_BYTES, SyncManager
 
 
-@pytest.fixture
-def served(tmp_path):
-    spec = generate("two-user", 3, 3)
-    session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig(detect_from_pose=False))
-    sync = SyncManager(session, {u.id: f"token-{u.id}" for u in spec.users})
-    log = EventLog(tmp_path / "session.db")
+def _serve(sync, log=None):
     config = uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=0, log_level="warning", **UVICORN_WS_SETTINGS)
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
@@ -39,7 +34,16 @@ def served(tmp_path):
     while not server.started:
         assert time.monotonic() < deadline, "uvicorn did not start"
         time.sleep(0.02)
-    port = server.servers[0].sockets[0].getsockname()[1]
+    return server, thread, server.servers[0].sockets[0].getsockname()[1]
+
+
+@pytest.fixture
+def served(tmp_path):
+    spec = generate("two-user", 3, 3)
+    session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig(detect_from_pose=False))
+    sync = SyncManager(session, {u.id: f"token-{u.id}" for u in spec.users})
+    log = EventLog(tmp_path / "session.db")
+    server, thread, port = _serve(sync, log)
     yield spec, sync, port, log
     server.should_exit = True
     thread.join(10)
@@ -50,10 +54,14 @@ def test_two_bots_over_websockets_decide_as_the_simulator(served):
     spec, sync, port, log = served
     url = f"ws://127.0.0.1:{port}/ws"
     bots = [ScriptedUser(u.id, f"token-{u.id}", rate_hz=240.0, movement_time=lambda d: 0.01) for u in spec.users]
-    nets = asyncio.run(play(url, bots, lambda: sync.session.done, timeout=60))
+    heard: dict[str, int] = {}
+    count = lambda bot, m: heard.__setitem__(m.type, heard.get(m.type, 0) + 1)  # noqa: E731
+    nets = asyncio.run(play(url, bots, lambda: sync.session.done, timeout=60, on_message=count))
     assert all(n.offsets and n.offsets_in_order for n in nets)  # every pose answered once, in order
     sim = run_one(spec, RunConfig("pihr"), 3)
     assert [[i.phase, i.object, i.prop, bool(i.needs_reset)] for i in sync.session.interactions] == sim["decisions"]
+    assert sim["resets"] > 0 and heard["reset_prompt"] == heard["reset_clear"] == sim["resets"]
+    assert heard["plan"] == 2 * len(spec.script) and heard["task"] == len(spec.script)
     health = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=5).read())
     assert health["status"] == "ok"
     metrics = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read())
@@ -107,18 +115,6 @@ def test_serve_takes_tokens_from_the_scene_file_or_makes_new_ones(tmp_path):
     assert tokens == {"u1": "u1-secret-token", "u2": "fresh-token-1"}
     ok = sync.receive("c", json.dumps({"type": "hello", "protocol": "1.0", "user": "u1", "token": "u1-secret-token"}), 0.0)
     assert ok[0].message.type == "welcome"
-
-
-def _serve(sync, log=None):
-    config = uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=0, log_level="warning", **UVICORN_WS_SETTINGS)
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        assert time.monotonic() < deadline, "uvicorn did not start"
-        time.sleep(0.02)
-    return server, thread, server.servers[0].sockets[0].getsockname()[1]
 
 
 def _session_json(port):
