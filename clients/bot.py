@@ -141,8 +141,9 @@ class ScriptedUser:
     def _plan(self, msg: PlanMsg) -> list[Step]:
         # A plan the server sends again (on reconnection) is one it has not seen carried out: do it
         # (again) from where the hand is; moving to where the hand already is costs nothing.
-        again = self.last_plan is not None and self.last_plan.model_dump(exclude={"reset"}) == \
-            msg.model_dump(exclude={"reset"})
+        same = {"reset", "warp_origin_real", "warp_origin_virtual"}  # what a resent plan may change
+        again = self.last_plan is not None and self.last_plan.model_dump(exclude=same) == \
+            msg.model_dump(exclude=same)
         self.last_plan = msg
         if not self.moves or self.moves[-1].object != msg.object:
             self.moves.append(MoveRecord(self.task.move if self.task else None, msg.object))

@@ -120,6 +120,14 @@ class PlanMsg(_FromServer):
     reset: bool
     """True when the user must touch the reset point first."""
     reset_point: Vec3
+    warp_origin_real: Vec3 | None = None
+    """Where the server's warp for this plan starts (the real hand when it was planned, or the
+    reset point once a reset is done); ``warp_origin_virtual`` is the virtual hand there. The
+    warp runs from this pair to (``physical_target``, ``virtual_target``); with ``reset``, it
+    first runs from it to (``reset_point``, ``reset_point``), and after ``reset_clear`` from there
+    to the targets. (``origin_real``/``origin_virtual`` are the planner's origin: for a place,
+    the prop and its object.)"""
+    warp_origin_virtual: Vec3 | None = None
 
 
 class OffsetMsg(_FromServer):

@@ -303,6 +303,98 @@ async def _demo(spec, args) -> int:
     return 0 if same and in_order else 1
 
 
+def _add_track(sub) -> None:
+    p = sub.add_parser("track", help="stream a user's tracker poses to the server (OpenVR or mock)",
+                       description="Stream the hand and prop trackers of one user to a pihr server at the "
+                                   "tracker rate, show the offsets and prompts that come back, and reconnect "
+                                   "with backoff when the server goes away.")
+    p.add_argument("--server", required=True, help="ws://HOST:PORT/ws")
+    p.add_argument("--user", required=True)
+    p.add_argument("--token", required=True)
+    p.add_argument("--session", default=None)
+    p.add_argument("--backend", choices=["openvr", "mock"], default="openvr")
+    p.add_argument("--roles", type=Path, help="roles file: tracker serials → roles, and the calibration "
+                                              "(required with openvr)")
+    p.add_argument("--rate", type=float, default=None, help="poses per second (default: openvr 90, mock 120)")
+    p.add_argument("--app-type", choices=["background", "other"], default="background",
+                   help="OpenVR application type (default background: no compositor)")
+    p.add_argument("--max-attempts", type=int, default=8, help="failed connections in a row before giving up")
+    m = p.add_argument_group("mock backend")
+    m.add_argument("--speed", type=float, default=1.0, help="hand speed (m/s)")
+    m.add_argument("--latency", type=float, default=0.0, help="tracker latency (s)")
+    m.add_argument("--jitter", type=float, default=0.0, help="tracking noise σ (m)")
+    m.add_argument("--dropout", type=float, default=0.0, help="chance per frame of a dropout")
+    m.add_argument("--placement-noise", type=float, default=0.0, help="σ of the placement (m)")
+    m.add_argument("--no-props", action="store_true", help="do not report prop trackers (another mock does)")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.set_defaults(func=cmd_track)
+
+
+def cmd_track(args) -> int:
+    import asyncio
+
+    from clients.track import GiveUp, MockRoles, Streamer, print_status
+    from clients.trackers.base import TrackerError
+
+    try:
+        if args.roles is not None:
+            from clients.calibration import CalibrationError, load_roles
+            try:
+                roles = load_roles(args.roles)
+            except CalibrationError as e:
+                print(f"pihr track: {e}", file=sys.stderr)
+                return 2
+        elif args.backend == "mock":
+            roles = MockRoles()
+        else:
+            print("pihr track: --roles FILE is needed with the openvr backend (tracker serials and calibration)",
+                  file=sys.stderr)
+            return 2
+        if args.backend == "openvr":
+            from clients.trackers.openvr_backend import OpenVRBackend
+            backend = OpenVRBackend(args.rate or 90.0, args.app_type)
+        else:
+            from clients.trackers.mock import MockConfig, MockTracker
+            to_tracking = roles.transform.inverse() if getattr(roles, "transform", None) is not None else None
+            backend = MockTracker(args.user, MockConfig(rate_hz=args.rate or 120.0, speed=args.speed,
+                                                        latency=args.latency, jitter=args.jitter, dropout=args.dropout,
+                                                        placement_noise=args.placement_noise, seed=args.seed),
+                                  to_tracking=to_tracking, report_props=not args.no_props)
+    except TrackerError as e:
+        print(f"pihr track: {e}", file=sys.stderr)
+        return 2
+    streamer = Streamer(args.server, args.user, args.token, backend, roles, session=args.session,
+                        max_attempts=args.max_attempts, status=print_status)
+
+    async def go() -> str:
+        stop = asyncio.Event()
+        if args.duration is not None:
+            asyncio.get_running_loop().call_later(args.duration, stop.set)
+        return await streamer.run(stop)
+
+    try:
+        asyncio.run(go())
+    except GiveUp as e:
+        print(f"\npihr track: {e}", file=sys.stderr)
+        return 1
+    finally:
+        backend.close()
+    print(f"\npihr track: stopped after {streamer.seq} poses, {len(streamer.offsets)} offsets, "
+          f"{streamer.skipped} frames without a valid hand pose")
+    return 0
+
+
+def _add_calibrate(sub) -> None:
+    from clients import calibration
+    p = sub.add_parser("calibrate", help="fit the tracking → table transform from recorded points",
+                       description="Fit the transform from the tracking space to the table frame (least squares) "
+                                   "from three or more tracker positions recorded at known table points, report "
+                                   "the residual, and write it into the roles file.")
+    calibration.add_arguments(p)
+    p.set_defaults(func=calibration.run)
+
+
 def main(argv: list[str] | None = None) -> int:
     from .runtime import tune_allocator
     from .scene_file import SceneFileError
@@ -313,6 +405,8 @@ def main(argv: list[str] | None = None) -> int:
     _add_simulate(sub)
     _add_serve(sub)
     _add_demo(sub)
+    _add_track(sub)
+    _add_calibrate(sub)
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     args.argv = argv

@@ -200,12 +200,16 @@ class SyncManager:
             return [Outgoing(ErrorMsg(code="bad_message", message=f"unexpected {msg.type}"), user=user)]
         return self._translate(self.session.handle(event))
 
-    def _plan(self, user: str, decision, phase: str, reset: bool) -> PlanMsg:
+    def _plan(self, user: str, decision, phase: str, reset: bool, warp_real=None, warp_virtual=None) -> PlanMsg:
         s = self.session
+        if warp_real is None:  # sent again on reconnection: the warp under way now
+            r = s.users[user].redirection
+            warp_real, warp_virtual = r.origin, r.origin + r.origin_offset
         return PlanMsg(phase=phase, object=s.spec.objects[decision.obj].id, prop=s.spec.props[decision.prop].id,
                        physical_target=_v3(decision.location), virtual_target=_v3(decision.virtual_target),
                        origin_real=_v3(decision.origin_real), origin_virtual=_v3(decision.origin_virtual),
-                       reset=reset, reset_point=_v3(s.users[user].reset_point))
+                       reset=reset, reset_point=_v3(s.users[user].reset_point),
+                       warp_origin_real=_v3(warp_real), warp_origin_virtual=_v3(warp_virtual))
 
     def _translate(self, outs: Iterable) -> list[Outgoing]:
         frames: list[Outgoing] = []
@@ -216,7 +220,8 @@ class SyncManager:
                 frames.append(Outgoing(OffsetMsg.model_construct(type="offset", seq=o.seq, offset=_v3(o.offset),
                                                                  virtual_hand=_v3(o.virtual_hand, z)), user=o.user))
             elif isinstance(o, Plan):
-                frames.append(Outgoing(self._plan(o.user, o.decision, o.phase, o.reset), user=o.user))
+                frames.append(Outgoing(self._plan(o.user, o.decision, o.phase, o.reset, o.warp_real, o.warp_virtual),
+                                       user=o.user))
             elif isinstance(o, Task):
                 frames.append(Outgoing(TaskMsg(object=o.object, target=_v3(o.target), move=o.move), user=o.user))
             elif isinstance(o, ResetPrompt):

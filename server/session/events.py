@@ -79,6 +79,9 @@ class Plan:
     reset_point: np.ndarray
     decision: object = field(repr=False, compare=False)
     decision_ms: float = field(default=0.0, compare=False)
+    warp_real: np.ndarray | None = field(default=None, compare=False)
+    """Where the warp of this plan starts: the real hand, and (``warp_virtual``) the virtual one."""
+    warp_virtual: np.ndarray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,9 @@ class SessionConfig:
     """A grab (or a placement) is detected when the real hand comes this close to the planned
     prop (or location); clients may also say so."""
     detect_from_pose: bool = True
+    prop_deadband: float = 0.005
+    """A tracked prop's reported position replaces the scene's only when it is this far from it
+    (m): tracker jitter must not rewrite the scene (and broadcast it) on every pose."""
     weighted: WeightedParams = field(default_factory=WeightedParams)
     """w1, w2, w3 of the weighted strategy."""
 
@@ -223,7 +226,8 @@ class Session:
             theta_r, gain_r, user.plan_ms))
         plan = Plan(user.id, phase, self.spec.objects[decision.obj].id, self.spec.props[decision.prop].id,
                     real1, virt1, decision.origin_real, decision.origin_virtual, decision.needs_reset,
-                    user.reset_point, decision, user.plan_ms)
+                    user.reset_point, decision, user.plan_ms, user.redirection.origin,
+                    user.redirection.origin + user.redirection.origin_offset)
         out: list[Out] = [plan]
         if decision.needs_reset:
             out.append(ResetPrompt(user.id, user.reset_point))
@@ -314,7 +318,7 @@ class Session:
                 if i is None or self.held.get(i) is not None:
                     continue
                 p = np.asarray(pos, dtype=float)[:2]
-                if np.all(np.isfinite(p)) and not np.array_equal(p, self.scene.props[i]):
+                if np.all(np.isfinite(p)) and _dist(p, self.scene.props[i]) > self.config.prop_deadband:
                     self.scene = self.scene.with_prop(i, p)
                     changed = True
         after: list[Out] = []
