@@ -174,16 +174,19 @@ class Streamer:
                 if observe is not None:
                     observe(msg)
 
-        handler = asyncio.create_task(handle())
-        try:
+        async def receive() -> None:
             async for frame in ws:
-                if handler.done():
-                    break
                 line.put_nowait((time.monotonic() + self.net_delay, frame))
+
+        tasks = {asyncio.create_task(handle()), asyncio.create_task(receive())}
+        try:
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         finally:
-            handler.cancel()
-        if handler.done() and not handler.cancelled() and handler.exception() is not None:
-            raise handler.exception()
+            for t in tasks:
+                t.cancel()
+        for t in done:
+            if not t.cancelled() and t.exception() is not None:
+                raise t.exception()
 
     def _handle(self, msg) -> None:
         self.local.observe(msg)

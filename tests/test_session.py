@@ -517,6 +517,12 @@ def test_tracked_prop_positions_update_free_props_only():
     assert not of(out, StateChanged)
     out, _ = h.pose((0.8, 0.8), props={"R2": (float("nan"), 1.0)})
     assert np.array_equal(s.scene.props[1], (1.45, 1.55)) and not of(out, StateChanged)
+    # tracker jitter within the deadband leaves the scene (and everybody's screens) alone
+    for dx in (0.003, -0.004, 0.0049):
+        out, _ = h.pose((0.8, 0.8), props={"R2": (1.45 + dx, 1.55)})
+        assert np.array_equal(s.scene.props[1], (1.45, 1.55)) and not of(out, StateChanged)
+    out, _ = h.pose((0.8, 0.8), props={"R2": (1.45 + 0.0051, 1.55)})  # a real move
+    assert np.array_equal(s.scene.props[1], (1.45 + 0.0051, 1.55)) and of(out, StateChanged)
 
 
 def test_tracked_prop_position_is_used_by_the_next_plan():
