@@ -545,6 +545,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scale", action="store_true", help="also fit a uniform scale (default: rigid)")
     parser.add_argument("--force", action="store_true", help="write the transform even above --max-residual")
     parser.add_argument("--dry-run", action="store_true", help="fit and print, write nothing")
+    rec = parser.add_argument_group("recording the points first (OpenVR)")
+    rec.add_argument("--record", metavar="SERIAL", default=None,
+                     help="first record --points: hold this tracker on each of --table-points in turn")
+    rec.add_argument("--table-points", type=Path, default=None, metavar="CSV",
+                     help="with --record: the known table points, x, y, z (m) per row")
+    rec.add_argument("--samples", type=int, default=90, help="with --record: poses averaged per point")
 
 
 def _fmt(v) -> str:
@@ -561,6 +567,10 @@ def run(args: argparse.Namespace) -> int:
     """``pihr calibrate``: 0 written, 1 residual above ``--max-residual``, 2 bad input."""
     if not (math.isfinite(args.max_residual) and args.max_residual > 0):
         return _err(f"--max-residual: must be a positive number of mm, got {args.max_residual:g}")
+    if getattr(args, "record", None):
+        code = _record(args)
+        if code:
+            return code
     try:
         load_roles(args.roles, require_transform=False)  # a broken roles file is reported first
         pts = load_points(args.points)
@@ -608,6 +618,37 @@ def run(args: argparse.Namespace) -> int:
             return _err(f"{args.roles}: cannot write: {e.strerror or e}")
         print(f"wrote {args.roles}")
     return 1 if too_large else 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    """``--record``: ask for each table point in turn, average the tracker there, write --points."""
+    from .record_points import load_table_points, record, write_points
+    from .trackers.base import TrackerError
+    from .trackers.openvr_backend import OpenVRBackend
+
+    if args.table_points is None:
+        return _err("--record needs --table-points CSV (the known table points, x, y, z per row)")
+    try:
+        points = load_table_points(args.table_points)
+        backend = OpenVRBackend()
+    except (ValueError, TrackerError) as e:
+        return _err(str(e))
+
+    def ready(i, p):
+        input(f"point {i + 1}/{len(points)}: put tracker {args.record} on table point "
+              f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m and press Enter ")
+
+    try:
+        got = record(backend, args.record, points, args.samples, ready)
+    except TrackerError as e:
+        return _err(str(e))
+    finally:
+        backend.close()
+    for i, (_, _, spread) in enumerate(got, start=1):
+        print(f"  point {i}: spread {spread * 1e3:.2f} mm over {args.samples} poses")
+    write_points(args.points, got)
+    print(f"wrote {args.points}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -341,3 +341,32 @@ def test_openvr_backend_finds_trackers_by_class_and_serial_follows_hot_plug_and_
     with pytest.raises(TrackerError, match=r"OpenVR did not start: InitError_Init_HmdNotFound \(code 108\); "
                                            r"Hmd Not Found"):
         OpenVRBackend(module=mod)
+
+
+def test_recorded_points_from_a_tracker_give_back_the_calibration(tmp_path):
+    """pihr calibrate --record's recording on the mock tracker: a known tracking → table transform,
+    jitter of 1 mm, a dropout now and then; the points recorded and fitted give it back."""
+    from scipy.spatial.transform import Rotation
+
+    from clients.calibration import calibrate, load_points
+    from clients.record_points import record, write_points
+    from clients.trackers.transform import Rigid
+
+    table_from_tracking = Rigid(Rotation.from_rotvec([0.2, -1.1, 0.3]).as_matrix(), np.array([1.0, -0.3, -0.75]))
+    tracking_from_table = table_from_tracking.inverse()
+    spec = generate("two-user", 0, 1)
+    mock = MockTracker("u1", MockConfig(jitter=0.001, dropout=0.05, seed=2), to_tracking=tracking_from_table.apply,
+                       clock=Clock())
+    _welcomed(mock, spec)
+    points = [(0.0, 0.0, 0.0), (2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (2.0, 2.0, 0.0), (1.0, 1.0, 0.3)]
+
+    def ready(i, p):  # the hand tracker is put on the point
+        mock.hand = np.array(p, dtype=float)
+
+    got = record(mock, hand_serial("u1"), points, samples=50, ready=ready, sleep=lambda s: None)
+    assert all(0.0005 < spread < 0.003 for _, _, spread in got)  # the jitter, seen
+    write_points(tmp_path / "points.csv", got)
+    fit, rms, _ = calibrate(load_points(tmp_path / "points.csv"))
+    assert rms < 0.001
+    assert np.allclose(fit.rotation, table_from_tracking.rotation, atol=2e-3)
+    assert np.allclose(fit.translation, table_from_tracking.translation, atol=2e-3)
