@@ -370,3 +370,16 @@ def test_recorded_points_from_a_tracker_give_back_the_calibration(tmp_path):
     assert rms < 0.001
     assert np.allclose(fit.rotation, table_from_tracking.rotation, atol=2e-3)
     assert np.allclose(fit.translation, table_from_tracking.translation, atol=2e-3)
+
+
+def test_the_latency_benchmark_shows_the_local_warp_beating_the_last_offset(tmp_path):
+    """bench/latency_error.py end to end, briefly: one move, 0 and 30 ms."""
+    import json
+
+    out = tmp_path / "lat.json"
+    subprocess.run([sys.executable, str(REPO / "bench" / "latency_error.py"), "--latencies", "0", "30", "--moves",
+                    "1", "--speed", "2", "--json", str(out)], check=True, timeout=180, cwd=REPO, capture_output=True)
+    r0, r30 = json.loads(out.read_text())["results"]
+    assert r0["moving_frames"] > 50 and r30["moving_frames"] > 50
+    assert r30["last_offset"]["mean_mm"] > 2 * r0["last_offset"]["mean_mm"]  # stale offsets cost more with latency
+    assert r30["local_warp"]["p95_mm"] < 0.01 < r30["last_offset"]["p95_mm"]  # the local warp does not wait
