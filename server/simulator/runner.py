@@ -33,6 +33,10 @@ class RunConfig:
     weighted: WeightedParams = field(default_factory=WeightedParams)
     named_strategy: bool = False
     """Name the condition ``pihr/equivalent`` too (multi-user comparisons)."""
+    keep_times: bool = False
+    """Keep every decision's time in the run (``decision_times_ms``), for pooled percentiles."""
+    check_legal: bool = False
+    """Check every decision: an available prop, a placement on the table clear of the other props."""
 
     @property
     def condition(self) -> str:
@@ -68,17 +72,19 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
         events = []
         if isinstance(out, Plan):
             decision_ms.append(out.decision_ms)
+            if config.check_legal:
+                _check_legal(session, out)
             user = session.users[out.user]
             hand = user.hand_real
             if out.reset:
                 clock += model.reset_pause + model.movement_time(float(np.linalg.norm(out.reset_point - hand)))
                 hand = out.reset_point
-                events += [Pose(out.user, clock, tuple(hand)), ResetDone(out.user, clock)]
+                events += _seen(Pose(out.user, clock, tuple(hand)), model, noise) + [ResetDone(out.user, clock)]
             dest = np.asarray(out.physical_target, dtype=float)
             if out.phase == "place" and model.placement_noise > 0:
                 dest = _put_down(session, out, dest + noise.normal(0.0, model.placement_noise, 2))
             clock += model.movement_time(float(np.linalg.norm(dest - hand)))
-            events.append(Pose(out.user, clock, tuple(dest)))
+            events += _seen(Pose(out.user, clock, tuple(dest)), model, noise)
             events.append(Grabbed(out.user, clock) if out.phase == "pick" else Placed(out.user, clock, tuple(dest)))
         elif isinstance(out, MoveDone):
             user = session.users[out.user]
@@ -88,7 +94,41 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
                 events.append(Pose(out.user, clock, tuple(rest_real)))
         for ev in events:
             queue.extend(session.handle(ev))
-    return run_record(session, config.condition, seed, decision_ms)
+    record = run_record(session, config.condition, seed, decision_ms)
+    if config.keep_times:
+        record["decision_times_ms"] = [float(x) for x in decision_ms]
+    return record
+
+
+class IllegalDecision(SimulationError):
+    pass
+
+
+def _check_legal(session: Session, plan: Plan) -> None:
+    """A decision the engine must never make: a prop someone else holds, or a placement off the
+    table or onto another prop (props held by other users stand where they were picked up)."""
+    prop = session.prop_index[plan.prop]
+    holder = session.held.get(prop)
+    if holder not in (None, plan.user):
+        raise IllegalDecision(f"{plan.user} was given {plan.prop}, which {holder} holds")
+    if not np.all(np.isfinite(plan.physical_target)) or not np.all(np.isfinite(plan.virtual_target)):
+        raise IllegalDecision(f"{plan.user}: non-finite target in {plan.phase} plan")
+    if plan.phase != "place":
+        return
+    scene = session.scene
+    sizes = scene.sizes(session.planner.settings.footprint)
+    keep = np.array([i != prop and session.held.get(i) in (None, plan.user) for i in range(scene.n_props)])
+    if not footprint_fits(np.asarray(plan.physical_target)[None], float(sizes[prop]), scene.table,
+                          scene.props[keep], sizes[keep])[0]:
+        raise IllegalDecision(f"{plan.user}: {plan.prop} placed at {tuple(plan.physical_target)}, off the table "
+                              f"or onto another prop")
+
+
+def _seen(pose: Pose, model: UserModel, rng: np.random.Generator) -> list:
+    """The pose, unless the tracker drops it (``pose_dropout``)."""
+    if model.pose_dropout > 0 and rng.random() < model.pose_dropout:
+        return []
+    return [pose]
 
 
 def run_record(session: Session, condition: str, seed: int, decision_ms: list[float]) -> dict:

@@ -24,6 +24,9 @@ class UserModel:
     """Pause for each reset prompt (s): noticing it and touching the reset point."""
     placement_noise: float = 0.0
     """σ (m) of the real placement around the planned location, per axis."""
+    pose_dropout: float = 0.0
+    """Chance that the tracker loses the pose at a goal (the user's events still come): the
+    session then goes on from the last pose it saw."""
 
     def movement_time(self, distance: float) -> float:
         """Fitts (Shannon form): MT = a + b·log2(D/W + 1)."""

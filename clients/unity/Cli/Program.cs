@@ -1,0 +1,506 @@
+// A scripted pihr user in C#, on the Unity client's runtime (clients/unity/Runtime): the console
+// twin of clients/bot.py. It connects as one user, says hello, follows every plan exactly (to the
+// reset point when told, then to the physical target; grabbed / placed / reset_done; back to its
+// rest point with the carried offset), streams poses at a fixed rate along straight lines, and
+// checks every offset the server sends against its own BodyWarp for the same pose. At the end it
+// prints one JSON line: what it sent and heard, and the largest |server − local| offset (m).
+//
+//   mcs -r:Newtonsoft.Json.dll -out:PihrCli.exe Runtime/*.cs Cli/Program.cs
+//   mono PihrCli.exe --url ws://127.0.0.1:8765/ws --user u1 --token T --moves 2
+//   mono PihrCli.exe --selftest | --samples
+using System;
+using System.Collections.Generic;
+using System.Diagnostics;
+using System.Globalization;
+using System.Threading;
+using Newtonsoft.Json.Linq;
+
+namespace Pihr.Client.Cli
+{
+    internal sealed class Options
+    {
+        public string Url = "ws://127.0.0.1:8765/ws";
+        public string User = "u1";
+        public string Token;
+        public string Session;
+        public double RateHz = 100.0;
+        /// <summary>Hand speed along each straight line (m/s).</summary>
+        public double Speed = 1.5;
+        /// <summary>Intermediate poses stop this short of the goal and the last lands on it, as
+        /// clients/bot.py does: a server detecting grabs and resets from the pose then sees them
+        /// on the goal, where the simulator's bots do.</summary>
+        public double Settle = 0.06;
+        public double HandZ = 0.0;
+        public int Moves = 1;
+        public double Timeout = 60.0;
+        /// <summary>Drop the connection (no close) once, right after the n-th new plan (0: never).</summary>
+        public int DropAfterPlans = 0;
+        public bool StreamIdle = true;
+        /// <summary>Say reset_done / grabbed / placed (false: leave them to the server's pose
+        /// detection; the local warp then follows reset_clear, the place plan and state alone).</summary>
+        public bool SendEvents = true;
+        public double Tolerance = 1e-6;
+
+        public static Options Parse(string[] args)
+        {
+            var o = new Options();
+            for (int i = 0; i < args.Length; i++)
+            {
+                string a = args[i];
+                Func<string> next = () =>
+                {
+                    if (i + 1 >= args.Length) throw new ArgumentException(a + " needs a value");
+                    return args[++i];
+                };
+                switch (a)
+                {
+                    case "--url": o.Url = next(); break;
+                    case "--user": o.User = next(); break;
+                    case "--token": o.Token = next(); break;
+                    case "--session": o.Session = next(); break;
+                    case "--rate": o.RateHz = Num(next()); break;
+                    case "--speed": o.Speed = Num(next()); break;
+                    case "--settle": o.Settle = Num(next()); break;
+                    case "--hand-z": o.HandZ = Num(next()); break;
+                    case "--moves": o.Moves = int.Parse(next(), CultureInfo.InvariantCulture); break;
+                    case "--timeout": o.Timeout = Num(next()); break;
+                    case "--drop-after-plans": o.DropAfterPlans = int.Parse(next(), CultureInfo.InvariantCulture); break;
+                    case "--tolerance": o.Tolerance = Num(next()); break;
+                    case "--no-idle-poses": o.StreamIdle = false; break;
+                    case "--no-events": o.SendEvents = false; break;
+                    default: throw new ArgumentException("unknown option " + a);
+                }
+            }
+            if (string.IsNullOrEmpty(o.Token)) throw new ArgumentException("--token is required");
+            if (o.RateHz <= 0 || o.Speed <= 0) throw new ArgumentException("--rate and --speed must be positive");
+            return o;
+        }
+
+        private static double Num(string s) { return double.Parse(s, CultureInfo.InvariantCulture); }
+    }
+
+    /// <summary>One thing to do: a pose (one per tick) or an event (right away).</summary>
+    internal sealed class Step
+    {
+        public Vec3? Pose;
+        public string Event;   // "reset_done", "grabbed", "placed", "move_done"
+    }
+
+    internal sealed class ScriptedUser
+    {
+        private readonly Options _o;
+        private readonly PihrClient _client;
+        private readonly Queue<Step> _steps = new Queue<Step>();
+        private Vec3? _hand;        // the last pose sent
+        private Vec3? _planHand;    // where the hand is once the queued steps are sent
+        private Vec3? _rest;
+        private Vec3 _carried = Vec3.Zero;
+        private bool _resync;
+        private bool _dropped;
+        private int _newPlans;
+
+        // the offset comparison: each offset is checked once the frames that follow it are in
+        // (the server answers a pose in the state the pose left: after a reset, grab or placement)
+        private OffsetMessage _pending;
+        private Vec3 _pendingHand;
+        private int _compared;
+        private double _maxDiff;
+        private readonly JArray _mismatches = new JArray();
+        private long _lastOffsetSeq = -1;
+
+        private int _welcomes, _tasks, _plansReset, _planResends, _movesDone, _states;
+        private string _firstMessage;
+        private readonly List<string> _errors = new List<string>();
+        private readonly List<string> _disconnects = new List<string>();
+        private readonly JArray _plans = new JArray();
+
+        public ScriptedUser(Options o)
+        {
+            _o = o;
+            _client = new PihrClient(o.Url, o.User, o.Token, o.Session);
+            _client.Connection.InitialBackoff = TimeSpan.FromSeconds(0.1);
+            _client.Connection.MaxBackoff = TimeSpan.FromSeconds(2);
+            _client.MessageReceived += m => { if (_firstMessage == null) _firstMessage = m.Type; };
+            _client.Welcomed += OnWelcome;
+            _client.TaskReceived += t => _tasks++;
+            _client.PlanReceived += OnPlan;
+            _client.OffsetReceived += OnOffset;
+            _client.StateReceived += OnState;
+            _client.ErrorReceived += e => _errors.Add(e.Code + ": " + e.Message);
+            _client.Disconnected += OnDisconnected;
+        }
+
+        public int Run()
+        {
+            var clock = Stopwatch.StartNew();
+            double tick = 1.0 / _o.RateHz;
+            double next = 0.0;
+            bool timedOut = false, finished = false;
+            double finishedAt = -1.0;
+            _client.Start();
+            while (true)
+            {
+                _client.Poll();
+                double now = clock.Elapsed.TotalSeconds;
+                if (now > _o.Timeout)
+                {
+                    timedOut = true;
+                    break;
+                }
+                if (_client.Connection.Status == ConnectionStatus.Stopped)
+                    break;  // a fatal error (auth, …)
+                bool done = _movesDone >= _o.Moves && _steps.Count == 0;
+                if (done)
+                {
+                    if (finishedAt < 0) finishedAt = now;
+                    // every pose answered (or a second's grace for the ones a dropped link lost)
+                    if (_lastOffsetSeq >= _client.LastSeq || now - finishedAt > 1.0)
+                    {
+                        finished = true;
+                        break;
+                    }
+                }
+                else if (_client.Connection.Welcomed && _hand.HasValue)
+                {
+                    Tick();
+                }
+                next += tick;
+                if (next < clock.Elapsed.TotalSeconds - tick)
+                    next = clock.Elapsed.TotalSeconds;  // late: do not burst to catch up
+                while (true)
+                {
+                    double left = next - clock.Elapsed.TotalSeconds;
+                    if (left <= 0)
+                        break;
+                    if (_client.Connection.Wait(TimeSpan.FromSeconds(left)))
+                        _client.Poll();  // frames in as they come, poses out on the tick
+                }
+            }
+            _client.Stop(TimeSpan.FromSeconds(2));
+            _client.Poll();
+            Resolve();
+            Console.WriteLine(Summary(finished, timedOut, clock.Elapsed.TotalSeconds).ToString(Newtonsoft.Json.Formatting.None));
+            Console.Out.Flush();
+            return finished && _mismatches.Count == 0 ? 0 : (timedOut ? 2 : 1);
+        }
+
+        // --- motion ---------------------------------------------------------------------------
+
+        /// <summary>One tracker frame: the events at the head of the queue, then one pose.</summary>
+        private void Tick()
+        {
+            while (_steps.Count > 0)
+            {
+                Step s = _steps.Dequeue();
+                if (s.Pose.HasValue)
+                {
+                    SendPose(s.Pose.Value);
+                    return;
+                }
+                DoEvent(s.Event);
+            }
+            if (_o.StreamIdle && _hand.HasValue && _movesDone < _o.Moves)
+                SendPose(_hand.Value);  // a tracker keeps streaming while the hand rests
+        }
+
+        private void SendPose(Vec3 p)
+        {
+            if (_client.SendPose(new Vec3(p.X, p.Y, _o.HandZ)) > 0)
+                _hand = p;
+        }
+
+        private void DoEvent(string e)
+        {
+            if (!_o.SendEvents && e != "move_done")
+                return;
+            switch (e)
+            {
+                case "reset_done": _client.SendResetDone(); break;
+                case "grabbed": _client.SendGrabbed(); break;
+                case "placed": _client.SendPlaced(); break;
+                case "move_done": _movesDone++; break;
+            }
+        }
+
+        /// <summary>Poses along the straight line from where the queued steps leave the hand to
+        /// <paramref name="goal"/>: one per tick at the hand's speed, stopping <c>Settle</c> short,
+        /// the last one on the goal.</summary>
+        private void Go(Vec3 goal)
+        {
+            goal = goal.XY;
+            Vec3 start = _planHand.HasValue ? _planHand.Value : goal;
+            double d = Vec3.DistanceXY(start, goal);
+            int n = Math.Max(1, (int)(d / _o.Speed * _o.RateHz));
+            for (int k = 1; k < n; k++)
+            {
+                Vec3 p = Vec3.Lerp(start, goal, (double)k / n);
+                if (Vec3.DistanceXY(p, goal) <= _o.Settle)
+                    break;
+                _steps.Enqueue(new Step { Pose = p });
+            }
+            _steps.Enqueue(new Step { Pose = goal });
+            _planHand = goal;
+        }
+
+        private void Do(string e) { _steps.Enqueue(new Step { Event = e }); }
+
+        // --- server frames --------------------------------------------------------------------
+
+        private void OnWelcome(WelcomeMessage w)
+        {
+            _welcomes++;
+            SceneUser me = _client.Me;
+            if (me == null)
+                throw new InvalidOperationException("the welcome's scene has no user " + _o.User);
+            if (!_hand.HasValue)
+                _hand = me.StartHand.XY;
+            _planHand = _hand;
+            _rest = me.RestPoint;
+            _resync = true;
+        }
+
+        private void OnDisconnected(string why)
+        {
+            _disconnects.Add(why);
+            _steps.Clear();   // the steps not sent are gone with the connection: plan again from the hand
+            _planHand = _hand;
+        }
+
+        private void OnState(StateMessage s)
+        {
+            _states++;
+            if (!_resync)
+                return;
+            _resync = false;  // the first state after a (re)connection says where the server sees us
+            UserStatus me;
+            if (s.Users.TryGetValue(_o.User, out me) && me.Phase == "returning" && _rest.HasValue &&
+                me.HandReal.HasValue && me.HandVirtual.HasValue)
+            {
+                _carried = (me.HandVirtual.Value - me.HandReal.Value).XY;
+                Go(_rest.Value - _carried);
+                Do("move_done");
+            }
+        }
+
+        private void OnPlan(PlanMessage p, bool again)
+        {
+            var entry = new JObject { { "phase", p.Phase }, { "object", p.Object }, { "prop", p.Prop },
+                                      { "reset", p.Reset }, { "again", again } };
+            _plans.Add(entry);
+            if (again) _planResends++; else _newPlans++;
+            if (p.Reset && !again) _plansReset++;
+            // a plan sent again is carried out (again) from where the hand is
+            if (p.Reset)
+            {
+                Go(p.ResetPoint);
+                Do("reset_done");
+            }
+            Go(p.PhysicalTarget);
+            if (p.IsPick)
+            {
+                Do("grabbed");
+            }
+            else
+            {
+                Do("placed");
+                _carried = (p.VirtualTarget - p.PhysicalTarget).XY;
+                if (_rest.HasValue)
+                    Go(_rest.Value - _carried);  // the virtual hand lands on the rest point
+                Do("move_done");
+            }
+            if (!again && _o.DropAfterPlans > 0 && _newPlans == _o.DropAfterPlans && !_dropped)
+            {
+                _dropped = true;
+                _client.Connection.Abort();  // vanish without a close; reconnects and says hello again
+            }
+        }
+
+        private void OnOffset(OffsetMessage o, Vec3? hand)
+        {
+            Resolve();
+            _lastOffsetSeq = Math.Max(_lastOffsetSeq, o.Seq);
+            if (hand.HasValue)
+            {
+                _pending = o;
+                _pendingHand = hand.Value;
+            }
+        }
+
+        private void Resolve()
+        {
+            if (_pending == null)
+                return;
+            Vec3 local = _client.Warp.Offset(_pendingHand);
+            double diff = Vec3.Distance(_pending.Offset, local);
+            _compared++;
+            if (diff > _maxDiff) _maxDiff = diff;
+            if (diff > _o.Tolerance && _mismatches.Count < 10)
+                _mismatches.Add(new JObject { { "seq", _pending.Seq }, { "hand", _pendingHand.ToJArray() },
+                                              { "server", _pending.Offset.ToJArray() }, { "local", local.ToJArray() },
+                                              { "stage", _client.Warp.Stage.ToString() } });
+            _pending = null;
+        }
+
+        private JObject Summary(bool finished, bool timedOut, double seconds)
+        {
+            return new JObject
+            {
+                { "client", "pihr-unity-cli" }, { "user", _o.User }, { "protocol", Protocol.Version },
+                { "finished", finished }, { "timed_out", timedOut }, { "seconds", Math.Round(seconds, 3) },
+                { "first_message", _firstMessage }, { "welcomes", _welcomes }, { "connections", _client.Connection.Connections },
+                { "disconnects", new JArray(_disconnects.ToArray()) }, { "fatal", _client.Connection.FatalError },
+                { "poses_sent", _client.PosesSent }, { "offsets_received", _client.OffsetsReceived },
+                { "offsets_compared", _compared }, { "max_offset_diff_m", _maxDiff },
+                { "mismatches", _mismatches }, { "tasks", _tasks }, { "plans_seen", _client.PlansReceived },
+                { "plans_with_reset", _plansReset }, { "plans_sent_again", _planResends },
+                { "reset_prompts", _client.ResetPrompts }, { "reset_clears", _client.ResetClears },
+                { "states", _states }, { "moves_done", _movesDone }, { "errors", new JArray(_errors.ToArray()) },
+                { "plans", _plans }
+            };
+        }
+    }
+
+    internal static class SelfTest
+    {
+        /// <summary>One sample of every message of protocol 1.0, both directions.</summary>
+        public static List<PihrMessage> Samples()
+        {
+            var scene = Json.ParseObject("{\"name\": \"t\", \"table\": {\"size\": [2.0, 1.0]}, \"users\": " +
+                                         "[{\"id\": \"u1\", \"reset_point\": [1.9, 0.1], \"rest_point\": [1.0, 0.1]}]}");
+            var state = new StateMessage();
+            state.Props["R1"] = new Vec3(0.5, 0.25, 0.0);
+            state.Objects["V1"] = new Vec3(0.75, 0.3, 0.0);
+            state.Users["u1"] = new UserStatus { Phase = "reaching", Connected = true, HandReal = new Vec3(1, 0.1, 0),
+                                                 HandVirtual = new Vec3(1.05, 0.1, 0) };
+            return new List<PihrMessage>
+            {
+                new HelloMessage { User = "u1", Token = "t0k3n" },
+                new HelloMessage { User = "u1", Token = "t0k3n", Session = "default" },
+                new PoseMessage { Seq = 7, T = 1.25, Hand = new Vec3(0.1, 0.2, 0.3) },
+                new PoseMessage { Seq = 8, T = 0.0, Hand = new Vec3(0.1, 1e-17, 0.0),
+                                  Props = new Dictionary<string, Vec3> { { "R1", new Vec3(0.5, 0.25, 0.0) } } },
+                new PickMessage { Object = "V1" },
+                new PlaceMessage { Target = new Vec3(1.2, 0.8, 0.0) },
+                new GrabbedMessage(),
+                new PlacedMessage(),
+                new PlacedMessage { Position = new Vec3(1.0, 0.5, 0.0) },
+                new ResetDoneMessage(),
+                new ByeMessage(),
+                new WelcomeMessage { Protocol = "1.0", User = "u1", Scene = scene,
+                                     Thresholds = new Thresholds { AngularDeg = 10.0, Translation = 0.2, Name = "T2" } },
+                new TaskMessage { Object = "V1", Target = new Vec3(1.2, 0.8, 0.0), Move = 3 },
+                new PlanMessage { Phase = "pick", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(0.5, 0.25, 0),
+                                  VirtualTarget = new Vec3(0.75, 0.3, 0), OriginReal = new Vec3(1.9, 0.1, 0),
+                                  OriginVirtual = new Vec3(1.9, 0.1, 0), Reset = true, ResetPoint = new Vec3(1.9, 0.1, 0) },
+                new OffsetMessage { Seq = 7, Offset = new Vec3(0.01, -0.02, 0), VirtualHand = new Vec3(0.11, 0.18, 0.3) },
+                new ResetPromptMessage { ResetPoint = new Vec3(1.9, 0.1, 0) },
+                new ResetClearMessage(),
+                state,
+                new ErrorMessage { Code = "busy", Message = "user u1 is reaching, not idle" },
+            };
+        }
+
+        public static int Run()
+        {
+            var failures = new List<string>();
+            var types = new HashSet<string>();
+            foreach (PihrMessage m in Samples())
+            {
+                string text = m.ToJson();
+                PihrMessage back = Protocol.Parse(text);
+                types.Add(m.Type);
+                if (back.GetType() != m.GetType() || back.ToJson() != text)
+                    failures.Add("round trip of " + m.Type + ": " + text + " -> " + back.ToJson());
+            }
+            foreach (string t in Protocol.ClientToServer) if (!types.Contains(t)) failures.Add("no sample of " + t);
+            foreach (string t in Protocol.ServerToClient) if (!types.Contains(t)) failures.Add("no sample of " + t);
+            // server frames may gain fields: ignored
+            var plan = (PlanMessage)Protocol.Parse("{\"type\":\"plan\",\"phase\":\"place\",\"object\":\"V1\",\"prop\":\"R1\"," +
+                "\"physical_target\":[1,0,0],\"virtual_target\":[1,0.2,0],\"origin_real\":[0,0,0],\"origin_virtual\":[0.1,0,0]," +
+                "\"reset\":false,\"reset_point\":[2,0,0],\"new_field\":{\"x\":1}}");
+            if (Protocol.Parse("{\"type\":\"later_type\",\"a\":1}") as UnknownMessage == null)
+                failures.Add("an unknown type must parse as UnknownMessage");
+            try { Protocol.Parse("{\"type\":\"offset\",\"seq\":1}"); failures.Add("a missing field must throw"); }
+            catch (ProtocolException) { }
+            // the warp: exact at both ends, z = 0
+            var r = new Redirection(plan.OriginReal, plan.OriginVirtual - plan.OriginReal, plan.PhysicalTarget, plan.VirtualTarget);
+            Check(failures, "at the origin", r.OffsetAt(new Vec3(0, 0, 0.5)), new Vec3(0.1, 0, 0));
+            Check(failures, "on the target", r.OffsetAt(new Vec3(1, 0, 0.5)), new Vec3(0, 0.2, 0));
+            Check(failures, "half way", r.OffsetAt(new Vec3(0.5, 0, 0)), new Vec3(0.05, 0.1, 0));
+            Check(failures, "beyond the target", r.OffsetAt(new Vec3(2, 0, 0)), new Vec3(0.1 / 3.0, 0.4 / 3.0, 0));  // α = 2/3
+            // the warp through a plan with a reset, then the grab, then a place plan from where the server saw the hand
+            var warp = new BodyWarp();
+            var pick = new PlanMessage { Phase = "pick", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(0.5, 0.5, 0),
+                                         VirtualTarget = new Vec3(0.7, 0.5, 0), OriginReal = new Vec3(1, 0, 0),
+                                         OriginVirtual = new Vec3(1.1, 0, 0), Reset = true, ResetPoint = new Vec3(2, 0, 0) };
+            warp.ApplyPlan(pick);
+            Check(failures, "reset: at the origin", warp.Offset(new Vec3(1, 0, 0)), new Vec3(0.1, 0, 0));
+            Check(failures, "reset: at the reset point", warp.Offset(new Vec3(2, 0, 0)), Vec3.Zero);
+            warp.ApplyResetClear();
+            Check(failures, "from the reset point", warp.Offset(new Vec3(2, 0, 0)), Vec3.Zero);
+            Check(failures, "on the prop", warp.Offset(new Vec3(0.5, 0.5, 0)), new Vec3(0.2, 0, 0));
+            if (warp.ApplyPlan(pick)) { } else failures.Add("the same plan again must be recognised");
+            if (warp.Stage != WarpStage.ToReset) failures.Add("a plan sent again with reset true goes back to the reset");
+            pick.Reset = false;
+            warp.ApplyPlan(pick);
+            Check(failures, "sent again after the reset", warp.Offset(new Vec3(2, 0, 0)), Vec3.Zero);
+            warp.ServerSaw(new Vec3(0.51, 0.5, 0));
+            warp.Grabbed();
+            Check(failures, "holding", warp.Offset(new Vec3(0.3, 0.3, 0)), new Vec3(0.2, 0, 0));
+            var place = new PlanMessage { Phase = "place", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(1.5, 0.5, 0),
+                                          VirtualTarget = new Vec3(1.5, 0.8, 0), OriginReal = new Vec3(0.5, 0.5, 0),
+                                          OriginVirtual = new Vec3(0.7, 0.5, 0), Reset = false, ResetPoint = new Vec3(2, 0, 0) };
+            warp.ApplyPlan(place);
+            if (warp.Active.Origin != new Vec3(0.51, 0.5, 0)) failures.Add("a place plan starts where the server saw the hand");
+            Check(failures, "place: at the origin", warp.Offset(new Vec3(0.51, 0.5, 0)), new Vec3(0.2, 0, 0));
+            warp.Placed(new Vec3(1.5, 0.45, 0));
+            Check(failures, "placed", warp.Offset(new Vec3(0, 0, 0)), new Vec3(0, 0.35, 0));
+            // the table frame
+            Vec3 tp = TableFrame.FromUnityLocal(1, 2, 3);
+            double ux, uy, uz;
+            TableFrame.ToUnityLocal(tp, out ux, out uy, out uz);
+            if (tp != new Vec3(1, 3, 2) || ux != 1 || uy != 2 || uz != 3) failures.Add("table frame conversion");
+            var result = new JObject { { "selftest", failures.Count == 0 ? "ok" : "failed" }, { "message_types", types.Count },
+                                       { "failures", new JArray(failures.ToArray()) } };
+            Console.WriteLine(result.ToString(Newtonsoft.Json.Formatting.None));
+            return failures.Count == 0 ? 0 : 1;
+        }
+
+        private static void Check(List<string> failures, string what, Vec3 got, Vec3 want)
+        {
+            if (Vec3.Distance(got, want) > 1e-12 || got.Z != 0.0)
+                failures.Add(what + ": " + got + " != " + want);
+        }
+    }
+
+    public static class Program
+    {
+        public static int Main(string[] args)
+        {
+            try
+            {
+                if (args.Length == 1 && args[0] == "--selftest")
+                    return SelfTest.Run();
+                if (args.Length == 1 && args[0] == "--samples")
+                {
+                    // one line per message: direction, then the frame (for the server's own parser)
+                    foreach (PihrMessage m in SelfTest.Samples())
+                        Console.WriteLine((m.FromClient ? "client " : "server ") + m.ToJson());
+                    return 0;
+                }
+                if (args.Length == 2 && args[0] == "--parse")
+                {
+                    // a server frame (as the server wrote it) back out as this client reads it
+                    Console.WriteLine(Protocol.Parse(args[1]).ToJson());
+                    return 0;
+                }
+                return new ScriptedUser(Options.Parse(args)).Run();
+            }
+            catch (ArgumentException e)
+            {
+                Console.Error.WriteLine("pihr-cli: " + e.Message);
+                return 64;
+            }
+        }
+    }
+}

@@ -1,0 +1,267 @@
+// The local body warp (DESIGN §3, Azmandian et al. 2016, with the offset carried over from one
+// redirection to the next), computed from `plan` alone so that the rendered hand never waits for
+// the network. It mirrors what the server's session does for this user (server/session/machine.py:
+// _start_redirection, _finish_reset, _grab, _put), so that its offset equals the server's `offset`
+// for the same pose. Double precision; the warp works on x, y (the table plane); offsets have z = 0.
+using System;
+
+namespace Pihr.Client
+{
+    /// <summary>
+    /// One redirection: the real hand starts at <see cref="Origin"/> carrying <see cref="OriginOffset"/>
+    /// (virtual − real, O0) and must end at the pair (<see cref="RealTarget"/> P1,
+    /// <see cref="VirtualTarget"/> V1), offset O1 = V1 − P1. For the real hand H:
+    /// α = |H − O| / (|H − O| + |H − P1|) clamped to [0, 1], α = 1 on the target, and
+    /// offset = (1 − α)·O0 + α·O1. In HaRT's terms: the warp origin is <see cref="Origin"/>, the
+    /// redirection target's real and virtual positions are P1 and V1.
+    /// </summary>
+    public sealed class Redirection
+    {
+        public readonly Vec3 Origin;
+        public readonly Vec3 OriginOffset;
+        public readonly Vec3 RealTarget;
+        public readonly Vec3 VirtualTarget;
+
+        public Redirection(Vec3 origin, Vec3 originOffset, Vec3 realTarget, Vec3 virtualTarget)
+        {
+            Origin = origin.XY;
+            OriginOffset = originOffset.XY;
+            RealTarget = realTarget.XY;
+            VirtualTarget = virtualTarget.XY;
+        }
+
+        /// <summary>From the pair (real0, virtual0) to the pair (real1, virtual1).</summary>
+        public static Redirection Between(Vec3 real0, Vec3 virtual0, Vec3 real1, Vec3 virtual1)
+        {
+            return new Redirection(real0, virtual0 - real0, real1, virtual1);
+        }
+
+        /// <summary>O1 = V1 − P1.</summary>
+        public Vec3 TargetOffset { get { return (VirtualTarget - RealTarget).XY; } }
+
+        /// <summary>α for the real hand at <paramref name="hand"/> (x, y).</summary>
+        public double Progress(Vec3 hand)
+        {
+            double dO = Vec3.DistanceXY(hand, Origin);
+            double dT = Vec3.DistanceXY(hand, RealTarget);
+            double total = dO + dT;
+            if (dT == 0.0 || total <= 0.0)
+                return 1.0;
+            double a = dO / total;
+            return a < 0.0 ? 0.0 : (a > 1.0 ? 1.0 : a);
+        }
+
+        /// <summary>The offset (virtual − real, z = 0) for the real hand at <paramref name="hand"/>.</summary>
+        public Vec3 OffsetAt(Vec3 hand)
+        {
+            double a = Progress(hand);
+            Vec3 t = TargetOffset;
+            return new Vec3((1.0 - a) * OriginOffset.X + a * t.X, (1.0 - a) * OriginOffset.Y + a * t.Y, 0.0);
+        }
+    }
+
+    /// <summary>Where this user's redirection stands, as the local warp sees it.</summary>
+    public enum WarpStage
+    {
+        /// <summary>No redirection yet: the carried offset (zero at the start).</summary>
+        None,
+        /// <summary>The plan needs a reset: warping towards (reset point, reset point), the offset unwinding to zero.</summary>
+        ToReset,
+        /// <summary>Warping to the plan's (physical target, virtual target).</summary>
+        ToTarget,
+        /// <summary>The prop is held (free mode, or until the place plan arrives): offset object − prop.</summary>
+        Holding,
+        /// <summary>The prop is down: offset virtual target − where the prop really stands.</summary>
+        Placed
+    }
+
+    /// <summary>
+    /// The body warp of one user, driven by the server's frames (<see cref="ApplyPlan"/>,
+    /// <see cref="ApplyResetClear"/>, <see cref="ApplyState"/>) and, so as not to wait for the
+    /// network, by the client's own events (<see cref="Grabbed"/>, <see cref="Placed"/>,
+    /// <see cref="ResetDone"/>). Every transition is idempotent: the server's confirmation of a
+    /// local event changes nothing. Ask <see cref="Offset"/> every frame.
+    /// </summary>
+    /// <remarks>
+    /// What the server does, and so this class:
+    /// <list type="bullet">
+    /// <item>A plan without reset starts the redirection from the hand's current (real, virtual)
+    /// pair. For a pick plan that pair is (origin_real, origin_virtual). For a place plan the
+    /// offset is origin_virtual − origin_real (object − prop, carried since the grab) and the
+    /// redirection starts where the server last saw the real hand (<see cref="ServerSaw"/>),
+    /// which is on the prop within the grab radius: not exactly origin_real (the prop).</item>
+    /// <item>A plan with reset first warps from that pair to (reset_point, reset_point); after
+    /// reset_clear (or the local reset) from (reset_point, reset_point) to the targets.</item>
+    /// <item>After the grab: offset object − prop; after the placement: virtual target − where the
+    /// prop stands (the physical target unless the client said otherwise); kept until the next plan.</item>
+    /// </list>
+    /// </remarks>
+    public sealed class BodyWarp
+    {
+        private PlanMessage _plan;
+        private bool _planHadReset;
+        private Redirection _toReset, _direct, _fromReset, _active;
+        private Vec3 _carried = Vec3.Zero;
+        private Vec3? _serverHand;
+
+        public WarpStage Stage { get; private set; }
+
+        /// <summary>The plan being carried out (or the last one).</summary>
+        public PlanMessage Plan { get { return _plan; } }
+
+        /// <summary>The redirection under way (null while holding, placed, or before any plan).</summary>
+        public Redirection Active { get { return _active; } }
+
+        /// <summary>The offset while no redirection runs.</summary>
+        public Vec3 CarriedOffset { get { return _carried; } }
+
+        public bool ResetPending { get { return Stage == WarpStage.ToReset; } }
+
+        /// <summary>The real target the hand goes to now: the reset point while a reset is
+        /// pending, else the plan's physical target (null without a redirection).</summary>
+        public Vec3? CurrentRealTarget { get { return _active == null ? (Vec3?)null : _active.RealTarget; } }
+
+        /// <summary>Offset (virtual − real, z = 0) for the real hand at <paramref name="hand"/> (table frame).</summary>
+        public Vec3 Offset(Vec3 hand)
+        {
+            return _active != null ? _active.OffsetAt(hand) : _carried;
+        }
+
+        /// <summary>Where to render the hand: real hand + <see cref="Offset"/>.</summary>
+        public Vec3 VirtualHand(Vec3 hand)
+        {
+            return hand + Offset(hand);
+        }
+
+        /// <summary>The real hand of the last pose the server answered (the offset for it came
+        /// in). <see cref="PihrClient"/> calls this for every offset.</summary>
+        public void ServerSaw(Vec3 hand)
+        {
+            _serverHand = hand.XY;
+        }
+
+        /// <summary>Back to the start: no plan, no offset.</summary>
+        public void Clear()
+        {
+            _plan = null;
+            _planHadReset = false;
+            _toReset = _direct = _fromReset = _active = null;
+            _carried = Vec3.Zero;
+            _serverHand = null;
+            Stage = WarpStage.None;
+        }
+
+        /// <summary>
+        /// A plan from the server. Returns true when it is the plan under way sent again (on
+        /// reconnection): the redirection is kept as it started, the reset done if the server says
+        /// so (reset false now).
+        /// </summary>
+        public bool ApplyPlan(PlanMessage p)
+        {
+            if (p == null) throw new ArgumentNullException("p");
+            bool again = p.SameRedirection(_plan);
+            if (!again)
+            {
+                Vec3 o0 = (p.OriginVirtual - p.OriginReal).XY;
+                Vec3 origin = p.IsPick || !_serverHand.HasValue ? p.OriginReal.XY : _serverHand.Value;
+                Vec3 reset = p.ResetPoint.XY;
+                _toReset = new Redirection(origin, o0, reset, reset);
+                _direct = new Redirection(origin, o0, p.PhysicalTarget, p.VirtualTarget);
+                _fromReset = Redirection.Between(reset, reset, p.PhysicalTarget, p.VirtualTarget);
+                _planHadReset = p.Reset;
+            }
+            _plan = p;
+            if (p.Reset)
+            {
+                _active = _toReset;
+                Stage = WarpStage.ToReset;
+            }
+            else
+            {
+                _active = _planHadReset ? _fromReset : _direct;
+                Stage = WarpStage.ToTarget;
+            }
+            return again;
+        }
+
+        /// <summary>The server saw the reset done (reset_clear).</summary>
+        public void ApplyResetClear()
+        {
+            ResetDone();
+        }
+
+        /// <summary>The hand touched the reset point (locally seen, or reset_clear): from
+        /// (reset, reset) to the targets, zero offset at the reset point.</summary>
+        public void ResetDone()
+        {
+            if (Stage != WarpStage.ToReset)
+                return;
+            _active = _fromReset;
+            Stage = WarpStage.ToTarget;
+        }
+
+        /// <summary>The hand holds the prop of the pick plan: offset object − prop from now on.</summary>
+        public void Grabbed()
+        {
+            if (_plan == null || !_plan.IsPick || Stage != WarpStage.ToTarget)
+                return;
+            Hold((_plan.VirtualTarget - _plan.PhysicalTarget).XY);
+        }
+
+        /// <summary>The prop of the place plan is down (at <paramref name="position"/>, or at the
+        /// physical target when null): offset virtual target − position from now on.</summary>
+        public void Placed(Vec3? position = null)
+        {
+            if (_plan == null || _plan.IsPick || Stage != WarpStage.ToTarget)
+                return;
+            _carried = (_plan.VirtualTarget - (position.HasValue ? position.Value : _plan.PhysicalTarget)).XY;
+            _active = null;
+            Stage = WarpStage.Placed;
+        }
+
+        /// <summary>A state from the server: catches up with what the server detected from the
+        /// pose (a grab, a placement, a reset) before the client said so. Never goes back.</summary>
+        public void ApplyState(StateMessage state, string user)
+        {
+            UserStatus me;
+            if (state == null || _plan == null || !state.Users.TryGetValue(user, out me) || me.Phase == null)
+                return;
+            Vec3 prop, obj;
+            switch (me.Phase)
+            {
+                case "holding":
+                    if (_plan.IsPick && Stage == WarpStage.ToTarget)
+                    {
+                        // the server's carried offset: the object minus the prop, as they stand
+                        if (state.Objects.TryGetValue(_plan.Object, out obj) && state.Props.TryGetValue(_plan.Prop, out prop))
+                            Hold((obj - prop).XY);
+                        else
+                            Grabbed();
+                    }
+                    break;
+                case "idle":
+                case "returning":
+                    if (!_plan.IsPick && Stage == WarpStage.ToTarget)
+                    {
+                        if (state.Props.TryGetValue(_plan.Prop, out prop))
+                            Placed(prop);  // where the prop really stands
+                        else
+                            Placed();
+                    }
+                    break;
+                case "reaching":
+                case "carrying":
+                    if (Stage == WarpStage.ToReset && (me.Phase == "reaching") == _plan.IsPick)
+                        ResetDone();
+                    break;
+            }
+        }
+
+        private void Hold(Vec3 carried)
+        {
+            _carried = carried;
+            _active = null;
+            Stage = WarpStage.Holding;
+        }
+    }
+}
