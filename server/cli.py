@@ -396,10 +396,11 @@ def _add_calibrate(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .runtime import tune_allocator
+    from .runtime import limit_threads, tune_allocator
     from .scene_file import SceneFileError
 
     tune_allocator()
+    limit_threads()
     parser = argparse.ArgumentParser(prog="pihr", description="Proxy-importance haptic retargeting server and tools.")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)

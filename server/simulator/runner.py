@@ -205,6 +205,12 @@ class FixedScene:
         return self.spec.with_script(generate_script(self.spec, seed, self.moves))
 
 
+def _worker_setup() -> None:
+    from ..runtime import limit_threads, tune_allocator
+    tune_allocator()
+    limit_threads()
+
+
 def run_many(factory: SceneFactory, configs: Iterable[RunConfig], seeds: Iterable[int],
              workers: int | None = None, progress: bool | None = None) -> list[dict]:
     """Every config on every seed, in parallel; results ordered by (config, seed)."""
@@ -214,7 +220,7 @@ def run_many(factory: SceneFactory, configs: Iterable[RunConfig], seeds: Iterabl
     if workers <= 1:
         return [_job(j) for j in tqdm(jobs, desc="simulate", disable=progress is False if progress is not None else None,
                                       leave=False)]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_setup) as pool:
         it = pool.map(_job, jobs, chunksize=max(1, len(jobs) // (workers * 8)))
         return list(tqdm(it, total=len(jobs), desc="simulate", leave=False,
                          disable=(not progress) if progress is not None else None))

@@ -1,0 +1,144 @@
+"""Decision latency against reset rate: one point per method and setting, the Pareto front marked.
+
+Scene U at T2, the same seeds for every point (each run rebuilds its scene and script from the
+seed). x is the p99 of every decision's time pooled over the seeds, y the mean reset rate. The
+settings varied, one at a time around DESIGN's defaults: PIHR's placement cell (1, 2, 3, 5, 10
+cm), RATIO_D (0.5–1.0), RATIO_R (0.3–0.8) and K (8–64); CC1 and CC2 as they are.
+
+    python bench/pareto.py --seeds 30 --out runs/bench
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from server.retargeting import EngineSettings, Thresholds  # noqa: E402
+from server.runtime import limit_threads, tune_allocator  # noqa: E402
+from server.simulator.runner import GeneratedScene, RunConfig, run_many  # noqa: E402
+
+DEFAULTS = EngineSettings()
+
+
+def settings_grid() -> list[tuple[str, str, RunConfig]]:
+    """(label, family, config) for every point."""
+    points = [("CC1", "CC1", RunConfig("cc1", keep_times=True)), ("CC2", "CC2", RunConfig("cc2", keep_times=True))]
+
+    def pihr(label, family, **changes):
+        points.append((label, family, RunConfig("pihr", settings=DEFAULTS.with_(**changes), keep_times=True)))
+
+    for cell in (0.01, 0.02, 0.03, 0.05, 0.10):
+        pihr(f"PIHR cell {cell * 100:g} cm", "cell", cell=cell)
+    for d in (0.5, 0.6, 0.7, 0.8, 0.9, 1.0):
+        pihr(f"PIHR RATIO_D {d:g}", "RATIO_D", ratio_d=d)
+    for r in (0.3, 0.4, 0.5, 0.6, 0.7, 0.8):
+        pihr(f"PIHR RATIO_R {r:g}", "RATIO_R", ratio_r=r)
+    for k in (8, 16, 28, 48, 64):
+        pihr(f"PIHR K {k}", "K", k_samples=k)
+    return points
+
+
+def pareto_front(xs, ys) -> list[int]:
+    """Indices of the points no other point beats on both (lower is better on both)."""
+    idx = []
+    for i, (x, y) in enumerate(zip(xs, ys)):
+        if not any((x2 <= x and y2 <= y) and (x2 < x or y2 < y) for j, (x2, y2) in enumerate(zip(xs, ys)) if j != i):
+            idx.append(i)
+    return sorted(idx, key=lambda i: xs[i])
+
+
+def run(seeds: int, moves: int, workers: int | None, scene: str = "U", threshold: str = "T2") -> dict:
+    grid = settings_grid()
+    factory = GeneratedScene(scene, moves, Thresholds.preset(threshold))
+    seed_list = list(range(seeds))
+    t0 = time.monotonic()
+    runs = run_many(factory, [c for _, _, c in grid], seed_list, workers=workers, progress=False)
+    points = []
+    for k, (label, family, config) in enumerate(grid):
+        rs = runs[k * seeds:(k + 1) * seeds]
+        times = np.concatenate([r["decision_times_ms"] for r in rs])
+        rates = np.array([r["reset_rate"] for r in rs])
+        points.append({"label": label, "family": family, "method": config.method,
+                       "settings": {k2: getattr(config.settings, k2) for k2 in ("cell", "ratio_d", "ratio_r", "k_samples")},
+                       "reset_rate": float(rates.mean()), "reset_rate_sd": float(rates.std(ddof=1)),
+                       "decision_ms_p50": float(np.percentile(times, 50)),
+                       "decision_ms_p99": float(np.percentile(times, 99)), "decision_ms_max": float(times.max()),
+                       "decisions": int(times.size)})
+    front = pareto_front([p["decision_ms_p99"] for p in points], [p["reset_rate"] for p in points])
+    for i, p in enumerate(points):
+        p["on_front"] = i in front
+    return {"scene": scene, "threshold": threshold, "seeds": seeds, "moves": moves, "points": points,
+            "front": [points[i]["label"] for i in front], "seconds": time.monotonic() - t0}
+
+
+def chart(doc: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"CC1": "tab:gray", "CC2": "black", "cell": "tab:blue", "RATIO_D": "tab:orange",
+              "RATIO_R": "tab:green", "K": "tab:purple"}
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12, 4.8), dpi=110, gridspec_kw={"width_ratios": [1, 1.4]})
+    pts = doc["points"]
+    for a in (ax, zoom):
+        for fam, color in colors.items():
+            sel = [p for p in pts if p["family"] == fam]
+            a.scatter([p["decision_ms_p99"] for p in sel], [p["reset_rate"] for p in sel], color=color, label=fam,
+                      s=28, zorder=3)
+        front = [p for p in pts if p["on_front"]]
+        a.plot([p["decision_ms_p99"] for p in front], [p["reset_rate"] for p in front], "r-", lw=1, zorder=2,
+               label="Pareto front")
+        a.set_xscale("log")
+        a.set_xlabel("p99 decision time (ms, log)")
+        a.set_ylabel("reset rate")
+        a.grid(alpha=0.3, which="both")
+    pihr = [p for p in pts if p["method"] == "pihr"]
+    ys = [p["reset_rate"] for p in pihr]
+    zoom.set_ylim(min(ys) - 0.01, max(ys) + 0.01)
+    zoom.set_xlim(min(p["decision_ms_p99"] for p in pihr) * 0.8, max(p["decision_ms_p99"] for p in pihr) * 1.25)
+    for p in pihr:
+        zoom.annotate(p["label"].replace("PIHR ", ""), (p["decision_ms_p99"], p["reset_rate"]), fontsize=7,
+                      xytext=(3, 3), textcoords="offset points")
+    ax.set_title(f"Scene {doc['scene']}, {doc['threshold']}, {doc['seeds']} seeds")
+    zoom.set_title("PIHR settings (zoom)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, default=30)
+    p.add_argument("--moves", type=int, default=50)
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--out", type=Path, default=Path("runs/bench"))
+    args = p.parse_args(argv)
+    tune_allocator()
+    limit_threads()
+    doc = run(args.seeds, args.moves, args.workers)
+    doc["command"] = " ".join(["python", "bench/pareto.py"] + (argv if argv is not None else sys.argv[1:]))
+    doc["machine"] = {"python": platform.python_version(), "cpus": os.cpu_count()}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "pareto.json").write_text(json.dumps(doc, indent=1))
+    chart(doc, args.out / "pareto.png")
+    for q in doc["points"]:
+        print(f"{q['label']:<22} reset {q['reset_rate']:.3f} ± {q['reset_rate_sd']:.3f}   p50 {q['decision_ms_p50']:7.3f} ms"
+              f"   p99 {q['decision_ms_p99']:7.3f} ms{'   front' if q['on_front'] else ''}")
+    print(f"wrote {args.out / 'pareto.json'} and {args.out / 'pareto.png'} ({doc['seconds']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
