@@ -195,6 +195,29 @@ async def measure(n_users: int, duration: float, rate: float, block: float, seed
             "server_rss_growth_kb": rss1 - rss0}
 
 
+def chart(results: list[dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    users = [r["users"] for r in results]
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    for key, color, label in (("pihr", "tab:blue", "pihr /ws (pose → offset)"), ("echo", "tab:gray", "bare echo")):
+        ax.plot(users, [r[key]["p50_ms"] for r in results], "o-", color=color, label=f"{label} p50")
+        ax.plot(users, [r[key]["p99_ms"] for r in results], "s--", color=color, alpha=0.6, label=f"{label} p99")
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(users, [str(u) for u in users])
+    ax.set_xlabel(f"users, each at {results[0]['rate_hz']:g} Hz")
+    ax.set_ylabel("round trip (ms)")
+    ax.set_title("Pose → offset round trip on loopback")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--users", type=int, nargs="+", default=[2, 16])
@@ -203,6 +226,7 @@ def main(argv=None) -> int:
     p.add_argument("--block", type=float, default=5.0, help="seconds per alternating echo/pihr block")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--png", type=Path, default=None, help="chart of p50/p99 against users")
     args = p.parse_args(argv)
     results = []
     for n in args.users:
@@ -220,6 +244,9 @@ def main(argv=None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=1))
         print(f"wrote {args.json}")
+    if args.png:
+        chart(results, args.png)
+        print(f"wrote {args.png}")
     return 0
 
 

@@ -103,3 +103,12 @@ def test_an_illegal_decision_is_caught_by_the_checks():
         run_one(spec, RunConfig("cc1", check_legal=False), 0)  # unchecked, it goes through
     finally:
         runner.make_planner = real
+
+
+def test_pihr_bench_runs_the_benchmarks_and_writes_json_and_charts(tmp_path):
+    from server.cli import main
+
+    assert main(["bench", "--quick", "--only", "pareto,reference", "--out", str(tmp_path)]) == 0
+    assert {p.name for p in tmp_path.iterdir()} == {"pareto.json", "pareto.png", "decisions.json"}
+    with pytest.raises(SystemExit, match="unknown benchmark nope"):
+        main(["bench", "--only", "nope", "--out", str(tmp_path)])
