@@ -88,12 +88,22 @@ def test_the_runtime_reads_and_writes_every_message_as_the_server_does(cli):
     index = json.loads((UNITY.parents[1] / "protocol" / "schema" / "index.json").read_text())
     assert seen["client"] == set(index["client_to_server"]) and seen["server"] == set(index["server_to_client"])
     # a server frame as pydantic writes it, read by the C# client and written back: the same message
+    # (with the warp origin, and without it, as from an older server: absent or null)
     plan = PlanMsg(phase="place", object="V3", prop="R2", physical_target=(0.1 + 0.2, 1 / 3, 0.0),
                    virtual_target=(1.2, 0.8, 0.0), origin_real=(1e-17, 0.5, 0.0), origin_virtual=(0.7, 0.55, 0.0),
-                   reset=True, reset_point=(1.95, 0.05, 0.0))
-    back = _run([*cli, "--parse", plan.model_dump_json()], timeout=30)
-    assert back.returncode == 0, back.stderr
-    assert parse_server(back.stdout.strip()) == plan
+                   reset=True, reset_point=(1.95, 0.05, 0.0), warp_origin_real=(0.0123, 0.4987, 0.0),
+                   warp_origin_virtual=(0.7123, 0.5487, 0.0))
+    older = plan.model_copy(update={"warp_origin_real": None, "warp_origin_virtual": None})
+    for frame, want in ((plan.model_dump_json(), plan), (older.model_dump_json(exclude_none=True), older),
+                        (older.model_dump_json(), older)):
+        back = _run([*cli, "--parse", frame], timeout=30)
+        assert back.returncode == 0, back.stderr
+        assert parse_server(back.stdout.strip()) == want
+        assert ("warp_origin_real" in back.stdout) == (want.warp_origin_real is not None)
+
+
+def _dist_xy(a, b) -> float:
+    return ((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) ** 0.5
 
 
 def _serve(sync):
@@ -134,13 +144,19 @@ def _bot_in_thread(url: str, bot: ScriptedUser, done, timeout: float):
     return thread, result
 
 
-@pytest.mark.parametrize("drop_after_plans, events", [(0, True), (2, True), (0, False)],
-                         ids=["steady", "reconnects", "pose-detection-only"])
-def test_the_csharp_client_plays_u1_and_its_local_warp_equals_the_servers_offsets(cli, drop_after_plans, events):
+@pytest.mark.parametrize("drop_after_plans, events, early, restart", [
+    (0, True, False, False), (2, True, False, False), (0, False, False, False), (0, False, True, False),
+    (2, False, True, True)], ids=["steady", "reconnects", "pose-detection-only", "early-detection", "restarted"])
+def test_the_csharp_client_plays_u1_and_its_local_warp_equals_the_servers_offsets(cli, drop_after_plans, events,
+                                                                                   early, restart):
     """``events``: the C# client says reset_done/grabbed/placed (its warp switching at once);
-    without, the server sees them from the pose and the warp follows reset_clear, the place plan
-    and ``state`` alone. With ``drop_after_plans`` it vanishes (no close) right after its second
-    plan, reconnects with backoff, says hello again and carries out the plan sent again."""
+    without, the server sees them from the pose and the warp follows the plan, reset_clear and
+    ``state`` alone. With ``drop_after_plans`` it vanishes (no close) right after its second
+    plan, reconnects with backoff, says hello again and carries out the plan sent again; with
+    ``restart`` its warp forgets everything at the drop, as a Unity app restarted mid-move.
+    ``early``: the hand steps 1.5 cm at a time right up to each goal (no settling 6 cm short),
+    so the server detects the grab up to 2 cm before the prop and the place plan's warp starts
+    there, not at its ``origin_real`` (the prop): only the plan's warp origin says where."""
     spec = generate("two-user", SEED, MOVES)
     tokens = {u.id: f"token-{u.id}" for u in spec.users}
     session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig())  # grabs, resets seen from the pose
@@ -156,6 +172,10 @@ def test_the_csharp_client_plays_u1_and_its_local_warp_equals_the_servers_offset
             cmd += ["--drop-after-plans", str(drop_after_plans)]
         if not events:
             cmd += ["--no-events"]
+        if early:
+            cmd += ["--settle", "0", "--speed", "1.5"]
+        if restart:
+            cmd += ["--restart-warp"]
         proc = _run(cmd, timeout=45)
         assert proc.stdout.strip(), f"no summary (rc {proc.returncode}): {proc.stderr}"
         summary = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -175,6 +195,14 @@ def test_the_csharp_client_plays_u1_and_its_local_warp_equals_the_servers_offset
     assert summary["poses_sent"] > 0 and summary["offsets_received"] > 0
     assert summary["plans_seen"] >= 1 and summary["reset_prompts"] >= 1 and summary["reset_clears"] >= 1
     assert summary["mismatches"] == [] and summary["max_offset_diff_m"] <= TOLERANCE
+    places = [p for p in summary["plans"] if p["phase"] == "place"]
+    assert places and all("warp_origin_real" in p and "warp_origin_virtual" in p for p in summary["plans"])
+    start_off_prop = max(_dist_xy(p["warp_origin_real"], p["origin_real"]) for p in places)
+    if early:  # the warp origin matters: a warp from origin_real would be off by millimetres
+        assert 1e-3 < start_off_prop <= 0.02 + 1e-9
+        assert summary["max_offset_diff_without_warp_origin_m"] > 1e-4
+    elif events:  # the grab said on the prop: the place plan's warp starts there
+        assert start_off_prop == 0.0
     u1 = [i for i in sync.session.interactions if i.user == "u1"]
     assert summary["plans_with_reset"] == sum(i.needs_reset for i in u1) == summary["reset_clears"]
     if drop_after_plans:

@@ -2,8 +2,9 @@
 // twin of clients/bot.py. It connects as one user, says hello, follows every plan exactly (to the
 // reset point when told, then to the physical target; grabbed / placed / reset_done; back to its
 // rest point with the carried offset), streams poses at a fixed rate along straight lines, and
-// checks every offset the server sends against its own BodyWarp for the same pose. At the end it
-// prints one JSON line: what it sent and heard, and the largest |server − local| offset (m).
+// checks every offset the server sends against its own BodyWarp for the same pose (and against a
+// second BodyWarp that is never told the plans' warp origin, to show what that would cost). At the
+// end it prints one JSON line: what it sent and heard, and the largest |server − local| offset (m).
 //
 //   mcs -r:Newtonsoft.Json.dll -out:PihrCli.exe Runtime/*.cs Cli/Program.cs
 //   mono PihrCli.exe --url ws://127.0.0.1:8765/ws --user u1 --token T --moves 2
@@ -35,6 +36,9 @@ namespace Pihr.Client.Cli
         public double Timeout = 60.0;
         /// <summary>Drop the connection (no close) once, right after the n-th new plan (0: never).</summary>
         public int DropAfterPlans = 0;
+        /// <summary>After that drop the warp starts afresh (as in an app restarted mid-move): it
+        /// has only what the server sends on the reconnection (welcome, state, the plan again).</summary>
+        public bool RestartWarp = false;
         public bool StreamIdle = true;
         /// <summary>Say reset_done / grabbed / placed (false: leave them to the server's pose
         /// detection; the local warp then follows reset_clear, the place plan and state alone).</summary>
@@ -68,6 +72,7 @@ namespace Pihr.Client.Cli
                     case "--tolerance": o.Tolerance = Num(next()); break;
                     case "--no-idle-poses": o.StreamIdle = false; break;
                     case "--no-events": o.SendEvents = false; break;
+                    case "--restart-warp": o.RestartWarp = true; break;
                     default: throw new ArgumentException("unknown option " + a);
                 }
             }
@@ -90,13 +95,16 @@ namespace Pihr.Client.Cli
     {
         private readonly Options _o;
         private readonly PihrClient _client;
+        /// <summary>Fed like the client's warp, but with every plan stripped of its warp origin.</summary>
+        private readonly BodyWarp _blind = new BodyWarp();
+        private PlanMessage _lastPlan;
         private readonly Queue<Step> _steps = new Queue<Step>();
         private Vec3? _hand;        // the last pose sent
         private Vec3? _planHand;    // where the hand is once the queued steps are sent
         private Vec3? _rest;
         private Vec3 _carried = Vec3.Zero;
         private bool _resync;
-        private bool _dropped;
+        private bool _dropped, _restarted;
         private int _newPlans;
 
         // the offset comparison: each offset is checked once the frames that follow it are in
@@ -104,7 +112,7 @@ namespace Pihr.Client.Cli
         private OffsetMessage _pending;
         private Vec3 _pendingHand;
         private int _compared;
-        private double _maxDiff;
+        private double _maxDiff, _maxBlindDiff;
         private readonly JArray _mismatches = new JArray();
         private long _lastOffsetSeq = -1;
 
@@ -126,6 +134,7 @@ namespace Pihr.Client.Cli
             _client.PlanReceived += OnPlan;
             _client.OffsetReceived += OnOffset;
             _client.StateReceived += OnState;
+            _client.ResetCleared += () => _blind.ApplyResetClear();
             _client.ErrorReceived += e => _errors.Add(e.Code + ": " + e.Message);
             _client.Disconnected += OnDisconnected;
         }
@@ -215,9 +224,9 @@ namespace Pihr.Client.Cli
                 return;
             switch (e)
             {
-                case "reset_done": _client.SendResetDone(); break;
-                case "grabbed": _client.SendGrabbed(); break;
-                case "placed": _client.SendPlaced(); break;
+                case "reset_done": _client.SendResetDone(); _blind.ResetDone(); break;
+                case "grabbed": _client.SendGrabbed(); _blind.Grabbed(); break;
+                case "placed": _client.SendPlaced(); _blind.Placed(); break;
                 case "move_done": _movesDone++; break;
             }
         }
@@ -249,6 +258,13 @@ namespace Pihr.Client.Cli
         private void OnWelcome(WelcomeMessage w)
         {
             _welcomes++;
+            Resolve();  // every frame of a lost connection is in
+            if (_o.RestartWarp && _welcomes > 1 && !_restarted)
+            {
+                _restarted = true;  // what a restarted app has: nothing but what follows
+                _client.Warp.Clear();
+                _blind.Clear();
+            }
             SceneUser me = _client.Me;
             if (me == null)
                 throw new InvalidOperationException("the welcome's scene has no user " + _o.User);
@@ -269,6 +285,7 @@ namespace Pihr.Client.Cli
         private void OnState(StateMessage s)
         {
             _states++;
+            _blind.ApplyState(s, _o.User);
             if (!_resync)
                 return;
             _resync = false;  // the first state after a (re)connection says where the server sees us
@@ -282,10 +299,19 @@ namespace Pihr.Client.Cli
             }
         }
 
-        private void OnPlan(PlanMessage p, bool again)
+        private void OnPlan(PlanMessage p, bool warpAgain)
         {
+            // the plan under way sent again (the warp may have forgotten it: --restart-warp)
+            bool again = p.SameRedirection(_lastPlan);
+            _lastPlan = p;
+            var blind = (PlanMessage)Protocol.Parse(p.ToJson());
+            blind.WarpOriginReal = blind.WarpOriginVirtual = null;
+            _blind.ApplyPlan(blind);
             var entry = new JObject { { "phase", p.Phase }, { "object", p.Object }, { "prop", p.Prop },
-                                      { "reset", p.Reset }, { "again", again } };
+                                      { "reset", p.Reset }, { "again", again }, { "origin_real", p.OriginReal.ToJArray() },
+                                      { "origin_virtual", p.OriginVirtual.ToJArray() } };
+            if (p.WarpOriginReal.HasValue) entry["warp_origin_real"] = p.WarpOriginReal.Value.ToJArray();
+            if (p.WarpOriginVirtual.HasValue) entry["warp_origin_virtual"] = p.WarpOriginVirtual.Value.ToJArray();
             _plans.Add(entry);
             if (again) _planResends++; else _newPlans++;
             if (p.Reset && !again) _plansReset++;
@@ -334,6 +360,8 @@ namespace Pihr.Client.Cli
             double diff = Vec3.Distance(_pending.Offset, local);
             _compared++;
             if (diff > _maxDiff) _maxDiff = diff;
+            double blind = Vec3.Distance(_pending.Offset, _blind.Offset(_pendingHand));
+            if (blind > _maxBlindDiff) _maxBlindDiff = blind;
             if (diff > _o.Tolerance && _mismatches.Count < 10)
                 _mismatches.Add(new JObject { { "seq", _pending.Seq }, { "hand", _pendingHand.ToJArray() },
                                               { "server", _pending.Offset.ToJArray() }, { "local", local.ToJArray() },
@@ -351,6 +379,7 @@ namespace Pihr.Client.Cli
                 { "disconnects", new JArray(_disconnects.ToArray()) }, { "fatal", _client.Connection.FatalError },
                 { "poses_sent", _client.PosesSent }, { "offsets_received", _client.OffsetsReceived },
                 { "offsets_compared", _compared }, { "max_offset_diff_m", _maxDiff },
+                { "max_offset_diff_without_warp_origin_m", _maxBlindDiff },
                 { "mismatches", _mismatches }, { "tasks", _tasks }, { "plans_seen", _client.PlansReceived },
                 { "plans_with_reset", _plansReset }, { "plans_sent_again", _planResends },
                 { "reset_prompts", _client.ResetPrompts }, { "reset_clears", _client.ResetClears },
@@ -391,7 +420,11 @@ namespace Pihr.Client.Cli
                 new TaskMessage { Object = "V1", Target = new Vec3(1.2, 0.8, 0.0), Move = 3 },
                 new PlanMessage { Phase = "pick", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(0.5, 0.25, 0),
                                   VirtualTarget = new Vec3(0.75, 0.3, 0), OriginReal = new Vec3(1.9, 0.1, 0),
-                                  OriginVirtual = new Vec3(1.9, 0.1, 0), Reset = true, ResetPoint = new Vec3(1.9, 0.1, 0) },
+                                  OriginVirtual = new Vec3(1.9, 0.1, 0), Reset = true, ResetPoint = new Vec3(1.9, 0.1, 0),
+                                  WarpOriginReal = new Vec3(1.9, 0.1, 0), WarpOriginVirtual = new Vec3(1.9, 0.1, 0) },
+                new PlanMessage { Phase = "place", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(1.5, 0.5, 0),
+                                  VirtualTarget = new Vec3(1.5, 0.8, 0), OriginReal = new Vec3(0.5, 0.25, 0),
+                                  OriginVirtual = new Vec3(0.75, 0.3, 0), Reset = false, ResetPoint = new Vec3(1.9, 0.1, 0) },
                 new OffsetMessage { Seq = 7, Offset = new Vec3(0.01, -0.02, 0), VirtualHand = new Vec3(0.11, 0.18, 0.3) },
                 new ResetPromptMessage { ResetPoint = new Vec3(1.9, 0.1, 0) },
                 new ResetClearMessage(),
@@ -428,11 +461,12 @@ namespace Pihr.Client.Cli
             Check(failures, "on the target", r.OffsetAt(new Vec3(1, 0, 0.5)), new Vec3(0, 0.2, 0));
             Check(failures, "half way", r.OffsetAt(new Vec3(0.5, 0, 0)), new Vec3(0.05, 0.1, 0));
             Check(failures, "beyond the target", r.OffsetAt(new Vec3(2, 0, 0)), new Vec3(0.1 / 3.0, 0.4 / 3.0, 0));  // α = 2/3
-            // the warp through a plan with a reset, then the grab, then a place plan from where the server saw the hand
+            // the warp through a plan with a reset, then the grab, then a place plan from where the server's warp starts
             var warp = new BodyWarp();
             var pick = new PlanMessage { Phase = "pick", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(0.5, 0.5, 0),
                                          VirtualTarget = new Vec3(0.7, 0.5, 0), OriginReal = new Vec3(1, 0, 0),
-                                         OriginVirtual = new Vec3(1.1, 0, 0), Reset = true, ResetPoint = new Vec3(2, 0, 0) };
+                                         OriginVirtual = new Vec3(1.1, 0, 0), Reset = true, ResetPoint = new Vec3(2, 0, 0),
+                                         WarpOriginReal = new Vec3(1, 0, 0), WarpOriginVirtual = new Vec3(1.1, 0, 0) };
             warp.ApplyPlan(pick);
             Check(failures, "reset: at the origin", warp.Offset(new Vec3(1, 0, 0)), new Vec3(0.1, 0, 0));
             Check(failures, "reset: at the reset point", warp.Offset(new Vec3(2, 0, 0)), Vec3.Zero);
@@ -441,20 +475,42 @@ namespace Pihr.Client.Cli
             Check(failures, "on the prop", warp.Offset(new Vec3(0.5, 0.5, 0)), new Vec3(0.2, 0, 0));
             if (warp.ApplyPlan(pick)) { } else failures.Add("the same plan again must be recognised");
             if (warp.Stage != WarpStage.ToReset) failures.Add("a plan sent again with reset true goes back to the reset");
-            pick.Reset = false;
-            warp.ApplyPlan(pick);
-            Check(failures, "sent again after the reset", warp.Offset(new Vec3(2, 0, 0)), Vec3.Zero);
-            warp.ServerSaw(new Vec3(0.51, 0.5, 0));
+            // sent again once the reset is done: reset false, the warp from the reset point (a restarted app too)
+            var resent = (PlanMessage)Protocol.Parse(pick.ToJson());
+            resent.Reset = false;
+            resent.WarpOriginReal = resent.WarpOriginVirtual = new Vec3(2, 0, 0);
+            foreach (BodyWarp w in new[] { warp, new BodyWarp() })
+            {
+                w.ApplyPlan(resent);
+                Check(failures, "sent again after the reset", w.Offset(new Vec3(2, 0, 0)), Vec3.Zero);
+                Check(failures, "sent again: half way", w.Offset(new Vec3(1.25, 0.25, 0)), new Vec3(0.1, 0, 0));
+            }
             warp.Grabbed();
             Check(failures, "holding", warp.Offset(new Vec3(0.3, 0.3, 0)), new Vec3(0.2, 0, 0));
             var place = new PlanMessage { Phase = "place", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(1.5, 0.5, 0),
                                           VirtualTarget = new Vec3(1.5, 0.8, 0), OriginReal = new Vec3(0.5, 0.5, 0),
-                                          OriginVirtual = new Vec3(0.7, 0.5, 0), Reset = false, ResetPoint = new Vec3(2, 0, 0) };
+                                          OriginVirtual = new Vec3(0.7, 0.5, 0), Reset = false, ResetPoint = new Vec3(2, 0, 0),
+                                          WarpOriginReal = new Vec3(0.51, 0.5, 0), WarpOriginVirtual = new Vec3(0.71, 0.5, 0) };
             warp.ApplyPlan(place);
-            if (warp.Active.Origin != new Vec3(0.51, 0.5, 0)) failures.Add("a place plan starts where the server saw the hand");
+            if (warp.Active.Origin != new Vec3(0.51, 0.5, 0)) failures.Add("a place plan starts at its warp origin");
             Check(failures, "place: at the origin", warp.Offset(new Vec3(0.51, 0.5, 0)), new Vec3(0.2, 0, 0));
             warp.Placed(new Vec3(1.5, 0.45, 0));
             Check(failures, "placed", warp.Offset(new Vec3(0, 0, 0)), new Vec3(0, 0.35, 0));
+            // without the warp origin (an older server): from origin_real, origin_virtual
+            place.WarpOriginReal = place.WarpOriginVirtual = null;
+            warp.ApplyPlan(place);
+            if (warp.Active.Origin != new Vec3(0.5, 0.5, 0)) failures.Add("without a warp origin, a plan starts at origin_real");
+            // between plans the state says the carried offset: virtual hand − real hand
+            var held = new StateMessage();
+            held.Users["u1"] = new UserStatus { Phase = "holding", Connected = true, HandReal = new Vec3(0.4, 0.3, 0),
+                                                HandVirtual = new Vec3(0.45, 0.2, 0) };
+            var fresh = new BodyWarp();
+            fresh.ApplyState(held, "u1");
+            if (fresh.Stage != WarpStage.Holding) failures.Add("a holding state: stage Holding");
+            Check(failures, "holding, from the state", fresh.Offset(Vec3.Zero), new Vec3(0.05, -0.1, 0));
+            held.Users["u1"].Phase = "carrying";
+            warp.ApplyState(held, "u1");
+            if (warp.Stage != WarpStage.ToTarget) failures.Add("a carrying state leaves the warp to the plan");
             // the table frame
             Vec3 tp = TableFrame.FromUnityLocal(1, 2, 3);
             double ux, uy, uz;

@@ -1,8 +1,9 @@
 // The local body warp (DESIGN §3, Azmandian et al. 2016, with the offset carried over from one
-// redirection to the next), computed from `plan` alone so that the rendered hand never waits for
-// the network. It mirrors what the server's session does for this user (server/session/machine.py:
-// _start_redirection, _finish_reset, _grab, _put), so that its offset equals the server's `offset`
-// for the same pose. Double precision; the warp works on x, y (the table plane); offsets have z = 0.
+// redirection to the next), computed from `plan` so that the rendered hand never waits for the
+// network: the C# twin of clients/local_warp.py. It follows the server's own warp for this user
+// (server/session/machine.py: _start_redirection, _finish_reset, _grab, _put), so that its offset
+// equals the server's `offset` for the same pose. Double precision; the warp works on x, y (the
+// table plane); offsets have z = 0.
 using System;
 
 namespace Pihr.Client
@@ -79,30 +80,31 @@ namespace Pihr.Client
     /// The body warp of one user, driven by the server's frames (<see cref="ApplyPlan"/>,
     /// <see cref="ApplyResetClear"/>, <see cref="ApplyState"/>) and, so as not to wait for the
     /// network, by the client's own events (<see cref="Grabbed"/>, <see cref="Placed"/>,
-    /// <see cref="ResetDone"/>). Every transition is idempotent: the server's confirmation of a
-    /// local event changes nothing. Ask <see cref="Offset"/> every frame.
+    /// <see cref="ResetDone"/>). The server's confirmation of a local event changes nothing. Ask
+    /// <see cref="Offset"/> every frame.
     /// </summary>
     /// <remarks>
     /// What the server does, and so this class:
     /// <list type="bullet">
-    /// <item>A plan without reset starts the redirection from the hand's current (real, virtual)
-    /// pair. For a pick plan that pair is (origin_real, origin_virtual). For a place plan the
-    /// offset is origin_virtual − origin_real (object − prop, carried since the grab) and the
-    /// redirection starts where the server last saw the real hand (<see cref="ServerSaw"/>),
-    /// which is on the prop within the grab radius: not exactly origin_real (the prop).</item>
-    /// <item>A plan with reset first warps from that pair to (reset_point, reset_point); after
-    /// reset_clear (or the local reset) from (reset_point, reset_point) to the targets.</item>
-    /// <item>After the grab: offset object − prop; after the placement: virtual target − where the
-    /// prop stands (the physical target unless the client said otherwise); kept until the next plan.</item>
+    /// <item>A plan's warp runs from (warp_origin_real, warp_origin_virtual) to (physical_target,
+    /// virtual_target). With reset true it first runs from that pair to (reset_point, reset_point),
+    /// and after reset_clear (or the local reset) from (reset_point, reset_point) to the targets.
+    /// A plan sent again on reconnection carries the warp under way then, so a client restarted
+    /// mid-move is exact too.</item>
+    /// <item>Between plans (holding; placed, returning, idle) the carried offset holds: the
+    /// state's users[me].hand_virtual − hand_real says it exactly; the client's own grabbed
+    /// (virtual − physical target of the pick plan: object − prop) and placed (virtual target −
+    /// where the prop stands) say it at once.</item>
+    /// <item>From a server without warp_origin_real/virtual, the warp starts at (origin_real,
+    /// origin_virtual): exact for a pick plan, within the 2 cm grab radius for a place plan or a
+    /// plan sent again.</item>
     /// </list>
     /// </remarks>
     public sealed class BodyWarp
     {
         private PlanMessage _plan;
-        private bool _planHadReset;
-        private Redirection _toReset, _direct, _fromReset, _active;
+        private Redirection _active;
         private Vec3 _carried = Vec3.Zero;
-        private Vec3? _serverHand;
 
         public WarpStage Stage { get; private set; }
 
@@ -133,52 +135,34 @@ namespace Pihr.Client
             return hand + Offset(hand);
         }
 
-        /// <summary>The real hand of the last pose the server answered (the offset for it came
-        /// in). <see cref="PihrClient"/> calls this for every offset.</summary>
-        public void ServerSaw(Vec3 hand)
-        {
-            _serverHand = hand.XY;
-        }
-
         /// <summary>Back to the start: no plan, no offset.</summary>
         public void Clear()
         {
             _plan = null;
-            _planHadReset = false;
-            _toReset = _direct = _fromReset = _active = null;
+            _active = null;
             _carried = Vec3.Zero;
-            _serverHand = null;
             Stage = WarpStage.None;
         }
 
         /// <summary>
-        /// A plan from the server. Returns true when it is the plan under way sent again (on
-        /// reconnection): the redirection is kept as it started, the reset done if the server says
-        /// so (reset false now).
+        /// A plan from the server: its warp starts now. Returns true when it is the plan under way
+        /// sent again (on reconnection; see <see cref="PlanMessage.SameRedirection"/>).
         /// </summary>
         public bool ApplyPlan(PlanMessage p)
         {
             if (p == null) throw new ArgumentNullException("p");
             bool again = p.SameRedirection(_plan);
-            if (!again)
-            {
-                Vec3 o0 = (p.OriginVirtual - p.OriginReal).XY;
-                Vec3 origin = p.IsPick || !_serverHand.HasValue ? p.OriginReal.XY : _serverHand.Value;
-                Vec3 reset = p.ResetPoint.XY;
-                _toReset = new Redirection(origin, o0, reset, reset);
-                _direct = new Redirection(origin, o0, p.PhysicalTarget, p.VirtualTarget);
-                _fromReset = Redirection.Between(reset, reset, p.PhysicalTarget, p.VirtualTarget);
-                _planHadReset = p.Reset;
-            }
             _plan = p;
+            Vec3 real0 = p.WarpOriginReal.HasValue ? p.WarpOriginReal.Value : p.OriginReal;
+            Vec3 virtual0 = p.WarpOriginVirtual.HasValue ? p.WarpOriginVirtual.Value : p.OriginVirtual;
             if (p.Reset)
             {
-                _active = _toReset;
+                _active = Redirection.Between(real0, virtual0, p.ResetPoint, p.ResetPoint);
                 Stage = WarpStage.ToReset;
             }
             else
             {
-                _active = _planHadReset ? _fromReset : _direct;
+                _active = Redirection.Between(real0, virtual0, p.PhysicalTarget, p.VirtualTarget);
                 Stage = WarpStage.ToTarget;
             }
             return again;
@@ -196,7 +180,7 @@ namespace Pihr.Client
         {
             if (Stage != WarpStage.ToReset)
                 return;
-            _active = _fromReset;
+            _active = Redirection.Between(_plan.ResetPoint, _plan.ResetPoint, _plan.PhysicalTarget, _plan.VirtualTarget);
             Stage = WarpStage.ToTarget;
         }
 
@@ -205,7 +189,7 @@ namespace Pihr.Client
         {
             if (_plan == null || !_plan.IsPick || Stage != WarpStage.ToTarget)
                 return;
-            Hold((_plan.VirtualTarget - _plan.PhysicalTarget).XY);
+            Carry((_plan.VirtualTarget - _plan.PhysicalTarget).XY, WarpStage.Holding);
         }
 
         /// <summary>The prop of the place plan is down (at <paramref name="position"/>, or at the
@@ -214,54 +198,33 @@ namespace Pihr.Client
         {
             if (_plan == null || _plan.IsPick || Stage != WarpStage.ToTarget)
                 return;
-            _carried = (_plan.VirtualTarget - (position.HasValue ? position.Value : _plan.PhysicalTarget)).XY;
-            _active = null;
-            Stage = WarpStage.Placed;
+            Carry((_plan.VirtualTarget - (position.HasValue ? position.Value : _plan.PhysicalTarget)).XY, WarpStage.Placed);
         }
 
-        /// <summary>A state from the server: catches up with what the server detected from the
-        /// pose (a grab, a placement, a reset) before the client said so. Never goes back.</summary>
+        /// <summary>A state from the server: while no warp runs for this user (holding, returning,
+        /// idle: a grab or a placement done, seen from the pose or said by the client), the
+        /// carried offset is its virtual hand − real hand. Other phases: the plan says it all.</summary>
         public void ApplyState(StateMessage state, string user)
         {
             UserStatus me;
-            if (state == null || _plan == null || !state.Users.TryGetValue(user, out me) || me.Phase == null)
+            if (state == null || !state.Users.TryGetValue(user, out me) || !me.HandReal.HasValue || !me.HandVirtual.HasValue)
                 return;
-            Vec3 prop, obj;
+            WarpStage stage;
             switch (me.Phase)
             {
-                case "holding":
-                    if (_plan.IsPick && Stage == WarpStage.ToTarget)
-                    {
-                        // the server's carried offset: the object minus the prop, as they stand
-                        if (state.Objects.TryGetValue(_plan.Object, out obj) && state.Props.TryGetValue(_plan.Prop, out prop))
-                            Hold((obj - prop).XY);
-                        else
-                            Grabbed();
-                    }
-                    break;
-                case "idle":
-                case "returning":
-                    if (!_plan.IsPick && Stage == WarpStage.ToTarget)
-                    {
-                        if (state.Props.TryGetValue(_plan.Prop, out prop))
-                            Placed(prop);  // where the prop really stands
-                        else
-                            Placed();
-                    }
-                    break;
-                case "reaching":
-                case "carrying":
-                    if (Stage == WarpStage.ToReset && (me.Phase == "reaching") == _plan.IsPick)
-                        ResetDone();
-                    break;
+                case "holding": stage = WarpStage.Holding; break;
+                case "returning": stage = WarpStage.Placed; break;
+                case "idle": stage = _plan == null ? WarpStage.None : WarpStage.Placed; break;
+                default: return;
             }
+            Carry((me.HandVirtual.Value - me.HandReal.Value).XY, stage);
         }
 
-        private void Hold(Vec3 carried)
+        private void Carry(Vec3 carried, WarpStage stage)
         {
             _carried = carried;
             _active = null;
-            Stage = WarpStage.Holding;
+            Stage = stage;
         }
     }
 }

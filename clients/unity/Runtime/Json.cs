@@ -99,6 +99,13 @@ namespace Pihr.Client
             return Vec3.FromToken(Field(obj, name, true), name);
         }
 
+        /// <summary>A point that may be absent (or null): null then.</summary>
+        public static Vec3? OptionalPoint(JObject obj, string name)
+        {
+            JToken token = Field(obj, name, false);
+            return token == null ? (Vec3?)null : Vec3.FromToken(token, name);
+        }
+
         public static JObject Object(JObject obj, string name, bool required = true)
         {
             JToken token = Field(obj, name, required);

@@ -300,6 +300,7 @@ namespace Pihr.Client
     /// A redirection to perform: a client that warps locally needs only this (see <see cref="BodyWarp"/>).
     /// The real hand goes to <see cref="PhysicalTarget"/> while the virtual hand goes to
     /// <see cref="VirtualTarget"/>; when <see cref="Reset"/> is true it touches <see cref="ResetPoint"/> first.
+    /// The server's warp starts at (<see cref="WarpOriginReal"/>, <see cref="WarpOriginVirtual"/>).
     /// </summary>
     public sealed class PlanMessage : PihrMessage
     {
@@ -313,14 +314,22 @@ namespace Pihr.Client
         public Vec3 OriginVirtual;
         public bool Reset;
         public Vec3 ResetPoint;
+        /// <summary>Where the server's warp for this plan starts: the real hand when it was planned
+        /// (on a plan sent again on reconnection, the start of the warp under way now, e.g. the reset
+        /// point once the reset is done). Null from servers that do not send it. For a place plan it
+        /// is not <see cref="OriginReal"/>, the prop: the hand grabbed within 2 cm of it.</summary>
+        public Vec3? WarpOriginReal;
+        /// <summary>The virtual hand at <see cref="WarpOriginReal"/> (null with it).</summary>
+        public Vec3? WarpOriginVirtual;
 
         public override string Type { get { return "plan"; } }
         public override bool FromClient { get { return false; } }
 
         public bool IsPick { get { return Phase == "pick"; } }
 
-        /// <summary>The same redirection, whatever its <see cref="Reset"/> flag (a plan sent again
-        /// on reconnection has it false once the server saw the reset done).</summary>
+        /// <summary>The same redirection, whatever its <see cref="Reset"/> flag and warp origin (a
+        /// plan sent again on reconnection has reset false, and the reset point as its warp origin,
+        /// once the server saw the reset done).</summary>
         public bool SameRedirection(PlanMessage other)
         {
             return other != null && Phase == other.Phase && Object == other.Object && Prop == other.Prop &&
@@ -341,6 +350,10 @@ namespace Pihr.Client
             o["origin_virtual"] = OriginVirtual.ToJArray();
             o["reset"] = Reset;
             o["reset_point"] = ResetPoint.ToJArray();
+            if (WarpOriginReal.HasValue)
+                o["warp_origin_real"] = WarpOriginReal.Value.ToJArray();
+            if (WarpOriginVirtual.HasValue)
+                o["warp_origin_virtual"] = WarpOriginVirtual.Value.ToJArray();
             return o;
         }
 
@@ -354,7 +367,9 @@ namespace Pihr.Client
                 Phase = phase, Object = Json.String(o, "object"), Prop = Json.String(o, "prop"),
                 PhysicalTarget = Json.Point(o, "physical_target"), VirtualTarget = Json.Point(o, "virtual_target"),
                 OriginReal = Json.Point(o, "origin_real"), OriginVirtual = Json.Point(o, "origin_virtual"),
-                Reset = Json.Bool(o, "reset"), ResetPoint = Json.Point(o, "reset_point")
+                Reset = Json.Bool(o, "reset"), ResetPoint = Json.Point(o, "reset_point"),
+                WarpOriginReal = Json.OptionalPoint(o, "warp_origin_real"),
+                WarpOriginVirtual = Json.OptionalPoint(o, "warp_origin_virtual")
             };
         }
     }

@@ -167,8 +167,6 @@ namespace Pihr.Client
                     var o = (OffsetMessage)m;
                     OffsetsReceived++;
                     Vec3? hand = SentHand(o.Seq);
-                    if (hand.HasValue)
-                        Warp.ServerSaw(hand.Value);
                     var h = OffsetReceived; if (h != null) h(o, hand);
                     break;
                 }
