@@ -85,6 +85,7 @@ def chart(doc: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     colors = {"CC1": "tab:gray", "CC2": "black", "cell": "tab:blue", "RATIO_D": "tab:orange",
               "RATIO_R": "tab:green", "K": "tab:purple"}
@@ -99,6 +100,9 @@ def chart(doc: dict, path: Path) -> None:
         a.plot([p["decision_ms_p99"] for p in front], [p["reset_rate"] for p in front], "r-", lw=1, zorder=2,
                label="Pareto front")
         a.set_xscale("log")
+        a.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        a.xaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        a.tick_params(axis="x", which="minor", labelsize=7)
         a.set_xlabel("p99 decision time (ms, log)")
         a.set_ylabel("reset rate")
         a.grid(alpha=0.3, which="both")

@@ -87,6 +87,7 @@ def chart(doc: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
     colors = {"pihr": "tab:blue", "cc1": "tab:gray", "cc2": "black"}
@@ -103,6 +104,10 @@ def chart(doc: dict, path: Path) -> None:
         ax.axhline(doc["frame_ms"], color="red", lw=1, ls=":", label="one 90 Hz frame")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ticks = sorted({r[key] for r in doc["rows"] if r["sweep"] == sweep})
+        ax.set_xticks(ticks, [str(t) for t in ticks])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
         ax.set_xlabel(f"number of {label}")
         ax.set_ylabel("decision time (ms)")
         ax.grid(alpha=0.3, which="both")

@@ -145,8 +145,8 @@ def chart(doc: dict, path: Path) -> None:
 
     grid = [r for r in doc["cells"] if r["sweep"] == "grid"]
     labels = [f"{a}°/{t}" for a, t in THRESHOLDS]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), dpi=110)
-    for ax, m in zip(axes, METHODS):
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), dpi=110, sharey=True)
+    for n, (ax, m) in enumerate(zip(axes, METHODS)):
         z = np.full((len(THRESHOLDS), len(PROPS)), np.nan)
         fails = np.zeros_like(z, dtype=bool)
         for r in grid:
@@ -164,8 +164,10 @@ def chart(doc: dict, path: Path) -> None:
         ax.set_xticks(range(len(PROPS)), [str(p) for p in PROPS])
         ax.set_yticks(range(len(THRESHOLDS)), labels)
         ax.set_xlabel("props")
-        ax.set_ylabel("thresholds (angular / translation gain)")
-        ax.set_title(f"{m.upper()}: reset rate (✗ fails: ≥ 0.9" + (", or above CC1)" if m != "cc1" else ")"))
+        if n == 0:
+            ax.set_ylabel("thresholds (angular / translation gain)")
+        ax.set_title(f"{m.upper()}: reset rate\n(✗ fails: ≥ 0.9" + (", or above CC1)" if m != "cc1" else ")"),
+                     fontsize=10)
     fig.colorbar(im, ax=axes, shrink=0.8, label="reset rate")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, bbox_inches="tight")
