@@ -31,6 +31,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from clients.track import MockRoles, Streamer  # noqa: E402
 from clients.trackers.mock import MockConfig, MockTracker  # noqa: E402
@@ -111,9 +112,8 @@ def _errors(streamer: Streamer, latency: float, speed: float) -> dict:
 
 
 def chart(results: list[dict], path: Path, speed: float) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from charts import pyplot, save
+    plt = pyplot()
 
     lat = [r["latency_ms"] for r in results]
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
@@ -128,9 +128,7 @@ def chart(results: list[dict], path: Path, speed: float) -> None:
     ax.set_title(f"Virtual hand error while the hand moves at {speed:g} m/s")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    save(fig, path)
 
 
 def main(argv=None) -> int:

@@ -11,9 +11,6 @@ cm), RATIO_D (0.5–1.0), RATIO_R (0.3–0.8) and K (8–64); CC1 and CC2 as the
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -22,6 +19,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from charts import write_doc  # noqa: E402
 
 from server.retargeting import EngineSettings, Thresholds  # noqa: E402
 from server.runtime import limit_threads, tune_allocator  # noqa: E402
@@ -82,10 +82,10 @@ def run(seeds: int, moves: int, workers: int | None, scene: str = "U", threshold
 
 
 def chart(doc: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import matplotlib.ticker
+
+    from charts import pyplot, save
+    plt = pyplot()
 
     colors = {"CC1": "tab:gray", "CC2": "black", "cell": "tab:blue", "RATIO_D": "tab:orange",
               "RATIO_R": "tab:green", "K": "tab:purple"}
@@ -116,10 +116,7 @@ def chart(doc: dict, path: Path) -> None:
     ax.set_title(f"Scene {doc['scene']}, {doc['threshold']}, {doc['seeds']} seeds")
     zoom.set_title("PIHR settings (zoom)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main(argv=None) -> int:
@@ -132,10 +129,7 @@ def main(argv=None) -> int:
     tune_allocator()
     limit_threads()
     doc = run(args.seeds, args.moves, args.workers)
-    doc["command"] = " ".join(["python", "bench/pareto.py"] + (argv if argv is not None else sys.argv[1:]))
-    doc["machine"] = {"python": platform.python_version(), "cpus": os.cpu_count()}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "pareto.json").write_text(json.dumps(doc, indent=1))
+    write_doc(doc, args.out, "pareto", "pareto.py", argv)
     chart(doc, args.out / "pareto.png")
     for q in doc["points"]:
         print(f"{q['label']:<22} reset {q['reset_rate']:.3f} ± {q['reset_rate_sd']:.3f}   p50 {q['decision_ms_p50']:7.3f} ms"

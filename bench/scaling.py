@@ -12,9 +12,6 @@ them), ``--decisions`` of each per scene size.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -23,6 +20,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from charts import write_doc  # noqa: E402
 
 from server.retargeting import Thresholds, make_planner  # noqa: E402
 from server.retargeting.strategies import object_weights  # noqa: E402
@@ -84,10 +84,10 @@ def run(decisions: int, seed: int, methods=("pihr", "cc1", "cc2")) -> dict:
 
 
 def chart(doc: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import matplotlib.ticker
+
+    from charts import pyplot, save
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
     colors = {"pihr": "tab:blue", "cc1": "tab:gray", "cc2": "black"}
@@ -116,10 +116,7 @@ def chart(doc: dict, path: Path) -> None:
     if t:
         fig.suptitle(f"Decision time against scene size (3 m table, T2); PIHR at 100 objects, 20 props: "
                      f"p50 {t['p50_ms']:.2f} ms, p99 {t['p99_ms']:.2f} ms", fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main(argv=None) -> int:
@@ -131,10 +128,7 @@ def main(argv=None) -> int:
     tune_allocator()
     limit_threads()
     doc = run(args.decisions, args.seed)
-    doc["command"] = " ".join(["python", "bench/scaling.py"] + (argv if argv is not None else sys.argv[1:]))
-    doc["machine"] = {"python": platform.python_version(), "cpus": os.cpu_count()}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "scaling.json").write_text(json.dumps(doc, indent=1))
+    write_doc(doc, args.out, "scaling", "scaling.py", argv)
     chart(doc, args.out / "scaling.png")
     for r in doc["rows"]:
         print(f"{r['method']:<5} {r['sweep']:<8} objects {r['objects']:>4} props {r['props']:>3}: "

@@ -19,7 +19,6 @@ import asyncio
 import json
 import os
 import platform
-import re
 import socket
 import subprocess
 import sys
@@ -34,6 +33,7 @@ import websockets
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from server.scenario import ObjectSpec, UserSpec, generate  # noqa: E402
 from server.scene_file import dump_scene  # noqa: E402
@@ -196,9 +196,8 @@ async def measure(n_users: int, duration: float, rate: float, block: float, seed
 
 
 def chart(results: list[dict], path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from charts import pyplot, save
+    plt = pyplot()
 
     users = [r["users"] for r in results]
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
@@ -212,10 +211,7 @@ def chart(results: list[dict], path: Path) -> None:
     ax.set_title("Pose → offset round trip on loopback")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main(argv=None) -> int:

@@ -21,7 +21,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, TimeoutError as FutureTimeout
@@ -32,6 +31,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from charts import write_doc  # noqa: E402
 
 from server.retargeting import Thresholds  # noqa: E402
 from server.scenario import generate  # noqa: E402
@@ -139,9 +141,8 @@ def run(seeds: int, moves: int, workers: int | None, job_timeout: float, decisio
 
 
 def chart(doc: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from charts import pyplot, save
+    plt = pyplot()
 
     grid = [r for r in doc["cells"] if r["sweep"] == "grid"]
     labels = [f"{a}°/{t}" for a, t in THRESHOLDS]
@@ -169,9 +170,7 @@ def chart(doc: dict, path: Path) -> None:
         ax.set_title(f"{m.upper()}: reset rate\n(✗ fails: ≥ 0.9" + (", or above CC1)" if m != "cc1" else ")"),
                      fontsize=10)
     fig.colorbar(im, ax=axes, shrink=0.8, label="reset rate")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, bbox_inches="tight")
-    plt.close(fig)
+    save(fig, path, tight=False, bbox_inches="tight")  # the shared colour bar does not go with tight_layout
 
     sweeps = list(SWEEPS)
     fig, axes = plt.subplots(1, len(sweeps), figsize=(3.2 * len(sweeps), 3.4), dpi=110)
@@ -189,9 +188,7 @@ def chart(doc: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("reset rate (mean ± sd)")
     axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path.with_name(path.stem + "-sweeps.png"))
-    plt.close(fig)
+    save(fig, path.with_name(path.stem + "-sweeps.png"))
 
 
 def main(argv=None) -> int:
@@ -205,10 +202,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     _worker_setup()
     doc = run(args.seeds, args.moves, args.workers, args.job_timeout, args.decision_bound)
-    doc["command"] = " ".join(["python", "bench/stability.py"] + (argv if argv is not None else sys.argv[1:]))
-    doc["machine"] = {"python": platform.python_version(), "cpus": os.cpu_count()}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "stability.json").write_text(json.dumps(doc, indent=1))
+    write_doc(doc, args.out, "stability", "stability.py", argv)
     chart(doc, args.out / "stability.png")
     for r in doc["cells"]:
         cells_txt = "  ".join(f"{m} {r[m]['mean']:.3f}±{(r[m]['sd'] or 0):.3f}{'✗' if r[m]['fails'] else ' '}"

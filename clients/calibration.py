@@ -285,13 +285,17 @@ def parse_roles(data: dict, source: str = "<roles>", require_transform: bool = T
     return Roles(devices, transform, source)
 
 
-def _read_toml(path: Path) -> dict:
+def _read_text(path: Path) -> str:
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except OSError as e:
         raise CalibrationError(f"{path}: cannot read: {e.strerror or e}") from None
     except UnicodeDecodeError as e:
         raise CalibrationError(f"{path}: not a UTF-8 text file (byte {e.start})") from None
+
+
+def _read_toml(path: Path) -> dict:
+    text = _read_text(path)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -512,13 +516,7 @@ def load_points(path: str | Path) -> list[tuple[tuple, tuple]]:
     if path.suffix.lower() == ".toml":
         pts = _load_points_toml(path)
     else:
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as e:
-            raise CalibrationError(f"{path}: cannot read: {e.strerror or e}") from None
-        except UnicodeDecodeError as e:
-            raise CalibrationError(f"{path}: not a UTF-8 text file (byte {e.start})") from None
-        pts = _load_points_csv(path, text)
+        pts = _load_points_csv(path, _read_text(path))
     if len(pts) < 3:
         raise CalibrationError(f"{path}: {len(pts)} point{'s' if len(pts) != 1 else ''}, need at least 3 "
                                f"rows ({_POINTS_HELP}) not on one line")

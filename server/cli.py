@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from .retargeting import EngineSettings, Thresholds
+from .retargeting import Thresholds
 from .retargeting.gains import PRESETS
 from .retargeting.planners import METHODS
 from .retargeting.strategies import STRATEGIES

@@ -12,7 +12,6 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-import numpy as np
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 

@@ -4,37 +4,27 @@ from __future__ import annotations
 
 import asyncio
 import json
-import threading
 import time
 import urllib.request
 
 import numpy as np
 import pytest
-import uvicorn
 import websockets
 
 from clients.bot import ScriptedUser
 from clients.netbot import NetBot, play
 from protocol import PlanMsg
-from server.app import UVICORN_WS_SETTINGS, create_app
 from server.eventlog import EventLog
 from server.retargeting import make_planner
 from server.scenario import generate
 from server.session import Session, SessionConfig
 from server.simulator import RunConfig, run_one
 from server.sync import MAX_FRAME_BYTES, SyncManager
+from servers import serve_in_thread
 
 
 def _serve(sync, log=None):
-    config = uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=0, log_level="warning", **UVICORN_WS_SETTINGS)
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        assert time.monotonic() < deadline, "uvicorn did not start"
-        time.sleep(0.02)
-    return server, thread, server.servers[0].sockets[0].getsockname()[1]
+    return serve_in_thread(sync, log)
 
 
 @pytest.fixture

@@ -76,7 +76,6 @@ def test_a_slice_of_the_stability_sweep_finishes_legal_and_finite(tmp_path):
 
 
 def test_an_illegal_decision_is_caught_by_the_checks():
-    from server.retargeting import make_planner
     from server.scenario import generate
     from server.simulator.runner import IllegalDecision, RunConfig, run_one
 

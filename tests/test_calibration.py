@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from clients.calibration import (CalibrationError, Device, Roles, calibrate, load_points, load_roles, main,
+from clients.calibration import (CalibrationError, Device, Roles, calibrate, load_roles, main,
                                  parse_roles, update_transform, write_roles)
 from clients.trackers.transform import Rigid, fit_rigid
 

@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import websockets
 
 from clients.bot import ScriptedUser
 from clients.netbot import NetBot

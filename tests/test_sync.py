@@ -9,7 +9,7 @@ from collections import deque
 import numpy as np
 import pytest
 
-from protocol import ErrorMsg, OffsetMsg, PlanMsg, StateMsg, TaskMsg, Welcome, parse_server
+from protocol import ErrorMsg, OffsetMsg, PlanMsg, StateMsg, Welcome, parse_server
 from server.retargeting import make_planner
 from server.scenario import generate
 from server.session import Session, SessionConfig

@@ -14,16 +14,15 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import uvicorn
 
 from clients.track import GiveUp, MockRoles, Streamer
 from clients.trackers.base import TrackerError
 from clients.trackers.mock import MockConfig, MockTracker, MockWorld, hand_serial
-from server.app import UVICORN_WS_SETTINGS, create_app
 from server.retargeting import make_planner
 from server.scenario import generate
 from server.session import Session, SessionConfig
 from server.sync import SyncManager
+from servers import serve_task
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -40,13 +39,7 @@ def _port() -> int:
 
 
 async def _start(sync, port):
-    server = uvicorn.Server(uvicorn.Config(create_app(sync), host="127.0.0.1", port=port, log_level="warning",
-                                           **UVICORN_WS_SETTINGS))
-    task = asyncio.create_task(server.serve())
-    while not server.started:
-        assert not task.done(), "uvicorn did not start"
-        await asyncio.sleep(0.01)
-    return server, task
+    return await serve_task(sync, port)
 
 
 async def _until(pred, timeout):

@@ -19,12 +19,11 @@ import time
 from pathlib import Path
 
 import pytest
-import uvicorn
+from servers import serve_in_thread
 
 from clients.bot import ScriptedUser
 from clients.netbot import NetBot
 from protocol import PlanMsg, parse_client, parse_server
-from server.app import UVICORN_WS_SETTINGS, create_app
 from server.retargeting import make_planner
 from server.scenario import generate
 from server.session import Session, SessionConfig
@@ -107,15 +106,7 @@ def _dist_xy(a, b) -> float:
 
 
 def _serve(sync):
-    config = uvicorn.Config(create_app(sync), host="127.0.0.1", port=0, log_level="warning", **UVICORN_WS_SETTINGS)
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        assert time.monotonic() < deadline, "uvicorn did not start"
-        time.sleep(0.02)
-    return server, thread, server.servers[0].sockets[0].getsockname()[1]
+    return serve_in_thread(sync)
 
 
 def _bot_in_thread(url: str, bot: ScriptedUser, done, timeout: float):

@@ -11,17 +11,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import math
-import threading
 import time
 import urllib.request
 from dataclasses import dataclass
 
 import pytest
-import uvicorn
 import websockets
+from servers import serve_in_thread
 
-from server.app import UVICORN_WS_SETTINGS, create_app
 from server.eventlog import EventLog
 from server.retargeting import make_planner
 from server.scenario import generate
@@ -62,17 +59,9 @@ def serving(tmp_path, mode: str = "free", limits: Limits | None = None):
     session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig(mode=mode))
     sync = SyncManager(session, {u.id: f"token-{u.id}" for u in spec.users}, limits=limits)
     log = EventLog(tmp_path / f"session-{mode}.db")
-    config = uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=0, log_level="critical",
-                            **UVICORN_WS_SETTINGS)
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        assert thread.is_alive() and time.monotonic() < deadline, "uvicorn did not start"
-        time.sleep(0.01)
+    server, thread, port = serve_in_thread(sync, log, log_level="critical")
     try:
-        yield Served(spec, sync, log, server.servers[0].sockets[0].getsockname()[1])
+        yield Served(spec, sync, log, port)
     finally:
         server.should_exit = True
         thread.join(10)
