@@ -108,8 +108,9 @@ class User:
         return False
 
     async def stream(self, which: str, rate: float, until: float, times: list[float], lost: list[int],
-                     rng: np.random.Generator) -> None:
-        """Poses at ``rate`` Hz on a fixed schedule until ``until``; the round trip of each."""
+                     rng: np.random.Generator, answered: list[int] | None = None) -> None:
+        """Poses at ``rate`` Hz on a fixed schedule until ``until``; the round trip of each (and,
+        with ``answered``, the seq of every answer in the order it came)."""
         ws = self.ws if which == "pihr" else self.echo
         sent: dict[int, float] = {}
         done = asyncio.Event()
@@ -122,6 +123,8 @@ class User:
                     continue  # state broadcasts and the like
                 msg = json.loads(text)
                 if msg.get("type") in ("offset", "pose"):
+                    if answered is not None:
+                        answered.append(msg["seq"])
                     t0 = sent.pop(msg["seq"], None)
                     if t0 is not None:
                         times.append(t - t0)

@@ -11,39 +11,88 @@ from __future__ import annotations
 import asyncio
 import itertools
 import time
+from collections import deque
 
 from fastapi import FastAPI, WebSocket, WebSocketDisconnect
 
 from .eventlog import EventLog
 from .journal import Journal
-from .sync import MAX_FRAME_BYTES, Outgoing, SyncManager
+from protocol import ErrorMsg
 
-UVICORN_WS_SETTINGS = {"ws_max_size": MAX_FRAME_BYTES, "ws_ping_interval": 20.0, "ws_ping_timeout": 20.0,
-                       "ws_per_message_deflate": False}
-"""Passed to ``uvicorn.Config``: the frame limit, the WebSocket keep-alive ping, and no
-compression (frames are a few hundred bytes; deflating each costs more time than it saves)."""
+from .limits import CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
+from .sync import Outgoing, SyncManager
+
+UVICORN_WS_SETTINGS = Limits().uvicorn_settings()
+"""Passed to ``uvicorn.Config`` by default: see ``Limits.uvicorn_settings``."""
+
+COALESCED = ("offset", "state")
+"""Frames a newer one of the same kind makes stale (an offset answers an old pose; a state is
+replaced by the next): dropped from a slow reader's queue, never plans, tasks or prompts."""
+
+
+class TooSlow(Exception):
+    """The connection's queue is over ``queue_hard`` even after coalescing."""
 
 
 class Outbox:
     """One connection's way out. Its own replies go straight to the socket when nothing is waiting
     (no extra trip through the event loop for an offset); frames from other users' events, or
-    anything while a send is under way, queue behind in order for the sender task."""
+    anything while a send is under way, queue behind in order for the sender task. The queue is
+    bounded: past ``queue_soft`` stale offsets and states are coalesced, past ``queue_hard`` the
+    connection is given up (the sender raises ``TooSlow``)."""
 
-    def __init__(self, websocket: WebSocket) -> None:
+    def __init__(self, websocket: WebSocket, limits: Limits, on_too_slow=None) -> None:
         self.websocket = websocket
-        self.queue: asyncio.Queue = asyncio.Queue()
+        self.limits = limits
+        self.on_too_slow = on_too_slow
+        """Called once (a coroutine function) when the queue passes ``queue_hard``: the sender may
+        be stuck in a send to this very peer, so the app is told directly."""
+        self.queue: deque[tuple[str, str]] = deque()
+        self.ready = asyncio.Event()
         self.lock = asyncio.Lock()
+        self.coalesced = 0
+        self.too_slow = False
+        self.last = time.monotonic()
+        """When the connection last sent something (the watchdog's clock)."""
 
-    async def reply(self, text: str) -> None:
-        if self.queue.empty() and not self.lock.locked():
+    def put(self, kind: str, text: str) -> None:
+        if self.too_slow:
+            return
+        self.queue.append((kind, text))
+        if len(self.queue) > self.limits.queue_soft:
+            self._coalesce()
+            if len(self.queue) > self.limits.queue_hard:
+                self.too_slow = True
+                self.queue.clear()  # nothing more will be sent to this peer
+                if self.on_too_slow is not None:
+                    asyncio.ensure_future(self.on_too_slow())
+        self.ready.set()
+
+    def _coalesce(self) -> None:
+        newest: dict[str, int] = {}
+        for i, (kind, _) in enumerate(self.queue):
+            if kind in COALESCED:
+                newest[kind] = i
+        kept = deque(item for i, item in enumerate(self.queue) if item[0] not in COALESCED or newest[item[0]] == i)
+        self.coalesced += len(self.queue) - len(kept)
+        self.queue = kept
+
+    async def reply(self, kind: str, text: str) -> None:
+        if not self.queue and not self.lock.locked():
             async with self.lock:
                 await self.websocket.send_text(text)
         else:
-            self.queue.put_nowait(text)
+            self.put(kind, text)
 
     async def run(self) -> None:
         while True:
-            text = await self.queue.get()
+            if self.too_slow:
+                raise TooSlow()
+            if not self.queue:
+                self.ready.clear()
+                await self.ready.wait()
+                continue
+            _, text = self.queue.popleft()
             async with self.lock:
                 await self.websocket.send_text(text)
 
@@ -55,15 +104,19 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     app = FastAPI(title="pihr", description="Proxy-importance haptic retargeting server")
     outboxes: dict[str, Outbox] = {}
     ids = itertools.count(1)
+    limits = sync.limits
     journal = Journal(log, sync) if log is not None else None
     # Session time goes on from where the log stopped, so that times stay monotonic over restarts.
     t0 = time.monotonic() - (log.last_time() if log is not None else 0.0)
 
     async def dispatch(frames: list[Outgoing], own: str | None = None) -> None:
-        """Address each frame; ``own`` (the connection whose message this answers) gets its
-        replies directly, the others through their queues."""
+        """Address each frame. The other connections' frames are queued first, then ``own`` (the
+        connection whose message this answers) gets its replies directly: a connection that is
+        slow to take its own replies never holds up what the others are owed."""
+        mine: list[tuple[str, str]] = []
         for f in frames:
             text = f.message.model_dump_json()
+            kind = f.message.type
             if f.conn is not None:
                 targets = [f.conn]
             elif f.user is not None:
@@ -75,13 +128,20 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                 if box is None:
                     continue
                 if conn == own:
-                    await box.reply(text)
+                    mine.append((kind, text))
                 else:
-                    box.queue.put_nowait(text)
+                    box.put(kind, text)
+        box = outboxes.get(own) if own is not None else None
+        for kind, text in mine:
+            await box.reply(kind, text)
 
     @app.get("/health")
     def health() -> dict:
-        return {"status": "ok", "users_connected": sorted(sync.user_conn)}
+        """Up, who is connected, and whether the log is being written (``log``: ``ok``, ``off``,
+        or what went wrong while the session goes on in memory)."""
+        return {"status": "ok", "users_connected": sorted(sync.user_conn), "connections": len(outboxes),
+                "log": "off" if journal is None else journal.status,
+                "coalesced_frames": sum(b.coalesced for b in outboxes.values())}
 
     @app.get("/session")
     def session_state() -> dict:
@@ -102,16 +162,56 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     @app.websocket("/ws")
     async def ws(websocket: WebSocket) -> None:
         await websocket.accept()
+        if len(outboxes) >= limits.max_connections:
+            await websocket.close(code=CLOSE_FULL, reason=f"the server has {limits.max_connections} connections")
+            return
         conn = f"c{next(ids)}"
-        box = outboxes[conn] = Outbox(websocket)
-        task = asyncio.create_task(box.run())
+        handler = asyncio.current_task()
+        ended: list[str] = []
+
+        async def end(code: int, reason: str) -> None:
+            """Close from outside the receive loop, then stop the loop (a dead peer may never
+            answer the close)."""
+            ended.append(reason)
+            try:
+                await websocket.close(code=code, reason=reason)
+            except Exception:  # noqa: BLE001 - the socket may be gone already
+                pass
+            handler.cancel()
+
+        async def too_slow() -> None:
+            if not ended:
+                await end(CLOSE_TOO_SLOW, f"too slow: over {limits.queue_hard} frames waiting")
+
+        box = outboxes[conn] = Outbox(websocket, limits, too_slow)
+
+        async def sender() -> None:
+            try:
+                await box.run()
+            except TooSlow:
+                await too_slow()
+            except Exception:  # noqa: BLE001 - a send to a socket that went away
+                handler.cancel()
+
+        async def watchdog() -> None:
+            while True:
+                joined = conn in sync.conn_user
+                limit = limits.idle_timeout_s if joined else limits.hello_timeout_s
+                left = box.last + limit - time.monotonic()
+                if left <= 0:
+                    await end(CLOSE_TIMEOUT, f"idle for {limit:g} s" if joined else f"no hello within {limit:g} s")
+                    return
+                await asyncio.sleep(min(left, 1.0) + 0.01)
+
+        tasks = [asyncio.create_task(sender()), asyncio.create_task(watchdog())]
         try:
             while True:
                 message = await websocket.receive()
                 if message["type"] == "websocket.disconnect":
                     break
+                box.last = time.monotonic()
                 text = message.get("text")
-                now = time.monotonic() - t0
+                now = box.last - t0
                 refused = sync.throttle(conn, now)
                 if refused is None:
                     msg = sync.parse(conn, text) if text is not None else \
@@ -127,15 +227,22 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                 frames = sync.handle(conn, msg, now)
                 if journal is not None:  # committed before any answer goes out
                     journal.commit(now, user, msg, frames)
+                    if journal.notices:  # the log failed or came back: everybody is told
+                        frames = frames + [Outgoing(ErrorMsg(code=c, message=m)) for c, m in journal.notices]
+                        journal.notices.clear()
                 await dispatch(frames, conn)
         except WebSocketDisconnect:
             pass
+        except asyncio.CancelledError:
+            if not ended:  # not ours: the server is shutting down
+                raise
         finally:
+            for t in tasks:
+                t.cancel()
             user = sync.conn_user.get(conn)
             if journal is not None and user is not None:
-                journal.leave(time.monotonic() - t0, user, conn)
+                journal.leave(time.monotonic() - t0, user, conn, ended[0] if ended else "closed")
             outboxes.pop(conn, None)
-            task.cancel()
             await dispatch(sync.disconnect(conn))
 
     if echo:

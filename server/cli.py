@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from .limits import Limits
 from .retargeting import Thresholds
 from .retargeting.gains import PRESETS
 from .retargeting.planners import METHODS
@@ -122,10 +123,25 @@ def _add_serve(sub) -> None:
                    help="SQLite session log (default runs/<scene name>.db); a server started again on the "
                         "same log resumes its session")
     p.add_argument("--echo", action="store_true", help="also serve /echo, a bare echo WebSocket (latency baseline)")
+    lim = p.add_argument_group("limits (docs/reliability.md)")
+    d = Limits()
+    lim.add_argument("--max-connections", type=int, default=d.max_connections)
+    lim.add_argument("--rate-limit", type=float, default=d.messages_per_second, help="messages per second per connection")
+    lim.add_argument("--burst", type=float, default=d.burst, help="messages a connection may send at once")
+    lim.add_argument("--hello-timeout", type=float, default=d.hello_timeout_s, help="s to join before being closed")
+    lim.add_argument("--idle-timeout", type=float, default=d.idle_timeout_s, help="s of silence before being closed")
+    lim.add_argument("--ping-interval", type=float, default=d.ping_interval_s, help="s between WebSocket pings")
+    lim.add_argument("--ping-timeout", type=float, default=d.ping_timeout_s, help="s to answer a ping")
     p.set_defaults(func=cmd_serve)
 
 
-def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None, known_tokens=None):
+def limits_from(args) -> "Limits":
+    return Limits(messages_per_second=args.rate_limit, burst=args.burst, max_connections=args.max_connections,
+                  hello_timeout_s=args.hello_timeout, idle_timeout_s=args.idle_timeout,
+                  ping_interval_s=args.ping_interval, ping_timeout_s=args.ping_timeout)
+
+
+def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None, known_tokens=None, limits=None):
     """The SyncManager for ``spec``: each user's token from the scene file, else the one the log
     remembers (``known_tokens``), else a new random one."""
     import secrets
@@ -138,13 +154,13 @@ def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None, 
     known = known_tokens or {}
     tokens = {u.id: u.token or known.get(u.id) or make() for u in spec.users}
     session = Session(spec, make_planner(method, spec.thresholds), SessionConfig(strategy=strategy, mode=mode))
-    return SyncManager(session, tokens), tokens
+    return SyncManager(session, tokens, limits=limits), tokens
 
 
 def cmd_serve(args) -> int:
     import uvicorn
 
-    from .app import UVICORN_WS_SETTINGS, create_app
+    from .app import create_app
     from .scenario import generate_script
     from .scene_file import load_scene
 
@@ -156,7 +172,14 @@ def cmd_serve(args) -> int:
         spec = spec.with_script(generate_script(spec, args.seed, args.moves))
     db = args.db or Path("runs") / f"{spec.name}.db"
     log = EventLog(db)
-    sync, tokens = build_sync(spec, args.method, args.strategy, args.mode, known_tokens=stored_tokens(log))
+    try:
+        limits = limits_from(args)
+        sync, tokens = build_sync(spec, args.method, args.strategy, args.mode, known_tokens=stored_tokens(log),
+                                  limits=limits)
+    except ValueError as e:
+        log.close()
+        print(f"pihr: {e}", file=sys.stderr)
+        return 2
     try:
         resumed = open_log(log, sync, identity(sync, args.method, args.strategy, args.mode))
     except LogMismatch as e:
@@ -173,7 +196,8 @@ def cmd_serve(args) -> int:
         print(f"pihr: user {user} token {token}")
     sys.stdout.flush()
     try:
-        uvicorn.run(create_app(sync, log, echo=args.echo), host=args.host, port=args.port, log_level="warning", **UVICORN_WS_SETTINGS)
+        uvicorn.run(create_app(sync, log, echo=args.echo), host=args.host, port=args.port, log_level="warning",
+                    **limits.uvicorn_settings())
     finally:
         log.close()
     return 0

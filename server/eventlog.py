@@ -20,6 +20,11 @@ POSE_BATCH = 256
 """Poses buffered before they are written without waiting for the next event."""
 POSE_FLUSH_S = 0.5
 """...or once the oldest buffered pose is this old (session seconds)."""
+POSE_BUFFER_MAX = 500_000
+"""Poses kept while they cannot be written (disk full, database locked); beyond, the oldest go."""
+BUSY_TIMEOUT_MS = 100
+"""How long a write waits for another writer's lock before it gives up (and the session goes on
+in memory): the event loop must not stall for SQLite's default 5 s."""
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS events (
@@ -58,7 +63,8 @@ class EventLog:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None,
+                                   timeout=BUSY_TIMEOUT_MS / 1000)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(SCHEMA)
@@ -90,8 +96,10 @@ class EventLog:
                                 (last, t, _json(state)))
                 cur.execute("COMMIT")
             except BaseException:
-                cur.execute("ROLLBACK")
+                if self._db.in_transaction:
+                    self._db.execute("ROLLBACK")
                 raise
+            self._poses.clear()
             return last
 
     def pose(self, t: float, user: str, seq: int, hand) -> None:
@@ -99,11 +107,11 @@ class EventLog:
             if not self._poses:
                 self._oldest_pose_t = t
             self._poses.append((t, user, seq, float(hand[0]), float(hand[1]), float(hand[2])))
+            if len(self._poses) > POSE_BUFFER_MAX:
+                del self._poses[:len(self._poses) - POSE_BUFFER_MAX]
             if len(self._poses) >= POSE_BATCH or t - self._oldest_pose_t >= POSE_FLUSH_S:
-                cur = self._db.cursor()
-                cur.execute("BEGIN")
-                self._write_poses(cur)
-                cur.execute("COMMIT")
+                self._oldest_pose_t = t  # (a failed write is tried again in POSE_FLUSH_S, not at once)
+                self._transaction(self._write_poses)
 
     # --- resuming -----------------------------------------------------------------------------
 
@@ -137,17 +145,27 @@ class EventLog:
             cur.execute("COMMIT")
 
     def _write_poses(self, cur: sqlite3.Cursor) -> None:
+        """Insert the waiting poses (the buffer is cleared by the caller once the commit is done)."""
         if self._poses:
             cur.executemany("INSERT INTO poses (t, user, seq, x, y, z) VALUES (?, ?, ?, ?, ?, ?)", self._poses)
-            self._poses.clear()
+
+    def _transaction(self, work) -> None:
+        """``work(cursor)`` in one transaction; the poses it wrote leave the buffer on commit."""
+        cur = self._db.cursor()
+        try:
+            cur.execute("BEGIN")
+            work(cur)
+            cur.execute("COMMIT")
+        except BaseException:
+            if self._db.in_transaction:
+                self._db.execute("ROLLBACK")
+            raise
+        self._poses.clear()
 
     def flush(self) -> None:
         """Write the waiting poses now."""
         with self._lock:
-            cur = self._db.cursor()
-            cur.execute("BEGIN")
-            self._write_poses(cur)
-            cur.execute("COMMIT")
+            self._transaction(self._write_poses)
 
     def events(self, after: int = 0, limit: int = 100, kind: str | None = None) -> list[dict]:
         """Events with id > ``after``, oldest first (a page of at most ``limit``)."""
@@ -172,7 +190,10 @@ class EventLog:
             return str(self._db.execute("PRAGMA integrity_check").fetchone()[0])
 
     def close(self) -> None:
-        self.flush()
+        try:
+            self.flush()
+        except sqlite3.Error:  # the disk is still full: what could not be written is lost now
+            pass
         with self._lock:
             self._db.close()
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import sqlite3
 
 from pydantic import BaseModel
 
@@ -68,21 +69,36 @@ def open_log(log: EventLog, sync: SyncManager, ident: dict[str, str]) -> bool:
 class Journal:
     """Logs each handled message with its answers (one transaction), before they are sent."""
 
+    RETRY_S = 1.0
+    """While the log cannot be written, try again at most this often (each try may wait for the
+    database's busy timeout)."""
+    BACKLOG_MAX = 200_000
+    """Events kept in memory while the log cannot be written; beyond, the oldest are dropped
+    (and counted)."""
+
     def __init__(self, log: EventLog, sync: SyncManager) -> None:
         self.log = log
         self.sync = sync
         self._logged_interactions = len(sync.session.interactions)
+        self.status = "ok"
+        """``ok``, or why the log cannot be written now (the session goes on in memory)."""
+        self._backlog: list[tuple[float, list, list]] = []
+        self._state: tuple[float, dict] | None = None
+        self._next_try = 0.0
+        self.dropped = 0
+        self.notices: list[tuple[str, str]] = []
+        """(code, message) for every user, when the log fails or comes back; the app sends them."""
 
     def commit(self, now: float, user: str | None, msg: BaseModel | None, frames: list[Outgoing]) -> None:
         """Log one handled message (``msg`` None: a frame refused at the edge) and its answers."""
         if msg is not None and msg.type == "pose" and len(frames) == 1 and frames[0].message.type == "offset":
-            self.log.pose(now, user, msg.seq, msg.hand)  # the common case, every pose: no event, no change
+            self._pose(now, user, msg)  # the common case, every pose: no event, no change
             return
         events: list[tuple[str | None, str, dict]] = []
         refused = any(f.message.type == "error" for f in frames)
         if msg is not None and user is not None and not refused:
             if msg.type == "pose":
-                self.log.pose(now, user, msg.seq, msg.hand)
+                self._pose(now, user, msg)
             elif msg.type in LOGGED_IN:
                 events.append((user, msg.type, msg.model_dump(exclude_none=True)))
         for f in frames:
@@ -96,8 +112,61 @@ class Journal:
         if not events and not changed and not fresh:
             return
         self._logged_interactions = len(session.interactions)
-        self.log.commit(now, events, snapshot(session) if changed or fresh else None,
-                        [dataclasses.asdict(i) for i in fresh])
+        self._write(now, events, snapshot(session) if changed or fresh else None,
+                    [dataclasses.asdict(i) for i in fresh])
 
-    def leave(self, now: float, user: str, conn: str) -> None:
-        self.log.record(now, user, "leave", {"conn": conn})
+    # --- writing, and going on without the disk ---------------------------------------------------
+
+    def _pose(self, now: float, user: str, msg) -> None:
+        try:
+            self.log.pose(now, user, msg.seq, msg.hand)
+        except sqlite3.Error as e:
+            self._failed(now, e)
+
+    def _write(self, now: float, events: list, state: dict | None, interactions: list) -> None:
+        """One transaction; when the database refuses (disk full, locked, gone), keep it in
+        memory, say so once, and write it all when the database takes writes again."""
+        if state is not None:
+            self._state = (now, state)
+        if self.status != "ok":
+            self._backlog.append((now, events, interactions))
+            self._trim()
+            if now < self._next_try:
+                return
+            events, interactions = self._drain()
+        try:
+            self.log.commit(now, events, self._state[1] if self._state and (state is not None or self.status != "ok")
+                            else None, interactions)
+        except sqlite3.Error as e:
+            if self.status == "ok":
+                self._backlog.append((now, events, interactions))
+            else:
+                self._backlog.insert(0, (now, events, interactions))
+            self._failed(now, e)
+            return
+        if self.status != "ok":
+            self.status = "ok"
+            self.notices.append(("log_restored", f"the session log {self.log.path} is written again; "
+                                                 f"{self.dropped} events were lost while it was not"))
+
+    def _drain(self) -> tuple[list, list]:
+        events = [e for _, evs, _ in self._backlog for e in evs]
+        interactions = [i for _, _, its in self._backlog for i in its]
+        self._backlog = []
+        return events, interactions
+
+    def _trim(self) -> None:
+        n = sum(len(evs) for _, evs, _ in self._backlog)
+        while n > self.BACKLOG_MAX and self._backlog:
+            n -= len(self._backlog[0][1])
+            self.dropped += len(self._backlog.pop(0)[1])
+
+    def _failed(self, now: float, error: Exception) -> None:
+        self._next_try = now + self.RETRY_S
+        if self.status == "ok":
+            self.status = f"not written: {error}"
+            self.notices.append(("log_unavailable", f"the session log {self.log.path} cannot be written ({error}); "
+                                                    f"the session goes on in memory and is written when it can be"))
+
+    def leave(self, now: float, user: str, conn: str, why: str = "closed") -> None:
+        self._write(now, [(user, "leave", {"conn": conn, "why": why})], None, [])

@@ -20,23 +20,13 @@ from protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, Offset
                       PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Thresholds,
                       Welcome, parse_client)
 
+from .limits import Limits
 from .scene_file import scene_to_dict
 from .session import (Error, Grabbed, Offset, Pick, Place, Placed, Plan, Pose, ResetClear, ResetDone, ResetPrompt,
                       Session, StateChanged, Task)
 
-MAX_FRAME_BYTES = 64 * 1024
+MAX_FRAME_BYTES = Limits.max_frame_bytes
 """Frames larger than this are refused (the app closes the connection with code 1009)."""
-
-
-@dataclass(frozen=True)
-class Limits:
-    """Per-connection flood limits: a token bucket of ``burst`` messages refilled at
-    ``messages_per_second`` (a tracker at 120 Hz with its events sits far below). A message over
-    the limit is dropped unanswered; the connection hears one ``rate_limited`` error per second
-    of flooding, not one per dropped frame."""
-
-    messages_per_second: float = 400.0
-    burst: float = 800.0
 
 
 @dataclass(frozen=True)
@@ -68,13 +58,17 @@ class SyncManager:
         missing = [u for u in session.users if u not in tokens]
         if missing:
             raise ValueError(f"no token for users {missing}")
+        limits = limits or Limits()
+        if len(session.users) > limits.max_users_per_session:
+            raise ValueError(f"{len(session.users)} users in the scene; this server takes at most "
+                             f"{limits.max_users_per_session} per session")
         self.session = session
         self.tokens = dict(tokens)
         self.session_id = session_id
         self.conn_user: dict[str, str] = {}
         self.user_conn: dict[str, str] = {}
         self.hand_z: dict[str, float] = {}
-        self.limits = limits or Limits()
+        self.limits = limits
         self._buckets: dict[str, list[float]] = {}
         """conn → [tokens left, time of the last refill, time of the last rate_limited error]."""
 
@@ -118,8 +112,9 @@ class SyncManager:
 
     def parse(self, conn: str, frame: str | bytes) -> BaseModel | Outgoing:
         """The frame's message, or the error to send back for it."""
-        if len(frame) > MAX_FRAME_BYTES:
-            return self._error(conn, "too_large", f"frame of {len(frame)} bytes; the limit is {MAX_FRAME_BYTES}")
+        if len(frame) > self.limits.max_frame_bytes:
+            return self._error(conn, "too_large",
+                               f"frame of {len(frame)} bytes; the limit is {self.limits.max_frame_bytes}")
         try:
             return parse_client(frame)
         except ValidationError as e:
