@@ -9,12 +9,12 @@ import time
 
 import uvicorn
 
-from server.app import UVICORN_WS_SETTINGS, create_app
+from server.app import create_app
 
 
 def _server(sync, log, port: int, log_level: str) -> uvicorn.Server:
     return uvicorn.Server(uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=port, log_level=log_level,
-                                         **UVICORN_WS_SETTINGS))
+                                         **sync.limits.uvicorn_settings()))
 
 
 def serve_in_thread(sync, log=None, log_level: str = "warning"):
