@@ -16,7 +16,7 @@ from servers import served_in_thread
 
 from clients.bot import ScriptedUser
 from clients.netbot import NetBot
-from protocol import ErrorMsg, PlanMsg
+from protocol import PlanMsg
 from server.app import Outbox
 from server.eventlog import EventLog
 from server.journal import Journal, identity, open_log
