@@ -20,6 +20,10 @@ PROTOCOL_VERSION = "1.0"
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e4, le=1e4)]
 """A coordinate in metres: finite and within 10 km of the table's origin (absurd values refused)."""
 Vec3 = tuple[Finite, Finite, Finite]
+Reach = Annotated[float, Field(allow_inf_nan=False, ge=-1e6, le=1e6)]
+"""A coordinate the server computes (a virtual hand, a warp origin): a client hand at the
+client bound plus an offset may pass it, so server messages allow 1000 km."""
+ServerVec3 = tuple[Reach, Reach, Reach]
 Id = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$")]
 
 
@@ -103,7 +107,7 @@ class TaskMsg(_FromServer):
     """Script mode: what to move where."""
     type: Literal["task"] = "task"
     object: str
-    target: Vec3
+    target: ServerVec3
     move: int | None = None
 
 
@@ -113,34 +117,34 @@ class PlanMsg(_FromServer):
     phase: Literal["pick", "place"]
     object: str
     prop: str
-    physical_target: Vec3
-    virtual_target: Vec3
-    origin_real: Vec3
-    origin_virtual: Vec3
+    physical_target: ServerVec3
+    virtual_target: ServerVec3
+    origin_real: ServerVec3
+    origin_virtual: ServerVec3
     reset: bool
     """True when the user must touch the reset point first."""
-    reset_point: Vec3
-    warp_origin_real: Vec3 | None = None
+    reset_point: ServerVec3
+    warp_origin_real: ServerVec3 | None = None
     """Where the server's warp for this plan starts (the real hand when it was planned, or the
     reset point once a reset is done); ``warp_origin_virtual`` is the virtual hand there. The
     warp runs from this pair to (``physical_target``, ``virtual_target``); with ``reset``, it
     first runs from it to (``reset_point``, ``reset_point``), and after ``reset_clear`` from there
     to the targets. (``origin_real``/``origin_virtual`` are the planner's origin: for a place,
     the prop and its object.)"""
-    warp_origin_virtual: Vec3 | None = None
+    warp_origin_virtual: ServerVec3 | None = None
 
 
 class OffsetMsg(_FromServer):
     """The answer to one pose: virtual hand = real hand + offset."""
     type: Literal["offset"] = "offset"
     seq: int
-    offset: Vec3
-    virtual_hand: Vec3
+    offset: ServerVec3
+    virtual_hand: ServerVec3
 
 
 class ResetPromptMsg(_FromServer):
     type: Literal["reset_prompt"] = "reset_prompt"
-    reset_point: Vec3
+    reset_point: ServerVec3
 
 
 class ResetClearMsg(_FromServer):
@@ -150,8 +154,8 @@ class ResetClearMsg(_FromServer):
 class StateMsg(_FromServer):
     """To every user on every change."""
     type: Literal["state"] = "state"
-    props: dict[str, Vec3]
-    objects: dict[str, Vec3]
+    props: dict[str, ServerVec3]
+    objects: dict[str, ServerVec3]
     users: dict[str, dict]
 
 

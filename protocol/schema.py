@@ -22,6 +22,8 @@ def schemas() -> dict[str, dict]:
         for model in models:
             kind = model.model_fields["type"].default
             schema = model.model_json_schema(mode="validation")
+            # ``type`` has a default in the models (to build them), but on the wire it is required.
+            schema["required"] = ["type"] + [r for r in schema.get("required", []) if r != "type"]
             schema["$id"] = f"pihr/protocol/{PROTOCOL_VERSION}/{kind}.json"
             schema["x-pihr-direction"] = direction
             out[f"{kind}.json"] = schema

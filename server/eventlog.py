@@ -170,8 +170,9 @@ class EventLog:
     def events(self, after: int = 0, limit: int = 100, kind: str | None = None) -> list[dict]:
         """Events with id > ``after``, oldest first (a page of at most ``limit``)."""
         limit = max(1, min(int(limit), 1000))
+        after = max(0, min(int(after), 2**63 - 1))  # ids are SQLite's signed 64-bit integers
         sql = "SELECT id, t, user, kind, data FROM events WHERE id > ?"
-        args: list = [int(after)]
+        args: list = [after]
         if kind is not None:
             sql += " AND kind = ?"
             args.append(kind)

@@ -167,7 +167,7 @@ class SyncManager:
         if u.move is not None and u.target is not None and u.obj is not None:  # mid-move: its task again
             out.append(Outgoing(TaskMsg(object=s.spec.objects[u.obj].id, target=_v3(u.target), move=u.move),
                                 conn=conn))
-        if u.plan is not None:  # mid-move: the returning user gets its plan again
+        if u.plan is not None and u.redirection is not None:  # mid-redirection: its plan again (holding: none)
             out.append(Outgoing(self._plan(msg.user, u.plan, "pick" if u.phase in ("reset_pick", "reaching") else "place",
                                            u.phase.startswith("reset_")), conn=conn))
         if not s.started and all(uid in self.user_conn for uid in s.users):
