@@ -245,7 +245,7 @@ def test_a_connection_that_stops_reading_does_not_hold_up_the_others():
     assert health["coalesced_frames"] > 500  # the slow one's stale states were dropped, not kept
 
 
-def test_twenty_sigkills_mid_move_each_resumed_from_the_log(tmp_path):
+def test_twenty_sigkills_mid_move_each_resumed_from_the_log(tmp_path, report_figures):
     """pihr serve killed with SIGKILL 20 times mid-session and started again on the same --db."""
     import test_resume as tr
 
@@ -275,5 +275,5 @@ def test_twenty_sigkills_mid_move_each_resumed_from_the_log(tmp_path):
     assert decisions == run_one(spec, RunConfig("pihr", "weighted"), 3)["decisions"]
     lives = log.execute("SELECT COUNT(*) FROM events WHERE kind = 'join'").fetchone()[0]
     assert lives >= 2 * 21
-    print(f"\nfaults: 20 SIGKILLs, {len(received)} acknowledged plans/tasks/prompts all in the log, "
-          f"integrity ok, decisions as the simulator's")
+    report_figures("faults", [f"20 SIGKILLs mid-move, {lives} joins over 21 lives: {len(received)} acknowledged "
+                              f"plans/tasks/prompts, all in the log; integrity ok; decisions as the simulator's"])
