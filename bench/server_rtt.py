@@ -158,23 +158,31 @@ def _stats(times: list[float]) -> dict:
             "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "mean_ms": float(a.mean())}
 
 
+async def start_users(scene: Path, db: Path) -> tuple[subprocess.Popen, list[User], int]:
+    """``pihr serve --echo`` on ``scene`` in free mode, every user connected to /ws and /echo, and
+    the first users that find a free prop picking an object (their poses are answered
+    mid-redirection). Returns the server process, the users and how many are redirecting."""
+    from server.scene_file import load_scene
+
+    proc = start_server(scene, db, port := _free_port())
+    spec = load_scene(scene)
+    users = [User(u.id, tuple(u.reset_point), [o.id for o in spec.objects]) for u in spec.users]
+    for u in users:
+        await u.connect(port)
+    await asyncio.sleep(0.2)
+    redirecting = 0
+    for i, u in enumerate(users):
+        if i < len(spec.props) and await u.pick(spec.objects[i].id):
+            redirecting += 1
+    return proc, users, redirecting
+
+
 async def measure(n_users: int, duration: float, rate: float, block: float, seed: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         scene = Path(tmp) / "scene.toml"
         scene.write_text(scene_for(n_users))
-        port = _free_port()
-        proc = start_server(scene, Path(tmp) / "rtt.db", port)
+        proc, users, redirecting = await start_users(scene, Path(tmp) / "rtt.db")
         try:
-            from server.scene_file import load_scene
-            spec = load_scene(scene)
-            users = [User(u.id, tuple(u.reset_point), [o.id for o in spec.objects]) for u in spec.users]
-            for u in users:
-                await u.connect(port)
-            await asyncio.sleep(0.2)
-            redirecting = 0
-            for i, u in enumerate(users):
-                if i < len(spec.props) and await u.pick(spec.objects[i].id):
-                    redirecting += 1
             rss0 = _rss_kb(proc.pid)
             rng = np.random.default_rng(seed)
             times = {"pihr": [], "echo": []}

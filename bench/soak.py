@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from charts import write_doc  # noqa: E402
-from server_rtt import User, _free_port, _rss_kb, _stats, scene_for, start_server  # noqa: E402
+from server_rtt import _rss_kb, _stats, scene_for, start_users  # noqa: E402
 
 
 def check_order(sent: int, answered: list[int]) -> dict:
@@ -39,20 +39,9 @@ async def soak(n_users: int, duration: float, rate: float = 120.0, sample: float
     with tempfile.TemporaryDirectory() as tmp:
         scene = Path(tmp) / "scene.toml"
         scene.write_text(scene_for(n_users))
-        port = _free_port()
-        proc = start_server(scene, Path(tmp) / "soak.db", port)
+        proc, users, redirecting = await start_users(scene, Path(tmp) / "soak.db")
         rss: list[tuple[float, int]] = []
         try:
-            from server.scene_file import load_scene
-            spec = load_scene(scene)
-            users = [User(u.id, tuple(u.reset_point), []) for u in spec.users]
-            for u in users:
-                await u.connect(port)
-            await asyncio.sleep(0.2)
-            redirecting = 0
-            for i, u in enumerate(users):
-                if i < len(spec.props) and await u.pick(spec.objects[i].id):
-                    redirecting += 1
             t0 = time.monotonic()
 
             async def watch() -> None:

@@ -80,27 +80,21 @@ class EventLog:
                interactions: list[dict] = ()) -> int | None:
         """Write ``events`` (user, kind, data), the waiting poses, the new ``interactions`` and the
         session's ``state`` in one transaction; returns the last event's id."""
+        last: list[int | None] = [None]
+
+        def work(cur: sqlite3.Cursor) -> None:
+            self._write_poses(cur)
+            for user, kind, data in events:
+                cur.execute("INSERT INTO events (t, user, kind, data) VALUES (?, ?, ?, ?)", (t, user, kind, _json(data)))
+                last[0] = int(cur.lastrowid)
+            cur.executemany("INSERT INTO interactions (data) VALUES (?)", [(_json(i),) for i in interactions])
+            if state is not None:
+                cur.execute("INSERT OR REPLACE INTO state (id, event_id, t, data) VALUES (1, ?, ?, ?)",
+                            (last[0], t, _json(state)))
+
         with self._lock:
-            cur = self._db.cursor()
-            cur.execute("BEGIN")
-            try:
-                self._write_poses(cur)
-                last = None
-                for user, kind, data in events:
-                    cur.execute("INSERT INTO events (t, user, kind, data) VALUES (?, ?, ?, ?)",
-                                (t, user, kind, _json(data)))
-                    last = int(cur.lastrowid)
-                cur.executemany("INSERT INTO interactions (data) VALUES (?)", [(_json(i),) for i in interactions])
-                if state is not None:
-                    cur.execute("INSERT OR REPLACE INTO state (id, event_id, t, data) VALUES (1, ?, ?, ?)",
-                                (last, t, _json(state)))
-                cur.execute("COMMIT")
-            except BaseException:
-                if self._db.in_transaction:
-                    self._db.execute("ROLLBACK")
-                raise
-            self._poses.clear()
-            return last
+            self._transaction(work)
+        return last[0]
 
     def pose(self, t: float, user: str, seq: int, hand) -> None:
         with self._lock:

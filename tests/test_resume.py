@@ -222,6 +222,22 @@ async def _play_through_crashes(server: Server, bots: list[ScriptedUser], kill_a
     return heard
 
 
+ACKNOWLEDGED = ("plan", "task", "reset_prompt")
+
+
+def check_log_after_kills(db: Path, heard: list[list[dict]]) -> tuple[sqlite3.Connection, list]:
+    """The log is sound, holds every plan, task and prompt a bot received (each was committed
+    before it was sent), and gives back the decisions made; returns (connection, decisions)."""
+    log = sqlite3.connect(db)
+    assert log.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    events = [json.loads(d) for k, d in log.execute("SELECT kind, data FROM events ORDER BY id") if k in ACKNOWLEDGED]
+    received = [f for life in heard for f in life if f["type"] in ACKNOWLEDGED]
+    assert received and all(f in events for f in received)  # no acknowledged event lost
+    decisions = [[i["phase"], i["object"], i["prop"], bool(i["needs_reset"])]
+                 for i in (json.loads(r[0]) for r in log.execute("SELECT data FROM interactions ORDER BY id"))]
+    return log, decisions
+
+
 def test_sigkill_mid_session_resumes_from_the_log_and_loses_no_acknowledged_event(tmp_path):
     spec = generate("two-user", 3, 6)
     text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "token-u1"\n', 1)
@@ -242,16 +258,7 @@ def test_sigkill_mid_session_resumes_from_the_log_and_loses_no_acknowledged_even
         assert final["done"]
     finally:
         server.kill()
-    log = sqlite3.connect(db)
-    assert log.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-    events = [json.loads(d) for k, d in log.execute("SELECT kind, data FROM events ORDER BY id")
-              if k in ("plan", "task", "reset_prompt")]
-    for life in heard:  # every plan, task and prompt a bot received was committed before it was sent
-        for frame in life:
-            if frame["type"] in ("plan", "task", "reset_prompt"):
-                assert frame in events, frame
-    decisions = [[i["phase"], i["object"], i["prop"], bool(i["needs_reset"])]
-                 for i in (json.loads(r[0]) for r in log.execute("SELECT data FROM interactions ORDER BY id"))]
+    log, decisions = check_log_after_kills(db, heard)
     sim = run_one(spec, RunConfig("pihr", "weighted"), 3)
     assert decisions == sim["decisions"]
     assert sum(1 for _ in log.execute("SELECT 1 FROM events WHERE kind = 'join'")) >= 8  # 2 users × 4 lives

@@ -264,14 +264,8 @@ def test_twenty_sigkills_mid_move_each_resumed_from_the_log(tmp_path, report_fig
         assert tr._get(server.port, "/session")["done"]
     finally:
         server.kill()
-    log = sqlite3.connect(db)
-    assert log.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-    events = [json.loads(d) for k, d in log.execute("SELECT kind, data FROM events ORDER BY id")
-              if k in ("plan", "task", "reset_prompt")]
-    received = [f for life in heard for f in life if f["type"] in ("plan", "task", "reset_prompt")]
-    assert received and all(f in events for f in received)  # no acknowledged event lost
-    decisions = [[i["phase"], i["object"], i["prop"], bool(i["needs_reset"])]
-                 for i in (json.loads(r[0]) for r in log.execute("SELECT data FROM interactions ORDER BY id"))]
+    log, decisions = tr.check_log_after_kills(db, heard)
+    received = [f for life in heard for f in life if f["type"] in tr.ACKNOWLEDGED]
     assert decisions == run_one(spec, RunConfig("pihr", "weighted"), 3)["decisions"]
     lives = log.execute("SELECT COUNT(*) FROM events WHERE kind = 'join'").fetchone()[0]
     assert lives >= 2 * 21
