@@ -177,6 +177,12 @@ async def start_users(scene: Path, db: Path) -> tuple[subprocess.Popen, list[Use
     return proc, users, redirecting
 
 
+async def close_users(users: list[User]) -> None:
+    for u in users:
+        await u.ws.close()
+        await u.echo.close()
+
+
 async def measure(n_users: int, duration: float, rate: float, block: float, seed: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         scene = Path(tmp) / "scene.toml"
@@ -193,9 +199,7 @@ async def measure(n_users: int, duration: float, rate: float, block: float, seed
                 until = time.perf_counter() + duration / blocks
                 await asyncio.gather(*(u.stream(which, rate, until, times[which], lost[which], rng) for u in users))
             rss1 = _rss_kb(proc.pid)
-            for u in users:
-                await u.ws.close()
-                await u.echo.close()
+            await close_users(users)
         finally:
             proc.terminate()
             proc.wait(10)

@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from charts import write_doc  # noqa: E402
-from server_rtt import _rss_kb, _stats, scene_for, start_users  # noqa: E402
+from server_rtt import _rss_kb, _stats, close_users, scene_for, start_users  # noqa: E402
 
 
 def check_order(sent: int, answered: list[int]) -> dict:
@@ -59,9 +59,7 @@ async def soak(n_users: int, duration: float, rate: float = 120.0, sample: float
                                    for k, u in enumerate(users)))
             watcher.cancel()
             rss.append((time.monotonic() - t0, _rss_kb(proc.pid)))
-            for u in users:
-                await u.ws.close()
-                await u.echo.close()
+            await close_users(users)
         finally:
             proc.terminate()
             proc.wait(10)

@@ -83,7 +83,9 @@ class Journal:
         self.status = "ok"
         """``ok``, or why the log cannot be written now (the session goes on in memory)."""
         self._backlog: list[tuple[float, list, list]] = []
-        self._state: tuple[float, dict] | None = None
+        """(time, events, interactions) not written yet, oldest first, each with its own time."""
+        self._state: dict | None = None
+        """The newest state not written yet."""
         self._next_try = 0.0
         self.dropped = 0
         self.notices: list[tuple[str, str]] = []
@@ -124,24 +126,26 @@ class Journal:
             self._failed(now, e)
 
     def _write(self, now: float, events: list, state: dict | None, interactions: list) -> None:
-        """One transaction; when the database refuses (disk full, locked, gone), keep it in
-        memory, say so once, and write it all when the database takes writes again."""
+        """Write through the backlog: normally it holds just this message's events, written in one
+        transaction with the newest state. When the database refuses (disk full, locked, gone),
+        everything stays in memory, each batch with its own time; users are told once, and it is
+        all written, oldest first, when the database takes writes again."""
         if state is not None:
-            self._state = (now, state)
+            self._state = state
+        self._backlog.append((now, events, interactions))
         if self.status != "ok":
-            self._backlog.append((now, events, interactions))
             self._trim()
             if now < self._next_try:
                 return
-            events, interactions = self._drain()
         try:
-            self.log.commit(now, events, self._state[1] if self._state and (state is not None or self.status != "ok")
-                            else None, interactions)
+            while self._backlog:
+                t, evs, its = self._backlog[0]
+                last = len(self._backlog) == 1
+                self.log.commit(t, evs, self._state if last else None, its)
+                self._backlog.pop(0)
+                if last:
+                    self._state = None
         except sqlite3.Error as e:
-            if self.status == "ok":
-                self._backlog.append((now, events, interactions))
-            else:
-                self._backlog.insert(0, (now, events, interactions))
             self._failed(now, e)
             return
         if self.status != "ok":
@@ -149,15 +153,9 @@ class Journal:
             self.notices.append(("log_restored", f"the session log {self.log.path} is written again; "
                                                  f"{self.dropped} events were lost while it was not"))
 
-    def _drain(self) -> tuple[list, list]:
-        events = [e for _, evs, _ in self._backlog for e in evs]
-        interactions = [i for _, _, its in self._backlog for i in its]
-        self._backlog = []
-        return events, interactions
-
     def _trim(self) -> None:
         n = sum(len(evs) for _, evs, _ in self._backlog)
-        while n > self.BACKLOG_MAX and self._backlog:
+        while n > self.BACKLOG_MAX and len(self._backlog) > 1:
             n -= len(self._backlog[0][1])
             self.dropped += len(self._backlog.pop(0)[1])
 

@@ -103,6 +103,8 @@ def test_a_full_disk_keeps_the_session_going_in_memory_and_the_log_catches_up(tm
         assert _get(port, "/health")["log"] == "ok"
     plans = log.events(kind="plan", limit=1000)
     assert len(plans) == 2 * len(spec.script)  # nothing acknowledged was lost, only written late
+    times = [e["t"] for e in plans]
+    assert times == sorted(times) and len(set(times)) == len(times)  # each with the time it happened
     assert len(log.interactions()) == 2 * len(spec.script) and log.integrity() == "ok"
     log.close()
 
