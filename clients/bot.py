@@ -67,7 +67,6 @@ class ScriptedUser:
         self.seq = 0
         self.task: TaskMsg | None = None
         self.moves: list[MoveRecord] = []
-        self.welcomed = False
         self.last_plan: PlanMsg | None = None
         self.free_moves = list(free_moves or [])
         """Free mode: the (object, target) moves this user makes in turn, saying ``pick``/``place``."""
@@ -110,7 +109,6 @@ class ScriptedUser:
             self.hand = tuple(me.get("hand") or me["reset_point"])[:2]
         self.rest_point = tuple(me["rest_point"]) if me.get("rest_point") else None
         self._resync = True
-        self.welcomed = True
         return []
 
     def _free_pick(self) -> list[Step]:

@@ -25,7 +25,7 @@ from typing import Callable, Protocol
 import websockets
 
 from protocol import (PROTOCOL_VERSION, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg, PlanMsg,
-                      PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Welcome, parse_server)
+                      PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, Welcome, parse_server)
 
 from .local_warp import LocalWarp
 from .trackers.base import TrackerBackend
@@ -89,8 +89,6 @@ class Streamer:
         self.local = LocalWarp(user)
         self.trace: list[TraceRow] | None = [] if trace else None
         self.phase = "connecting"
-        self.plan: PlanMsg | None = None
-        self.task: TaskMsg | None = None
         self.reset_prompt: tuple | None = None
         self.skipped = 0
         self.connections = 0
@@ -200,10 +198,7 @@ class Streamer:
             self.phase = "joined"
             self._say(f"{self.user}: joined {self.url} (protocol {msg.protocol}, thresholds {msg.thresholds.name})",
                       force=True)
-        elif isinstance(msg, TaskMsg):
-            self.task = msg
         elif isinstance(msg, PlanMsg):
-            self.plan = msg
             self.phase = f"{msg.phase} {msg.object}←{msg.prop}"
         elif isinstance(msg, ResetPromptMsg):
             self.reset_prompt = msg.reset_point
@@ -211,10 +206,6 @@ class Streamer:
                       f"{msg.reset_point[1]:.2f})", force=True)
         elif isinstance(msg, ResetClearMsg):
             self.reset_prompt = None
-        elif isinstance(msg, StateMsg):
-            me = msg.users.get(self.user)
-            if me is not None:
-                self.server_phase = me.get("phase")
         elif isinstance(msg, ErrorMsg):
             self.errors.append(msg)
             if msg.code in FATAL:
