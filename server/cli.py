@@ -10,7 +10,7 @@ from pathlib import Path
 from .limits import Limits
 from .retargeting import Thresholds
 from .retargeting.gains import PRESETS
-from .retargeting.planners import METHODS
+from .retargeting.methods import METHODS
 from .retargeting.strategies import STRATEGIES
 
 

@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from server.retargeting import CC1, CC2, METHODS, PIHR, PRESETS, EngineSettings, Scene, Table, make_planner
+from server.retargeting.gains import gains, needs_reset
 from server.retargeting.planners import Decision, geometric_median
 
 FOOT = EngineSettings().footprint
@@ -100,7 +101,10 @@ def assert_translated(d0: Decision, d1: Decision, shift, exact_scores: bool):
         elif name == "extra":
             assert a.keys() == b.keys()
             for k in a:
-                assert np.allclose(np.asarray(b[k]) - shift, a[k], atol=1e-9), k
+                if np.shape(a[k]) == (2,):  # a position (CC2's median)
+                    assert np.allclose(np.asarray(b[k]) - shift, a[k], atol=1e-9), k
+                else:  # a count or score: the same
+                    assert a[k] == pytest.approx(b[k], abs=1e-9), k
         elif exact_scores:
             assert _eq(a, b), name
         elif name == "theta":  # arccos near 1 resolves angles near 0 to ~1e-6 degrees only
@@ -206,8 +210,13 @@ def test_selection_properties(case, t, method, shift, weighted):
             assert np.all(dec.pr == 0)
         else:
             assert dec.fallback == "nearest_free_prop" and len(dec.candidate_props) == 1
-    if method != "pihr" or dec.fallback:
+    if method in ("cc1", "cc2") or (method == "pihr" and dec.fallback):
         assert dist[dec.prop] == np.min(np.where(mask, dist, np.inf))  # the nearest free prop
+    if method in ("expected",) or method.startswith("lookahead"):
+        # no target known (free mode): a reset-free pick whenever a free prop allows one
+        theta, g = gains(hand_r, hand_v, scene.props, scene.objects[obj])
+        free_ok = mask & ~needs_reset(theta, g, t)
+        assert dec.needs_reset == (not free_ok.any())
     assert_identical(dec, planner.select(scene, obj, hand_r, hand_v, available=mask, weights=w))
     moved = planner.select(scene.translated(shift), obj, hand_r + shift, hand_v + shift, available=mask, weights=w)
     assert_translated(dec, moved, shift, exact_scores=(method == "pihr"))

@@ -5,7 +5,9 @@ simulator, the server and the benchmarks all make the same decisions with the sa
 """
 
 from .gains import EPS, PRESETS, Thresholds, gains, needs_reset, normalised_gain
-from .planners import CC1, CC2, PIHR, Decision, Planner, make_planner, METHODS
+from .planners import CC1, CC2, PIHR, Decision, Planner
+from .ahead import Expected, Lookahead, Upcoming
+from .methods import METHODS, make_planner
 from .scene import Scene, Table
 from .scene_parameters import reset_region_radius, valid_proxy_distance
 from .settings import EngineSettings
@@ -14,6 +16,7 @@ from .warp import Redirection, warp_offset
 __all__ = [
     "EPS", "PRESETS", "Thresholds", "gains", "needs_reset", "normalised_gain",
     "CC1", "CC2", "PIHR", "Decision", "Planner", "make_planner", "METHODS",
+    "Expected", "Lookahead", "Upcoming",
     "Scene", "Table", "reset_region_radius", "valid_proxy_distance",
     "EngineSettings", "Redirection", "warp_offset",
 ]

@@ -85,14 +85,18 @@ def normalised_gain(theta, g, thresholds: Thresholds) -> np.ndarray:
 
 def passes(px, py, vx, vy, thresholds: Thresholds, eps: float = EPS) -> np.ndarray:
     """``~needs_reset(gains_of_moves(p, v))`` from move components, without arccos or division:
-    the hot path of PR, which checks every candidate against every prop–object pair."""
+    the hot path of the look-ahead search, which checks every candidate against every prop and
+    object. The lengths are taken on the inputs before they broadcast (real moves and virtual
+    moves usually vary along different axes), so that only a few operations run at full size."""
+    px, py, vx, vy = (np.asarray(a, dtype=float) for a in (px, py, vx, vy))
     lp2 = px * px + py * py
     lv2 = vx * vx + vy * vy
+    g2 = thresholds.translation * thresholds.translation
+    ok = ((px * vx + py * vy >= (np.cos(np.radians(thresholds.angular_deg)) * np.sqrt(lp2)) * np.sqrt(lv2))
+          & (lv2 <= g2 * lp2) & (lp2 <= g2 * lv2))
     eps2 = eps * eps
     small_p = lp2 < eps2
     small_v = lv2 < eps2
-    g2 = thresholds.translation * thresholds.translation
-    dot = px * vx + py * vy
-    angle_ok = dot >= np.cos(np.radians(thresholds.angular_deg)) * np.sqrt(lp2 * lv2)
-    ratio_ok = (lv2 <= g2 * lp2) & (lp2 <= g2 * lv2)
-    return np.where(small_p | small_v, small_p & small_v, angle_ok & ratio_ok)
+    if small_p.any() or small_v.any():
+        ok = np.where(small_p | small_v, small_p & small_v, ok)
+    return ok

@@ -295,14 +295,3 @@ class PIHR(_Base):
                         float(theta[best]), float(g[best]), bool(needs[best]), d_valid=d_valid,
                         r_region=r_region, candidates=cands + ref, pc=pc, pr=pr, pn=pn, importance=imp,
                         chosen=best)
-
-
-METHODS: dict[str, type[_Base]] = {"pihr": PIHR, "cc1": CC1, "cc2": CC2}
-
-
-def make_planner(method: str, thresholds: Thresholds, settings: EngineSettings | None = None) -> Planner:
-    try:
-        cls = METHODS[method.lower()]
-    except KeyError:
-        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}") from None
-    return cls(thresholds, settings)

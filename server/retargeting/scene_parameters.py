@@ -49,6 +49,35 @@ def valid_proxy_distance(props, objects, ratio_d: float = 0.8, tol: float = 1e-3
     return hi if found else 2.0 * mid
 
 
+def valid_proxy_distances(props, objects, ratio_d: float = 0.8, tol: float = 1e-3) -> np.ndarray:
+    """``valid_proxy_distance`` of B layouts at once: props (B, K, 2), the same objects (M, 2).
+    The same probes and results, each layout's search stopping when its own interval is small."""
+    p = np.asarray(props, dtype=float)
+    v = np.asarray(objects, dtype=float).reshape(-1, 2)
+    n_objects = v.shape[0]
+    diff = p[:, :, None, :] - v[None, None, :, :]
+    flat = np.sort(np.hypot(diff[..., 0], diff[..., 1]).reshape(p.shape[0], -1), axis=1)
+    if flat.shape[1] == 0:
+        raise ValueError("valid proxy distance needs at least one prop and one object")
+    size = flat.shape[1]
+    need = next(c for c in range(size + 2) if c / n_objects >= ratio_d or c > size)
+    critical = np.full(p.shape[0], -np.inf if need == 0 else np.inf) if need == 0 or need > size \
+        else flat[:, need - 1]
+    lo, hi = flat[:, 0].copy(), flat[:, -1].copy()
+    found = np.zeros(p.shape[0], dtype=bool)
+    mid = (lo + hi) / 2.0
+    active = hi - lo >= tol
+    while active.any():
+        m = (lo + hi) / 2.0
+        mid = np.where(active, m, mid)
+        up = active & (m > critical)
+        hi = np.where(up, m, hi)
+        lo = np.where(active & ~up, m, lo)
+        found |= up
+        active = hi - lo >= tol
+    return np.where(found, hi, 2.0 * mid)
+
+
 def no_reset_fraction(radius: float, d: float, thresholds: Thresholds, k: int) -> float:
     """Fraction of the K points c on the circle of ``radius`` around the midpoint of a prop at
     (0, 0) and an object at (d, 0) for which (prop→c, object→c) needs no reset."""

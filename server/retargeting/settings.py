@@ -29,6 +29,19 @@ class EngineSettings:
     """Grid step (m) of the nearest-free-location search used as the last resort."""
     median_iterations: int = 200
     """Weiszfeld iterations for CC2's geometric median."""
+    tie_travel: float = 1e-3
+    """Expected-reset and look-ahead planners: cost of a metre of the real hand's travel, the
+    tie-break between plans with the same expected resets (far below a reset's 1 and below the
+    smallest step of an expectation over objects)."""
+    beam_width: int = 6
+    """Look-ahead planner: states kept per level of its beam search."""
+    beam_per_prop: int = 1
+    """Look-ahead planner: placements kept per (state, prop) in its beam search."""
+    future_cell: float = 0.06
+    """Look-ahead planner: placement grid cell (m) of the moves after the one decided; coarser
+    than ``cell``, as those placements are only looked at, not made."""
+    horizon: int = 3
+    """Look-ahead planner: known next tasks it looks at (k), when the method name gives none."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -40,6 +53,11 @@ class EngineSettings:
             "footprint": self.footprint > 0,
             "free_search_step": self.free_search_step > 0,
             "median_iterations": self.median_iterations >= 1,
+            "tie_travel": 0 <= self.tie_travel < 1e-2,
+            "beam_width": self.beam_width >= 1,
+            "beam_per_prop": self.beam_per_prop >= 1,
+            "horizon": self.horizon >= 0,
+            "future_cell": self.future_cell > 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from ..retargeting import Decision, Planner, Redirection, Scene, gains
+from ..retargeting.ahead import Task as NextTask, Upcoming
 from ..retargeting.strategies import WeightedParams, object_weights
 from ..scenario import SceneSpec
 from .events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Pose, ResetClear,
@@ -197,6 +198,34 @@ class Session:
                                   d_valid=d_valid, r_region=r_region, params=self.config.weighted)
         return weights
 
+    def _upcoming(self, user: UserState, kept: np.ndarray, target) -> dict:
+        """For a planner that looks ahead (``uses_upcoming``): every user's hands and points, the
+        objects each may move (in the view's indices), this move's target when known, and in script
+        mode the next ``planner.horizon`` tasks and who plays after this move and each of them (the
+        turn order). Other planners get nothing."""
+        if not getattr(self.planner, "uses_upcoming", False):
+            return {}
+        users = list(self.users.values())
+        order = {u.id: i for i, u in enumerate(users)}
+        owners = [self.owners[i] for i in kept]
+        may_move = np.array([[o is None or o == u.id for o in owners] for u in users], dtype=bool)
+        tasks: list[NextTask] = []
+        next_users: list[int] = []
+        if self.config.mode == "script" and user.move is not None:
+            horizon = int(getattr(self.planner, "horizon", 0))
+            view_of = {int(j): i for i, j in enumerate(kept)}
+            for move in self.spec.script[user.move + 1:user.move + 2 + horizon]:
+                next_users.append(order[move.user])
+                obj = view_of.get(self.object_index[move.object])
+                if len(tasks) < horizon and obj is not None and len(tasks) == len(next_users) - 1:
+                    tasks.append(NextTask(order[move.user], obj, np.asarray(move.target, dtype=float)))
+        nan = np.full(2, np.nan)
+        return {"upcoming": Upcoming(
+            order[user.id], np.array([u.hand_real for u in users]), np.array([u.hand_virtual for u in users]),
+            np.array([u.reset_point for u in users]),
+            np.array([nan if u.rest_point is None else u.rest_point for u in users]), may_move,
+            None if target is None else np.asarray(target, dtype=float), tuple(tasks), tuple(next_users))}
+
     def _available(self, user: UserState) -> np.ndarray:
         mask = np.ones(self.scene.n_props, dtype=bool)
         for prop, holder in self.held.items():
@@ -247,13 +276,14 @@ class Session:
         if not available.any():
             return [Error(user.id, "no_free_prop", "every prop is held by another user")]
         view, kept = self._view(user)
-        t0 = self.timer()
+        user.move = move
+        t0 = self.timer()  # the look-ahead's context is part of its decision's time
+        ahead = self._upcoming(user, kept, target)
         decision = self.planner.select(view, int(np.searchsorted(kept, obj)), user.hand_real, user.hand_virtual,
-                                       available=available, weights=self._weights(user, kept))
+                                       available=available, weights=self._weights(user, kept), **ahead)
         user.plan_ms = (self.timer() - t0) * 1e3
         decision.obj = obj
         user.obj, user.prop, user.plan, user.target = obj, decision.prop, decision, target
-        user.move = move
         user.move_start_t, user.move_distance, user.move_resets = t, 0.0, 0
         if user.stats["first_t"] is None:
             user.stats["first_t"] = t
@@ -263,10 +293,12 @@ class Session:
     def _plan_place(self, user: UserState, target: np.ndarray, t: float) -> list[Out]:
         view, kept = self._view(user)
         t0 = self.timer()
+        ahead = self._upcoming(user, kept, target)
         decision = self.planner.place(view, user.prop, int(np.searchsorted(kept, user.obj)), target,
                                       origin_real=self.scene.props[user.prop],
                                       origin_virtual=self.scene.objects[user.obj],
-                                      weights=self._weights(user, kept), next_from_virtual=user.rest_point)
+                                      weights=self._weights(user, kept), next_from_virtual=user.rest_point,
+                                      **ahead)
         user.plan_ms = (self.timer() - t0) * 1e3
         decision.obj = user.obj
         user.plan, user.target = decision, target

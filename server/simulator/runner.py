@@ -37,6 +37,10 @@ class RunConfig:
     """Keep every decision's time in the run (``decision_times_ms``), for pooled percentiles."""
     check_legal: bool = False
     """Check every decision: an available prop, a placement on the table clear of the other props."""
+    beam: int = 64
+    """``oracle``: the beam width of its search over the whole script."""
+    per_prop: int = 4
+    """``oracle``: placements kept per (state, prop) at each level of its search."""
 
     @property
     def condition(self) -> str:
@@ -53,7 +57,15 @@ class SimulationError(RuntimeError):
 
 def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
     """Play ``spec``'s script with bots that follow every plan exactly (but for placement noise)."""
-    planner = make_planner(config.method, spec.thresholds, config.settings)
+    oracle = None
+    if config.method == "oracle":
+        from .oracle import Replay, oracle_plan
+        path, search_s = oracle_plan(spec, config.settings, config.beam, config.per_prop)
+        planner = Replay(spec.thresholds, config.settings, path)
+        oracle = {"beam": config.beam, "per_prop": config.per_prop, "planned_resets": path.resets,
+                  "search_s": search_s}
+    else:
+        planner = make_planner(config.method, spec.thresholds, config.settings)
     # The bots say grabbed/placed/reset_done themselves; pose detection stays off so that an
     # event never races a detection.
     session = Session(spec, planner, SessionConfig(strategy=config.strategy, mode="script",
@@ -95,6 +107,12 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
         for ev in events:
             queue.extend(session.handle(ev))
     record = run_record(session, config.condition, seed, decision_ms)
+    if oracle is not None:
+        # The session counts the plan's resets itself; with exact placements they must be the plan's.
+        if model.placement_noise == 0 and record["resets"] != oracle["planned_resets"]:
+            raise SimulationError(f"oracle planned {oracle['planned_resets']} resets, the session counted "
+                                  f"{record['resets']}")
+        record["oracle"] = oracle
     if config.keep_times:
         record["decision_times_ms"] = [float(x) for x in decision_ms]
     return record

@@ -1,0 +1,485 @@
+"""Beam search over moves: the one core of the expected-reset and look-ahead planners and of the
+simulator's oracle bound.
+
+A *state* is what a sequence of decisions leaves behind: where every prop stands, and from which
+(real, virtual) pair each user's next redirection starts. A *step* is one move (a pick, then a
+placement) of a known user and object to a known target. Expanding a batch of B states by a step
+scores every child — every (state, prop, placement candidate) — in one numpy pass: the resets of
+the pick and of the placement (the engine's gain test, exactly as the session counts them), the
+real hand's travel, and a heuristic for the pick after the step:
+
+- the next pick known (its user and object): 1 if no prop then allows it without a reset, else 0;
+- the next pick unknown: the expected value of the same, its user drawn from ``user_probs`` and
+  its object uniformly from the objects that user may move (ownership; under every strategy a
+  user's own objects weigh 1, DESIGN §8);
+- nothing after: 0.
+
+Children are ranked by resets so far + heuristic, ties broken by the hand's travel (a lexicographic
+tie-break: ``tie_travel`` per metre is far below the smallest step of the expected value); the
+``per_prop`` best placements of each (state, prop) survive, and of those the ``width`` best. The
+candidate sets are the engine's: any free prop for a pick (the redirection test, not a distance,
+decides), and for a placement the centres of the ``cell`` grid within the state's own valid proxy
+distance D of the target (DESIGN §5–§6) where the prop fits, else the nearest free location.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from .gains import EPS, Thresholds, gains, gains_of_moves, needs_reset, passes
+from .geometry import EDGE_SLACK, nearest_free_location
+from .scene import Table
+from .scene_parameters import valid_proxy_distances
+from .settings import EngineSettings
+
+
+@dataclass(frozen=True)
+class Problem:
+    """What stays fixed while the search runs."""
+
+    table: Table
+    sizes: np.ndarray
+    """(K,) footprint sides of the props."""
+    reset_points: np.ndarray
+    """(U, 2) each user's reset point."""
+    rest_points: np.ndarray
+    """(U, 2) each user's rest point; NaN rows for users without one."""
+    may_move: np.ndarray
+    """(U, M) the objects each user may pick."""
+    thresholds: Thresholds
+    settings: EngineSettings
+
+
+@dataclass(frozen=True)
+class Step:
+    """One move to decide: ``user`` moves object ``obj`` (positions ``objects`` before the move,
+    ``kept`` those on the board) to ``target``."""
+
+    user: int
+    obj: int
+    target: np.ndarray
+    objects: np.ndarray
+    kept: np.ndarray
+    prop: int | None = None
+    """The prop already picked: only the placement is decided (its pick costs nothing here)."""
+    available: np.ndarray | None = None
+    """(K,) the props that may be picked (None: all)."""
+
+
+@dataclass(frozen=True)
+class NextPick:
+    """What the heuristic knows of the pick after a step."""
+
+    user_probs: np.ndarray
+    """(U,) the chance that each user picks next."""
+    objects: np.ndarray
+    """(M, 2) object positions after the step."""
+    kept: np.ndarray
+    obj: int | None = None
+    """The next object, when known."""
+
+
+@dataclass
+class Beam:
+    """B states."""
+
+    props: np.ndarray
+    """(B, K, 2)."""
+    real: np.ndarray
+    """(B, U, 2) where each user's next redirection starts: the real hand…"""
+    virtual: np.ndarray
+    """… and the virtual hand."""
+    resets: np.ndarray
+    """(B,) resets so far."""
+    travel: np.ndarray
+    """(B,) the real hands' travel so far (m)."""
+    key: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    """(B,) the rank of each state: resets + heuristic + tie-break."""
+
+    @classmethod
+    def start(cls, props, real, virtual) -> "Beam":
+        return cls(np.asarray(props, dtype=float)[None].copy(), np.asarray(real, dtype=float)[None].copy(),
+                   np.asarray(virtual, dtype=float)[None].copy(), np.zeros(1), np.zeros(1))
+
+    @property
+    def size(self) -> int:
+        return int(self.resets.shape[0])
+
+
+@dataclass
+class Level:
+    """How the states of one level came from the previous one (for reading the best path back)."""
+
+    parent: np.ndarray
+    prop: np.ndarray
+    location: np.ndarray
+    pick_reset: np.ndarray
+    place_reset: np.ndarray
+    fallback: np.ndarray
+    """0: a grid point; 1: the nearest free location; 2: none, the table is full (DESIGN §6)."""
+    candidates: np.ndarray | None = None
+    """The placement candidates of the first state's chosen prop (first level only, for display)."""
+
+
+FALLBACKS = (None, "nearest_free_location", "table_full")
+
+
+@dataclass(frozen=True)
+class Choice:
+    prop: int
+    location: np.ndarray
+    pick_reset: bool
+    place_reset: bool
+    fallback: str | None = None
+    """``nearest_free_location`` or ``table_full`` where no grid point fitted."""
+
+
+@dataclass(frozen=True)
+class Path:
+    """The best sequence of decisions found, and what it costs."""
+
+    choices: tuple[Choice, ...]
+    resets: int
+    key: float
+    """resets + the heuristic after the last step + tie-break."""
+    travel: float
+    candidates: np.ndarray | None = None
+
+
+def _dist(a, b) -> np.ndarray:
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    return np.hypot(d[..., 0], d[..., 1])
+
+
+def _grid_offsets(radius: float, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ``cell`` grid centred on the origin, within ``radius``: offsets (G, 2) and |offset|² (G,),
+    in the order ``geometry.grid_candidates`` gives them (rows of y, then x)."""
+    n = int(np.ceil(radius / cell))
+    steps = np.arange(-n, n + 1, dtype=float) * cell
+    r2 = steps[None, :] ** 2 + steps[:, None] ** 2
+    jj, ii = np.nonzero(r2 <= radius * radius)
+    return np.stack([steps[ii], steps[jj]], axis=1), r2[jj, ii]
+
+
+def _fits(problem: Problem, locs: np.ndarray, props: np.ndarray) -> np.ndarray:
+    """(B, K, G) where prop k fits at ``locs`` (G, 2) with the state's other props standing:
+    the comparisons of ``geometry.footprint_fits``."""
+    table, sizes = problem.table, problem.sizes
+    half = sizes[:, None] / 2.0  # (K, 1)
+    on_table = ((locs[None, :, 0] - half >= table.lo[0] - EDGE_SLACK) & (locs[None, :, 0] + half <= table.hi[0] + EDGE_SLACK)
+                & (locs[None, :, 1] - half >= table.lo[1] - EDGE_SLACK) & (locs[None, :, 1] + half <= table.hi[1] + EDGE_SLACK))
+    gx = np.abs(locs[None, None, :, 0] - props[:, :, None, 0])  # (B, Kq, G)
+    gy = np.abs(locs[None, None, :, 1] - props[:, :, None, 1])
+    k = sizes.shape[0]
+    if np.all(sizes == sizes[0]):
+        reach = sizes[0] - 1e-12  # (s + s) / 2
+        near = (gx < reach) & (gy < reach)  # (B, Kq, G)
+        others = near.sum(axis=1)[:, None, :] - near  # (B, Kp, G): the other props near
+        overlap = others > 0
+    else:
+        reach = (sizes[:, None] + sizes[None, :]) / 2.0 - 1e-12  # (Kp, Kq)
+        near = (gx[:, None] < reach[None, :, :, None]) & (gy[:, None] < reach[None, :, :, None])  # (B, Kp, Kq, G)
+        near[:, np.arange(k), np.arange(k)] = False
+        overlap = near.any(axis=2)
+    return on_table[None] & ~overlap
+
+
+def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target: np.ndarray,
+                move_v: np.ndarray, d_valid: np.ndarray, cell: float):
+    """The reset-free placements on the ``cell`` grid laid on the target, for every allowed
+    (state, prop): the grid points within the state's D of the target where the prop fits and the
+    redirection (prop → point, object → target) passes the thresholds. Enumerated in the bounding
+    box of that cone of real moves (a fixed shape, moved to each prop) instead of testing the whole
+    disc: the same points, a fraction of the work. Returns (state, prop, point) arrays."""
+    th = problem.thresholds
+    length = float(np.hypot(*move_v))
+    g, half_angle = th.translation, np.radians(th.angular_deg)
+    if length < EPS:
+        empty = np.zeros(0, dtype=int)
+        return empty, empty, np.zeros((0, 2))
+    # Bounding box of {w: angle(w, v) ≤ θ_T, |v|/g_T ≤ |w| ≤ g_T|v|}: its two arcs and, where the
+    # angular range crosses an axis, the arcs' extreme points.
+    base = np.arctan2(move_v[1], move_v[0])
+    angles = np.concatenate([np.linspace(-half_angle, half_angle, 33) + base,
+                             [a for a in np.arange(-4, 5) * (np.pi / 2) if abs(_wrap(a - base)) <= half_angle]])
+    radii = np.array([length / g, length * g])
+    pts = radii[:, None, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)[None]
+    lo, hi = pts.reshape(-1, 2).min(axis=0), pts.reshape(-1, 2).max(axis=0)
+    # Only the (state, prop) pairs whose cone reaches the disc: the cone lies within ρ of the
+    # ideal point prop + v, which is |prop − object| from the target.
+    rho = length * max(abs(g * np.exp(1j * half_angle) - 1.0), abs(np.exp(1j * half_angle) / g - 1.0))
+    ideal = props + move_v - target
+    reach_ok = np.hypot(ideal[..., 0], ideal[..., 1]) <= d_valid[:, None] + rho + 2 * cell
+    pb, pk = np.nonzero(allowed & reach_ok)
+    # Each pair's box of grid indices around the target, cut to the disc's square; all of the size
+    # of the largest (one array), laid from each one's first index.
+    n = int(np.ceil(float(d_valid.max()) / cell))
+    first = np.maximum(np.floor((props[pb, pk] - target + lo) / cell).astype(int) - 1, -n)  # (P, 2)
+    last = np.minimum(np.ceil((props[pb, pk] - target + hi) / cell).astype(int) + 1, n)
+    size = np.maximum((last - first + 1).max(axis=0, initial=0), 0)
+    start = np.minimum(first, n + 1 - size)
+    local = _box(int(size[0]), int(size[1]))  # (N, 2)
+    offset = (start[:, None, :] + local[None]) * cell  # (P, N, 2) around the target
+    r2 = offset[..., 0] ** 2 + offset[..., 1] ** 2
+    locs = target + offset
+    ok = r2 <= (d_valid[pb] ** 2)[:, None]
+    real = locs - props[pb, pk][:, None]
+    ok &= passes(real[..., 0], real[..., 1], move_v[0], move_v[1], th)
+    # footprint: on the table, clear of the state's other props (geometry.footprint_fits)
+    table, sizes = problem.table, problem.sizes
+    half = (sizes[pk] / 2.0)[:, None]
+    ok &= ((locs[..., 0] - half >= table.lo[0] - EDGE_SLACK) & (locs[..., 0] + half <= table.hi[0] + EDGE_SLACK)
+           & (locs[..., 1] - half >= table.lo[1] - EDGE_SLACK) & (locs[..., 1] + half <= table.hi[1] + EDGE_SLACK))
+    pp, nn = np.nonzero(ok)
+    bb, kk = pb[pp], pk[pp]
+    at = locs[pp, nn]  # (C, 2)
+    reach = (sizes[kk][:, None] + sizes[None, :]) / 2.0 - 1e-12  # (C, Kq)
+    gap = np.abs(at[:, None, :] - props[bb])  # (C, Kq, 2)
+    near = (gap[..., 0] < reach) & (gap[..., 1] < reach)
+    near[np.arange(bb.size), kk] = False
+    free = ~near.any(axis=1)
+    return bb[free], kk[free], at[free]
+
+
+@lru_cache(maxsize=4096)
+def _box(nx: int, ny: int) -> np.ndarray:
+    """Integer offsets of an nx × ny box, rows of y then x."""
+    jx, jy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
+    box = np.stack([jx.ravel(), jy.ravel()], axis=1)
+    box.flags.writeable = False
+    return box
+
+
+def _wrap(a: float) -> float:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.ndarray, loc: np.ndarray,
+                    mover: int, target: np.ndarray, nxt: NextPick) -> np.ndarray:
+    """The heuristic for N children (state ``parent``, ``prop`` placed at ``loc``): the (expected)
+    chance that the pick after the step needs a reset whatever prop is taken then."""
+    th = problem.thresholds
+    n = parent.shape[0]
+    out = np.zeros(n)
+    if n == 0:
+        return out
+    q = beam.props[parent]  # (N, Kq, 2) the props before the step
+    rest = problem.rest_points[mover]
+    has_rest = bool(np.all(np.isfinite(rest)))
+    rows = np.arange(n)
+    for u2 in np.flatnonzero(nxt.user_probs > 0):
+        idx = np.array([nxt.obj]) if nxt.obj is not None else np.flatnonzero(problem.may_move[u2] & nxt.kept)
+        if idx.size == 0:
+            continue
+        objs = nxt.objects[idx]  # (M2, 2)
+        if u2 == mover:
+            # The next pick starts where this move leaves the hand: (loc, target), or with a rest
+            # point (rest − (target − loc), rest).
+            base = (rest - target) if has_rest else np.zeros(2)
+            vm = objs - (rest if has_rest else target)  # (M2, 2)
+            rf = q - (base + loc)[:, None]  # (N, Kq, 2)
+            fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, 0], vm[:, 1], th)  # (N, Kq, M2)
+            moved_ok = passes(-base[0], -base[1], vm[:, 0], vm[:, 1], th)[None]  # the placed prop itself
+        else:
+            r0, v0 = beam.real[parent, u2], beam.virtual[parent, u2]  # (N, 2)
+            vm = objs[None] - v0[:, None]  # (N, M2, 2)
+            rf = q - r0[:, None]
+            fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, None, :, 0], vm[:, None, :, 1], th)
+            rm = loc - r0
+            moved_ok = passes(rm[:, 0, None], rm[:, 1, None], vm[..., 0], vm[..., 1], th)  # (N, M2)
+        # the props that would allow it, but the moved one's old place, where it stands no more
+        others = fixed_ok.sum(axis=1) - fixed_ok[rows, prop]
+        free = (others > 0) | moved_ok
+        out += float(nxt.user_probs[u2]) * (1.0 - free.mean(axis=-1))
+    return out
+
+
+def _top_per_group(group: np.ndarray, key: np.ndarray, m: int) -> np.ndarray:
+    """Indices of the ``m`` lowest keys of every group, best first within each (ties by index)."""
+    order = np.lexsort((key, group))  # stable: ties stay in index order
+    g = group[order]
+    first = np.r_[0, np.flatnonzero(g[1:] != g[:-1]) + 1]
+    rank = np.arange(g.size) - np.repeat(first, np.diff(np.r_[first, g.size]))
+    return order[rank < m]
+
+
+def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width: int, per_prop: int,
+           keep_candidates: bool = False, cell: float | None = None, reset_cell: float | None = None
+           ) -> tuple[Beam, Level]:
+    """Every child of every state in ``beam`` by ``step``; the best ``width`` of them (at most
+    ``per_prop`` per state and prop) as the next beam, best first. ``cell``: the placement grid's
+    (default: the settings'); ``reset_cell``: a coarser grid for the placements that need a reset
+    (default: the same), which may then go anywhere the prop fits.
+
+    The heuristic, the costly part, is computed only where it can change the ranking: a
+    placement that needs a reset costs 1 more than one that does not, and the heuristic is at
+    most 1, so the placements needing one are looked at only for a (state, prop) whose
+    ``per_prop``-th best reset-free placement ranks no better than a reset."""
+    s, th = problem.settings, problem.thresholds
+    b, k = beam.props.shape[:2]
+    u = step.user
+    target = np.asarray(step.target, dtype=float)
+    obj_pos = step.objects[step.obj]
+    kept_objects = step.objects[step.kept]
+    d_valid = valid_proxy_distances(beam.props, kept_objects, s.ratio_d, s.search_tol)
+
+    allowed = np.ones((b, k), dtype=bool)
+    if step.available is not None:
+        allowed &= np.asarray(step.available, dtype=bool)[None]
+    reset_u = problem.reset_points[u]
+    if step.prop is not None:
+        allowed &= (np.arange(k) == step.prop)[None]
+        pick = np.zeros((b, k), dtype=bool)
+        pick_travel = np.zeros((b, k))
+    else:
+        r0, v0 = beam.real[:, u, None], beam.virtual[:, u, None]
+        theta, gain = gains(r0, v0, beam.props, obj_pos)
+        pick = needs_reset(theta, gain, th)
+        pick_travel = np.where(pick, _dist(r0, reset_u) + _dist(reset_u, beam.props), _dist(beam.props, r0))
+
+    move_v = target - obj_pos
+    d2 = d_valid * d_valid
+
+    def grid(size: float):
+        """The placement grid laid on the target (the same for every state): points (G, 2), where
+        each (state, prop) fits, and where its placement needs no reset."""
+        offsets, r2 = _grid_offsets(float(d_valid.max()), size)
+        locs = target + offsets
+        fits = _fits(problem, locs, beam.props) & (r2[None, :] <= d2[:, None])[:, None, :] & allowed[:, :, None]
+        real_move = locs[None, None] - beam.props[:, :, None]  # (B, K, G, 2)
+        return locs, fits, passes(real_move[..., 0], real_move[..., 1], move_v[0], move_v[1], th)
+
+    fine = s.cell if cell is None else cell
+    r_locs, r_fits, r_free = grid(fine if reset_cell is None else reset_cell)
+
+    def children(mask: np.ndarray, at: np.ndarray):
+        bb, kk, gg = np.nonzero(mask)
+        return bb, kk, at[gg]
+
+    def evaluate(bb, kk, loc, threshold: float):
+        """(place reset, travel, key) of children; the heuristic, the costly part (≥ 0), by
+        branch and bound: in order of the key without it, until the next one's cannot enter the
+        width best (key ∞ for those not scored)."""
+        origin = beam.props[bb, kk]
+        theta, gain = gains_of_moves(loc - origin, move_v)
+        place = needs_reset(theta, gain, th)
+        travel = np.where(place, _dist(origin, reset_u) + _dist(reset_u, loc), _dist(loc, origin))
+        travel += pick_travel[bb, kk] + beam.travel[bb]
+        lower = beam.resets[bb] + pick[bb, kk] + place + s.tie_travel * travel
+        if nxt is None:
+            return place, travel, lower
+        key = np.full(bb.size, np.inf)
+        order = np.argsort(lower, kind="stable")
+        done, chunk = 0, max(256, 8 * width)
+        while done < order.size and lower[order[done]] <= threshold:
+            idx = order[done:done + chunk]
+            key[idx] = lower[idx] + _next_pick_free(problem, beam, bb[idx], kk[idx], loc[idx], u, target, nxt)
+            done += idx.size
+            chunk *= 2
+            threshold = min(threshold, cut(bb[order[:done]], kk[order[:done]], key[order[:done]]))
+        return place, travel, key
+
+    def cut(bb, kk, key) -> float:
+        """The width-th best key once each (state, prop) keeps its per_prop best (∞ if fewer)."""
+        best = key[_top_per_group(bb * k + kk, key, per_prop)]
+        best = best[np.isfinite(best)]
+        return float(np.partition(best, width - 1)[width - 1]) if best.size >= width else np.inf
+
+    # Stage 1: the reset-free placements (and the nearest free location where nothing fits).
+    parts = [_cone_cells(problem, beam.props, allowed, target, move_v, d_valid, fine)]
+    has_cone = np.zeros((b, k), dtype=bool)
+    has_cone[parts[0][0], parts[0][1]] = True
+    lost = np.argwhere(allowed & ~has_cone & ~r_fits.any(axis=2))
+    codes = [np.zeros(parts[0][0].size, dtype=np.int8)]
+    if lost.size:
+        found = [nearest_free_location(target, float(problem.sizes[j]), problem.table, beam.props[i, np.arange(k) != j],
+                                       problem.sizes[np.arange(k) != j], s.free_search_step) for i, j in lost]
+        parts.append((lost[:, 0], lost[:, 1], np.array([f[0] for f in found])))
+        codes.append(np.array([1 if f[1] else 2 for f in found], dtype=np.int8))
+    scored = [evaluate(*part, np.inf) for part in parts]
+    # Stage 2: the placements that need a reset rank at best at resets + pick + 1, so a pair's
+    # are looked at only where that could still enter the width best.
+    bb = np.concatenate([p[0] for p in parts])
+    kk = np.concatenate([p[1] for p in parts])
+    threshold = cut(bb, kk, np.concatenate([sc[2] for sc in scored]))
+    open_pair = beam.resets[:, None] + pick + 1.0 <= threshold
+    if (r_fits & ~r_free & open_pair[:, :, None]).any():
+        parts.append(children(r_fits & ~r_free & open_pair[:, :, None], r_locs))
+        codes.append(np.zeros(parts[-1][0].size, dtype=np.int8))
+        scored.append(evaluate(*parts[-1], threshold))
+    bb = np.concatenate([p[0] for p in parts])
+    kk = np.concatenate([p[1] for p in parts])
+    loc = np.concatenate([p[2] for p in parts])
+    place, travel, key = (np.concatenate([sc[i] for sc in scored]) for i in range(3))
+    code = np.concatenate(codes)
+    if bb.size == 0:
+        raise ValueError("no legal move: no prop may be picked")
+
+    # The per_prop best placements of every (state, prop), then the width best of those.
+    keep = _top_per_group(bb * k + kk, key, per_prop)
+    keep = keep[np.isfinite(key[keep])]
+    keep = keep[np.lexsort((keep, key[keep]))][:width]
+    parent, prop, location = bb[keep], kk[keep], loc[keep]
+
+    props = beam.props[parent].copy()
+    props[np.arange(parent.size), prop] = location
+    real, virtual = beam.real[parent].copy(), beam.virtual[parent].copy()
+    rest = problem.rest_points[u]
+    if np.all(np.isfinite(rest)):
+        real[:, u], virtual[:, u] = rest - (target - location), rest
+    else:
+        real[:, u], virtual[:, u] = location, target
+    level = Level(parent, prop, location, pick[parent, prop], place[keep], code[keep])
+    if keep_candidates:  # the engine's grid where the chosen prop fits, for display
+        c_locs, c_fits, _ = grid(fine)
+        level.candidates = c_locs[c_fits[parent[0], prop[0]]]
+    new = Beam(props, real, virtual, beam.resets[parent] + pick[parent, prop] + place[keep], travel[keep], key[keep])
+    return new, level
+
+
+def search(problem: Problem, start: Beam, steps: list[Step], tail: np.ndarray | None, width: int,
+           per_prop: int, keep_candidates: bool = False, future_cell: float | None = None) -> Path:
+    """The best path through ``steps`` from ``start`` found with a beam of ``width``. Between two
+    steps the heuristic knows the next step's user and object; after the last, ``tail`` (U,) gives
+    the chance of each user picking next (the next object uniformly drawn), or None for nothing.
+    ``future_cell``: the grid of the placements that need a reset, which may then go anywhere the
+    prop fits (default: the settings' cell)."""
+    if not steps:
+        raise ValueError("search needs at least one step")
+    beam, levels = start, []
+    for i, step in enumerate(steps):
+        after = step.objects.copy()
+        after[step.obj] = step.target
+        if i + 1 < len(steps):
+            n = steps[i + 1]
+            probs = np.zeros(problem.reset_points.shape[0])
+            probs[n.user] = 1.0
+            nxt = NextPick(probs, after, n.kept, n.obj)
+        elif tail is not None:
+            nxt = NextPick(np.asarray(tail, dtype=float), after, step.kept)
+        else:
+            nxt = None
+        w, cap = width, per_prop
+        if i == 0 and beam.size == 1:
+            # A live decision. A placement: every child is of the one (state, prop), and per_prop
+            # would cut the choice to the greedy one. A pick: every prop keeps its per_prop best
+            # placements, so that each prop is looked at ahead (what the pick decides).
+            k = beam.props.shape[1]
+            w, cap = (width, width) if step.prop is not None else (max(width, k * per_prop), per_prop)
+        if i == len(steps) - 1:
+            w = 1  # only the best path is read back
+        beam, level = expand(problem, beam, step, nxt, w, cap, keep_candidates and i == 0,
+                             reset_cell=future_cell)
+        levels.append(level)
+    best = int(np.argmin(beam.key))  # the beam is sorted already; argmin keeps the first of ties
+    choices = []
+    j = best
+    for level in reversed(levels):
+        choices.append(Choice(int(level.prop[j]), level.location[j].copy(), bool(level.pick_reset[j]),
+                              bool(level.place_reset[j]), FALLBACKS[int(level.fallback[j])]))
+        j = int(level.parent[j])
+    return Path(tuple(reversed(choices)), int(round(beam.resets[best])), float(beam.key[best]),
+                float(beam.travel[best]), levels[0].candidates)
