@@ -11,6 +11,9 @@ from .limits import Limits
 from .retargeting import Thresholds
 from .retargeting.gains import PRESETS
 from .retargeting.methods import METHODS
+
+SIM_METHODS = (*METHODS, "oracle")
+"""What ``pihr simulate`` runs: the engine's methods and the oracle bound (never a live method)."""
 from .retargeting.strategies import STRATEGIES
 
 
@@ -38,7 +41,10 @@ def _add_simulate(sub) -> None:
                    help="gain thresholds preset (default: the scene's, T2 for generated scenes)")
     p.add_argument("--angular", type=float, help="custom angular threshold (degrees)")
     p.add_argument("--translation", type=float, help="custom translation-gain threshold")
-    p.add_argument("--methods", type=_csv, default=["pihr", "cc1", "cc2"], help="comma list of " + ",".join(METHODS))
+    p.add_argument("--methods", type=_csv, default=["pihr", "cc1", "cc2"],
+                   help="comma list of " + ",".join(SIM_METHODS) + " (oracle: the bound of a beam search over "
+                        "the whole known script; docs/ahead.md)")
+    p.add_argument("--beam", type=int, default=64, help="oracle: beam width of its search (default 64)")
     p.add_argument("--strategies", type=_csv, default=["equivalent"], help="comma list of " + ",".join(STRATEGIES))
     p.add_argument("--seeds", type=int, default=10, help="number of seeds (default 10)")
     p.add_argument("--seed-start", type=int, default=0)
@@ -58,8 +64,10 @@ def cmd_simulate(args) -> int:
     from .simulator.runner import FixedScene, GeneratedScene
 
     for m in args.methods:
-        if m not in METHODS:
-            raise SystemExit(f"pihr: unknown method {m!r}; choose from {', '.join(METHODS)}")
+        if m not in SIM_METHODS:
+            raise SystemExit(f"pihr: unknown method {m!r}; choose from {', '.join(SIM_METHODS)}")
+    if args.beam < 1:
+        raise SystemExit("pihr: --beam must be at least 1")
     for s in args.strategies:
         if s not in STRATEGIES:
             raise SystemExit(f"pihr: unknown strategy {s!r}; choose from {', '.join(STRATEGIES)}")
@@ -87,7 +95,7 @@ def cmd_simulate(args) -> int:
     configs = []
     for m in args.methods:
         for s in (args.strategies if m == "pihr" else ["equivalent"]):
-            configs.append(RunConfig(method=m, strategy=s, user_model=model, named_strategy=several))
+            configs.append(RunConfig(method=m, strategy=s, user_model=model, named_strategy=several, beam=args.beam))
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     runs = run_many(factory, configs, seeds, workers=args.workers, progress=False if args.no_progress else None)
     summary = summarise(runs)

@@ -63,19 +63,18 @@ def valid_proxy_distances(props, objects, ratio_d: float = 0.8, tol: float = 1e-
     need = next(c for c in range(size + 2) if c / n_objects >= ratio_d or c > size)
     critical = np.full(p.shape[0], -np.inf if need == 0 else np.inf) if need == 0 or need > size \
         else flat[:, need - 1]
-    lo, hi = flat[:, 0].copy(), flat[:, -1].copy()
-    found = np.zeros(p.shape[0], dtype=bool)
-    mid = (lo + hi) / 2.0
-    active = hi - lo >= tol
-    while active.any():
-        m = (lo + hi) / 2.0
-        mid = np.where(active, m, mid)
-        up = active & (m > critical)
-        hi = np.where(up, m, hi)
-        lo = np.where(active & ~up, m, lo)
-        found |= up
-        active = hi - lo >= tol
-    return np.where(found, hi, 2.0 * mid)
+    out = np.empty(p.shape[0])
+    for i in range(p.shape[0]):  # the search on plain floats, as valid_proxy_distance's
+        lo, hi, c = float(flat[i, 0]), float(flat[i, -1]), float(critical[i])
+        found, mid = False, (lo + hi) / 2.0
+        while hi - lo >= tol:
+            mid = (lo + hi) / 2.0
+            if mid > c:
+                hi, found = mid, True
+            else:
+                lo = mid
+        out[i] = hi if found else 2.0 * mid
+    return out
 
 
 def no_reset_fraction(radius: float, d: float, thresholds: Thresholds, k: int) -> float:

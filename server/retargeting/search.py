@@ -25,7 +25,6 @@ distance D of the target (DESIGN §5–§6) where the prop fits, else the neares
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
@@ -164,27 +163,19 @@ def _grid_offsets(radius: float, cell: float) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([steps[ii], steps[jj]], axis=1), r2[jj, ii]
 
 
-def _fits(problem: Problem, locs: np.ndarray, props: np.ndarray) -> np.ndarray:
-    """(B, K, G) where prop k fits at ``locs`` (G, 2) with the state's other props standing:
-    the comparisons of ``geometry.footprint_fits``."""
+def _fits(problem: Problem, locs: np.ndarray, props: np.ndarray, pb: np.ndarray, pk: np.ndarray) -> np.ndarray:
+    """(P, G) where prop ``pk`` of state ``pb`` fits at ``locs`` (G, 2), the state's other props
+    standing: the comparisons of ``geometry.footprint_fits``."""
     table, sizes = problem.table, problem.sizes
-    half = sizes[:, None] / 2.0  # (K, 1)
-    on_table = ((locs[None, :, 0] - half >= table.lo[0] - EDGE_SLACK) & (locs[None, :, 0] + half <= table.hi[0] + EDGE_SLACK)
-                & (locs[None, :, 1] - half >= table.lo[1] - EDGE_SLACK) & (locs[None, :, 1] + half <= table.hi[1] + EDGE_SLACK))
-    gx = np.abs(locs[None, None, :, 0] - props[:, :, None, 0])  # (B, Kq, G)
-    gy = np.abs(locs[None, None, :, 1] - props[:, :, None, 1])
-    k = sizes.shape[0]
-    if np.all(sizes == sizes[0]):
-        reach = sizes[0] - 1e-12  # (s + s) / 2
-        near = (gx < reach) & (gy < reach)  # (B, Kq, G)
-        others = near.sum(axis=1)[:, None, :] - near  # (B, Kp, G): the other props near
-        overlap = others > 0
-    else:
-        reach = (sizes[:, None] + sizes[None, :]) / 2.0 - 1e-12  # (Kp, Kq)
-        near = (gx[:, None] < reach[None, :, :, None]) & (gy[:, None] < reach[None, :, :, None])  # (B, Kp, Kq, G)
-        near[:, np.arange(k), np.arange(k)] = False
-        overlap = near.any(axis=2)
-    return on_table[None] & ~overlap
+    half = sizes[pk, None] / 2.0  # (P, 1)
+    fits = ((locs[None, :, 0] - half >= table.lo[0] - EDGE_SLACK) & (locs[None, :, 0] + half <= table.hi[0] + EDGE_SLACK)
+            & (locs[None, :, 1] - half >= table.lo[1] - EDGE_SLACK) & (locs[None, :, 1] + half <= table.hi[1] + EDGE_SLACK))
+    q = props[pb]  # (P, Kq, 2)
+    reach = ((sizes[pk, None] + sizes[None, :]) / 2.0 - 1e-12)[:, :, None]  # (P, Kq, 1)
+    near = ((np.abs(locs[None, None, :, 0] - q[:, :, None, 0]) < reach)
+            & (np.abs(locs[None, None, :, 1] - q[:, :, None, 1]) < reach))  # (P, Kq, G)
+    near[np.arange(pb.size), pk] = False  # its own old place
+    return fits & ~near.any(axis=1)
 
 
 def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target: np.ndarray,
@@ -221,36 +212,28 @@ def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target
     last = np.minimum(np.ceil((props[pb, pk] - target + hi) / cell).astype(int) + 1, n)
     size = np.maximum((last - first + 1).max(axis=0, initial=0), 0)
     start = np.minimum(first, n + 1 - size)
-    local = _box(int(size[0]), int(size[1]))  # (N, 2)
-    offset = (start[:, None, :] + local[None]) * cell  # (P, N, 2) around the target
-    r2 = offset[..., 0] ** 2 + offset[..., 1] ** 2
-    locs = target + offset
-    ok = r2 <= (d_valid[pb] ** 2)[:, None]
-    real = locs - props[pb, pk][:, None]
-    ok &= passes(real[..., 0], real[..., 1], move_v[0], move_v[1], th)
-    # footprint: on the table, clear of the state's other props (geometry.footprint_fits)
+    # The box's rows (y) and columns (x) per pair: the table, the disc and the cone are tested on
+    # them and broadcast to (P, rows, cols), never materialising the box's points.
+    ox = (start[:, 0, None] + np.arange(size[0])) * cell  # (P, cols) offsets from the target
+    oy = (start[:, 1, None] + np.arange(size[1])) * cell  # (P, rows)
+    x, y = target[0] + ox, target[1] + oy
     table, sizes = problem.table, problem.sizes
     half = (sizes[pk] / 2.0)[:, None]
-    ok &= ((locs[..., 0] - half >= table.lo[0] - EDGE_SLACK) & (locs[..., 0] + half <= table.hi[0] + EDGE_SLACK)
-           & (locs[..., 1] - half >= table.lo[1] - EDGE_SLACK) & (locs[..., 1] + half <= table.hi[1] + EDGE_SLACK))
-    pp, nn = np.nonzero(ok)
+    ok_x = (x - half >= table.lo[0] - EDGE_SLACK) & (x + half <= table.hi[0] + EDGE_SLACK)
+    ok_y = (y - half >= table.lo[1] - EDGE_SLACK) & (y + half <= table.hi[1] + EDGE_SLACK)
+    ok = (ok_y[:, :, None] & ok_x[:, None, :]
+          & (ox[:, None, :] ** 2 + oy[:, :, None] ** 2 <= (d_valid[pb] ** 2)[:, None, None]))
+    q = props[pb, pk]
+    ok &= passes((x - q[:, 0, None])[:, None, :], (y - q[:, 1, None])[:, :, None], move_v[0], move_v[1], th)
+    pp, jy, jx = np.nonzero(ok)
     bb, kk = pb[pp], pk[pp]
-    at = locs[pp, nn]  # (C, 2)
+    at = np.stack([x[pp, jx], y[pp, jy]], axis=1)  # (C, 2)
     reach = (sizes[kk][:, None] + sizes[None, :]) / 2.0 - 1e-12  # (C, Kq)
     gap = np.abs(at[:, None, :] - props[bb])  # (C, Kq, 2)
     near = (gap[..., 0] < reach) & (gap[..., 1] < reach)
     near[np.arange(bb.size), kk] = False
     free = ~near.any(axis=1)
     return bb[free], kk[free], at[free]
-
-
-@lru_cache(maxsize=4096)
-def _box(nx: int, ny: int) -> np.ndarray:
-    """Integer offsets of an nx × ny box, rows of y then x."""
-    jx, jy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
-    box = np.stack([jx.ravel(), jy.ravel()], axis=1)
-    box.flags.writeable = False
-    return box
 
 
 def _wrap(a: float) -> float:
@@ -301,7 +284,12 @@ def _top_per_group(group: np.ndarray, key: np.ndarray, m: int) -> np.ndarray:
     """Indices of the ``m`` lowest keys of every group, best first within each (ties by index)."""
     order = np.lexsort((key, group))  # stable: ties stay in index order
     g = group[order]
-    first = np.r_[0, np.flatnonzero(g[1:] != g[:-1]) + 1]
+    starts = np.empty(g.size, dtype=bool)
+    starts[:1] = True
+    np.not_equal(g[1:], g[:-1], out=starts[1:])
+    if m == 1:
+        return order[starts]
+    first = np.flatnonzero(starts)
     rank = np.arange(g.size) - np.repeat(first, np.diff(np.r_[first, g.size]))
     return order[rank < m]
 
@@ -343,21 +331,17 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
     move_v = target - obj_pos
     d2 = d_valid * d_valid
 
-    def grid(size: float):
-        """The placement grid laid on the target (the same for every state): points (G, 2), where
-        each (state, prop) fits, and where its placement needs no reset."""
+    def grid(size: float, pb: np.ndarray, pk: np.ndarray):
+        """The placement grid laid on the target (the same for every state): points (G, 2), and
+        for the pairs (state pb, prop pk) where the prop fits (P, G) and where its placement
+        needs no reset."""
         offsets, r2 = _grid_offsets(float(d_valid.max()), size)
         locs = target + offsets
-        fits = _fits(problem, locs, beam.props) & (r2[None, :] <= d2[:, None])[:, None, :] & allowed[:, :, None]
-        real_move = locs[None, None] - beam.props[:, :, None]  # (B, K, G, 2)
+        fits = _fits(problem, locs, beam.props, pb, pk) & (r2[None, :] <= d2[pb, None])
+        real_move = locs[None] - beam.props[pb, pk][:, None]  # (P, G, 2)
         return locs, fits, passes(real_move[..., 0], real_move[..., 1], move_v[0], move_v[1], th)
 
     fine = s.cell if cell is None else cell
-    r_locs, r_fits, r_free = grid(fine if reset_cell is None else reset_cell)
-
-    def children(mask: np.ndarray, at: np.ndarray):
-        bb, kk, gg = np.nonzero(mask)
-        return bb, kk, at[gg]
 
     def evaluate(bb, kk, loc, threshold: float):
         """(place reset, travel, key) of children; the heuristic, the costly part (≥ 0), by
@@ -373,7 +357,7 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
             return place, travel, lower
         key = np.full(bb.size, np.inf)
         order = np.argsort(lower, kind="stable")
-        done, chunk = 0, max(256, 8 * width)
+        done, chunk = 0, max(1024, 8 * width)
         while done < order.size and lower[order[done]] <= threshold:
             idx = order[done:done + chunk]
             key[idx] = lower[idx] + _next_pick_free(problem, beam, bb[idx], kk[idx], loc[idx], u, target, nxt)
@@ -388,28 +372,35 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         best = best[np.isfinite(best)]
         return float(np.partition(best, width - 1)[width - 1]) if best.size >= width else np.inf
 
-    # Stage 1: the reset-free placements (and the nearest free location where nothing fits).
+    # Stage 1: the reset-free placements.
     parts = [_cone_cells(problem, beam.props, allowed, target, move_v, d_valid, fine)]
+    codes = [np.zeros(parts[0][0].size, dtype=np.int8)]
+    scored = [evaluate(*parts[0], np.inf)]
+    threshold = cut(parts[0][0], parts[0][1], scored[0][2])
+    # Stage 2: a placement that needs a reset ranks at best at resets + pick + 1, so a pair's are
+    # looked at only where that could still enter the width best; where nothing fits, the
+    # nearest free location (DESIGN §6), which ranks at best at resets + pick.
     has_cone = np.zeros((b, k), dtype=bool)
     has_cone[parts[0][0], parts[0][1]] = True
-    lost = np.argwhere(allowed & ~has_cone & ~r_fits.any(axis=2))
-    codes = [np.zeros(parts[0][0].size, dtype=np.int8)]
-    if lost.size:
-        found = [nearest_free_location(target, float(problem.sizes[j]), problem.table, beam.props[i, np.arange(k) != j],
-                                       problem.sizes[np.arange(k) != j], s.free_search_step) for i, j in lost]
-        parts.append((lost[:, 0], lost[:, 1], np.array([f[0] for f in found])))
-        codes.append(np.array([1 if f[1] else 2 for f in found], dtype=np.int8))
-    scored = [evaluate(*part, np.inf) for part in parts]
-    # Stage 2: the placements that need a reset rank at best at resets + pick + 1, so a pair's
-    # are looked at only where that could still enter the width best.
-    bb = np.concatenate([p[0] for p in parts])
-    kk = np.concatenate([p[1] for p in parts])
-    threshold = cut(bb, kk, np.concatenate([sc[2] for sc in scored]))
-    open_pair = beam.resets[:, None] + pick + 1.0 <= threshold
-    if (r_fits & ~r_free & open_pair[:, :, None]).any():
-        parts.append(children(r_fits & ~r_free & open_pair[:, :, None], r_locs))
-        codes.append(np.zeros(parts[-1][0].size, dtype=np.int8))
-        scored.append(evaluate(*parts[-1], threshold))
+    base = beam.resets[:, None] + pick
+    pb, pk = np.nonzero(allowed & ((base + 1.0 <= threshold) | (~has_cone & (base <= threshold))))
+    if pb.size:
+        r_locs, r_fits, r_free = grid(fine if reset_cell is None else reset_cell, pb, pk)
+        lost = ~has_cone[pb, pk] & ~r_fits.any(axis=1)
+        take = r_fits & ~r_free & (base[pb, pk] + 1.0 <= threshold)[:, None]
+        pp, gg = np.nonzero(take)
+        if pp.size:
+            parts.append((pb[pp], pk[pp], r_locs[gg]))
+            codes.append(np.zeros(pp.size, dtype=np.int8))
+            scored.append(evaluate(*parts[-1], threshold))
+        if lost.any():
+            li, lj = pb[lost], pk[lost]
+            found = [nearest_free_location(target, float(problem.sizes[j]), problem.table,
+                                           beam.props[i, np.arange(k) != j], problem.sizes[np.arange(k) != j],
+                                           s.free_search_step) for i, j in zip(li, lj)]
+            parts.append((li, lj, np.array([f[0] for f in found])))
+            codes.append(np.array([1 if f[1] else 2 for f in found], dtype=np.int8))
+            scored.append(evaluate(*parts[-1], threshold))
     bb = np.concatenate([p[0] for p in parts])
     kk = np.concatenate([p[1] for p in parts])
     loc = np.concatenate([p[2] for p in parts])
@@ -434,8 +425,8 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         real[:, u], virtual[:, u] = location, target
     level = Level(parent, prop, location, pick[parent, prop], place[keep], code[keep])
     if keep_candidates:  # the engine's grid where the chosen prop fits, for display
-        c_locs, c_fits, _ = grid(fine)
-        level.candidates = c_locs[c_fits[parent[0], prop[0]]]
+        c_locs, c_fits, _ = grid(fine, parent[:1], prop[:1])
+        level.candidates = c_locs[c_fits[0]]
     new = Beam(props, real, virtual, beam.resets[parent] + pick[parent, prop] + place[keep], travel[keep], key[keep])
     return new, level
 

@@ -21,7 +21,7 @@ from ..retargeting.search import Beam, Path, Problem, Step, search
 from ..scenario import SceneSpec
 
 DEFAULT_BEAM = 64
-DEFAULT_PER_PROP = 4
+DEFAULT_PER_PROP = 1
 
 
 def problem_of(spec: SceneSpec, settings: EngineSettings) -> Problem:

@@ -82,6 +82,27 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
                            f"{row['d']:>8.2f}  {row['effect']}")
             else:
                 out.append(f"  {row['condition']:<22} {ms:>18} {'':>10} {'':>9} {'':>8}")
+    out.append("\n" + format_decision_times(runs))
+    return "\n".join(out)
+
+
+def format_decision_times(runs: list[dict]) -> str:
+    """Per condition: the decision time (median over runs of each run's p50 and p99, and the
+    largest); the oracle, which plans the whole script before the first move, its search time."""
+    methods = list(dict.fromkeys(r["method"] for r in runs))
+    out = ["Decision time (ms; median over runs of each run's p50 and p99, largest of all)",
+           f"  {'condition':<22} {'p50':>8} {'p99':>8} {'max':>8}"]
+    for m in methods:
+        rs = [r for r in runs if r["method"] == m]
+        if "oracle" in rs[0]:
+            search = np.array([r["oracle"]["search_s"] for r in rs])
+            out.append(f"  {m:<22} {'':>8} {'':>8} {'':>8}  (plans the whole script: {np.median(search):.1f} s "
+                       f"per run, beam {rs[0]['oracle']['beam']})")
+            continue
+        p50 = np.median([r["decision_ms"]["p50"] for r in rs])
+        p99 = np.median([r["decision_ms"]["p99"] for r in rs])
+        mx = max(r["decision_ms"]["max"] for r in rs)
+        out.append(f"  {m:<22} {p50:>8.2f} {p99:>8.2f} {mx:>8.2f}")
     return "\n".join(out)
 
 

@@ -39,8 +39,9 @@ class RunConfig:
     """Check every decision: an available prop, a placement on the table clear of the other props."""
     beam: int = 64
     """``oracle``: the beam width of its search over the whole script."""
-    per_prop: int = 4
-    """``oracle``: placements kept per (state, prop) at each level of its search."""
+    per_prop: int = 1
+    """``oracle``: placements kept per (state, prop) at each level of its search (1 keeps the beam
+    diverse: with 4 it fills with near copies of a few states and finds worse plans)."""
 
     @property
     def condition(self) -> str:

@@ -1,0 +1,205 @@
+"""Beyond the paper: the expected-reset and look-ahead planners against PIHR, CC1 and the oracle bound.
+
+Scenes U and C (50 moves) and the two-user study (25 moves each, turns alternating; PIHR with its
+weighted strategy), thresholds T1–T3, the same seeds for every method: the reset rate of CC1,
+PIHR, expected, look-ahead k = 1..3 and the oracle bound, beside the p99 of every decision's time
+pooled over the seeds (the oracle plans the whole script before the first move: its search time
+per run instead). Then the oracle's bound as its beam widens (scene U, T2).
+
+    python bench/ahead.py --seeds 50 --out runs/bench          # the whole study
+    python bench/ahead.py --quick                                 # a smoke run
+
+Goals (issue 8): expected below PIHR at every threshold; look-ahead within 10% of the oracle; each
+within one 90 Hz frame (11 ms) per decision; look-ahead k = 3 under 0.22 and expected under 0.38
+at U T2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from charts import write_doc  # noqa: E402
+
+from server.retargeting import Thresholds  # noqa: E402
+from server.runtime import limit_threads, tune_allocator  # noqa: E402
+from server.simulator.runner import GeneratedScene, RunConfig, run_many  # noqa: E402
+
+METHODS = ("cc1", "pihr", "expected", "lookahead1", "lookahead2", "lookahead3", "oracle")
+SCENES = (("U", 50), ("C", 50), ("TWO-USER", 25))
+THRESHOLDS = ("T1", "T2", "T3")
+FRAME_MS = 1000.0 / 90.0
+
+
+def configs(kind: str, beam: int) -> list[RunConfig]:
+    two = kind == "TWO-USER"
+    return [RunConfig(m, strategy="weighted" if (two and m == "pihr") else "equivalent", keep_times=m != "oracle",
+                      beam=beam) for m in METHODS]
+
+
+def cell(runs: list[dict]) -> dict:
+    """One method on one (scene, threshold): reset rate over seeds, pooled decision times."""
+    rates = np.array([r["reset_rate"] for r in runs])
+    out = {"reset_rate": float(rates.mean()), "reset_rate_sd": float(rates.std(ddof=1)) if len(rates) > 1 else 0.0,
+           "resets": [int(r["resets"]) for r in runs]}
+    if "oracle" in runs[0]:
+        search = np.array([r["oracle"]["search_s"] for r in runs])
+        out.update(search_s_median=float(np.median(search)), search_s_max=float(search.max()),
+                   beam=runs[0]["oracle"]["beam"])
+    else:
+        times = np.concatenate([r["decision_times_ms"] for r in runs])
+        out.update(decision_ms_p50=float(np.percentile(times, 50)), decision_ms_p99=float(np.percentile(times, 99)),
+                   decision_ms_max=float(times.max()), decisions=int(times.size))
+    return out
+
+
+def study(seeds: int, beam: int, workers: int | None, scenes=SCENES, thresholds=THRESHOLDS) -> list[dict]:
+    rows = []
+    for kind, moves in scenes:
+        for th in thresholds:
+            t0 = time.monotonic()
+            cfgs = configs(kind, beam)
+            runs = run_many(GeneratedScene(kind, moves, Thresholds.preset(th)), cfgs, range(seeds), workers=workers,
+                            progress=False)
+            row = {"scene": kind, "threshold": th, "moves": moves, "seeds": seeds, "methods": {}}
+            for i, c in enumerate(cfgs):
+                row["methods"][c.method] = cell(runs[i * seeds:(i + 1) * seeds])
+            row["seconds"] = time.monotonic() - t0
+            rows.append(row)
+            print(_line(row), flush=True)
+    return rows
+
+
+def _line(row: dict) -> str:
+    m = row["methods"]
+    parts = [f"{row['scene']:>8} {row['threshold']}"]
+    for name in METHODS:
+        c = m[name]
+        t = f"{c['decision_ms_p99']:.1f}ms" if "decision_ms_p99" in c else f"{c['search_s_median']:.1f}s"
+        parts.append(f"{name} {c['reset_rate']:.3f} ({t})")
+    return "  ".join(parts)
+
+
+def beam_sweep(seeds: int, beams: list[int], workers: int | None, kind: str = "U", threshold: str = "T2") -> list[dict]:
+    """The oracle's bound as its beam widens, on the same seeds."""
+    moves = dict(SCENES)[kind]
+    runs = run_many(GeneratedScene(kind, moves, Thresholds.preset(threshold)), [RunConfig("oracle", beam=b) for b in beams],
+                    range(seeds), workers=workers, progress=False)
+    out = []
+    for i, b in enumerate(beams):
+        rs = runs[i * seeds:(i + 1) * seeds]
+        rates = np.array([r["reset_rate"] for r in rs])
+        out.append({"beam": b, "reset_rate": float(rates.mean()),
+                    "reset_rate_sd": float(rates.std(ddof=1)) if len(rates) > 1 else 0.0,
+                    "search_s_median": float(np.median([r["oracle"]["search_s"] for r in rs])),
+                    "resets": [int(r["resets"]) for r in rs]})
+        print(f"oracle beam {b:>5}: {out[-1]['reset_rate']:.3f}  ({out[-1]['search_s_median']:.1f} s per run)", flush=True)
+    return out
+
+
+def verdicts(rows: list[dict]) -> dict:
+    """The issue's goals, checked on the figures."""
+    out = {"expected_below_pihr": [], "lookahead_within_10pct_of_oracle": [], "within_frame": {}}
+    for row in rows:
+        m, where = row["methods"], f"{row['scene']} {row['threshold']}"
+        out["expected_below_pihr"].append([where, m["expected"]["reset_rate"] < m["pihr"]["reset_rate"]])
+        bound = m["oracle"]["reset_rate"]
+        out["lookahead_within_10pct_of_oracle"].append(
+            [where, {k: m[k]["reset_rate"] <= 1.1 * bound for k in ("lookahead1", "lookahead2", "lookahead3")}])
+    for name in METHODS[:-1]:
+        worst = max(row["methods"][name]["decision_ms_p99"] for row in rows)
+        out["within_frame"][name] = {"worst_p99_ms": worst, "ok": worst <= FRAME_MS}
+    u2 = next((r for r in rows if r["scene"] == "U" and r["threshold"] == "T2"), None)
+    if u2:
+        out["bar_lookahead3_under_0.22"] = u2["methods"]["lookahead3"]["reset_rate"] < 0.22
+        out["bar_expected_under_0.38"] = u2["methods"]["expected"]["reset_rate"] < 0.38
+    return out
+
+
+def chart(doc: dict, path: Path) -> None:
+    from charts import pyplot, save
+    plt = pyplot()
+    rows = doc["rows"]
+    colors = {"cc1": "tab:gray", "pihr": "tab:blue", "expected": "tab:orange", "lookahead1": "#9ad09a",
+              "lookahead2": "#4fae4f", "lookahead3": "#1b7a1b", "oracle": "black"}
+    fig, axes = plt.subplots(1, len(SCENES) + 1, figsize=(17, 4.4), dpi=110)
+    for ax, (kind, _) in zip(axes, SCENES):
+        sel = [r for r in rows if r["scene"] == kind]
+        x = np.arange(len(sel))
+        w = 0.8 / len(METHODS)
+        for j, name in enumerate(METHODS):
+            ys = [r["methods"][name]["reset_rate"] for r in sel]
+            es = [r["methods"][name]["reset_rate_sd"] for r in sel]
+            ax.bar(x + (j - len(METHODS) / 2 + 0.5) * w, ys, w, yerr=es, color=colors[name], label=name,
+                   error_kw={"lw": 0.6})
+        ax.set_xticks(x, [r["threshold"] for r in sel])
+        ax.set_title(f"{kind}, {sel[0]['seeds'] if sel else 0} seeds")
+        ax.set_ylabel("reset rate")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=2)
+    ax = axes[-1]
+    for name in METHODS[:-1]:
+        xs = [r["methods"][name]["decision_ms_p99"] for r in rows]
+        ys = [r["methods"][name]["reset_rate"] for r in rows]
+        ax.scatter(xs, ys, color=colors[name], s=18, label=name)
+    ax.axvline(FRAME_MS, color="red", lw=0.8, ls="--", label="one 90 Hz frame")
+    ax.set_xscale("log")
+    ax.set_xlabel("p99 decision time (ms, log)")
+    ax.set_ylabel("reset rate")
+    ax.set_title("speed against accuracy (every scene, threshold)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    save(fig, path)
+    if doc.get("beam_sweep"):
+        fig, ax = plt.subplots(figsize=(5, 3.6), dpi=110)
+        sweep = doc["beam_sweep"]
+        ax.errorbar([s["beam"] for s in sweep], [s["reset_rate"] for s in sweep],
+                    yerr=[s["reset_rate_sd"] / np.sqrt(len(s["resets"])) for s in sweep], marker="o", color="black")
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("oracle beam width")
+        ax.set_ylabel("reset rate (± s.e.)")
+        ax.set_title(f"Oracle bound vs beam (U, T2, {len(sweep[0]['resets'])} seeds)")
+        ax.grid(alpha=0.3, which="both")
+        save(fig, path.with_name(path.stem + "-beam.png"))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, default=50)
+    p.add_argument("--beam", type=int, default=64, help="oracle beam width of the study")
+    p.add_argument("--sweep-seeds", type=int, default=10)
+    p.add_argument("--sweep", default="1,4,16,64,256", help="oracle beam widths of the sweep")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--out", type=Path, default=Path("runs/bench"))
+    p.add_argument("--quick", action="store_true", help="2 seeds, 6 moves, T2 only, small beams")
+    args = p.parse_args(argv)
+    tune_allocator()
+    limit_threads()
+    t0 = time.monotonic()
+    if args.quick:
+        global SCENES
+        SCENES = (("U", 6), ("C", 6), ("TWO-USER", 3))
+        rows = study(2, 4, args.workers, SCENES, ("T2",))
+        sweep = beam_sweep(2, [1, 4], args.workers)
+    else:
+        rows = study(args.seeds, args.beam, args.workers)
+        sweep = beam_sweep(args.sweep_seeds, [int(b) for b in args.sweep.split(",")], args.workers)
+    doc = {"rows": rows, "beam_sweep": sweep, "verdicts": verdicts(rows), "seconds": time.monotonic() - t0,
+           "frame_ms": FRAME_MS}
+    path = write_doc(doc, args.out, "ahead", "ahead.py", argv)
+    chart(doc, args.out / "ahead.png")
+    print(f"verdicts: {doc['verdicts']}")
+    print(f"wrote {path} and {args.out / 'ahead.png'} ({doc['seconds']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
