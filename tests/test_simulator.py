@@ -258,6 +258,12 @@ def test_cli_table_has_every_condition_and_the_reduction(cli_run):
         assert title in out
     sections = out.split("reduction = ")[1:]
     assert len(sections) == 3
+    sections[-1], times = sections[-1].split("Decision time", 1)
+    time_rows = {ln.split()[0]: ln.split()[1:] for ln in times.splitlines()[2:] if ln.split()}
+    assert set(time_rows) == set(METHODS)
+    for cells in time_rows.values():  # p50 ≤ p99 ≤ max, in ms
+        p50, p99, mx = map(float, cells)
+        assert 0 < p50 <= p99 <= mx
     for section in sections:
         assert re.search(r"condition\s+mean ± sd\s+reduction", section)
         rows = {ln.split()[0]: ln for ln in section.splitlines() if ln.startswith("  ") and ln.split()

@@ -82,7 +82,8 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
                            f"{row['d']:>8.2f}  {row['effect']}")
             else:
                 out.append(f"  {row['condition']:<22} {ms:>18} {'':>10} {'':>9} {'':>8}")
-    out.append("\n" + format_decision_times(runs))
+    if all("decision_ms" in r or "oracle" in r for r in runs):
+        out.append("\n" + format_decision_times(runs))
     return "\n".join(out)
 
 
