@@ -259,7 +259,7 @@ def test_cli_table_has_every_condition_and_the_reduction(cli_run):
     sections = out.split("reduction = ")[1:]
     assert len(sections) == 3
     sections[-1], times = sections[-1].split("Decision time", 1)
-    time_rows = {ln.split()[0]: ln.split()[1:] for ln in times.splitlines()[2:] if ln.split()}
+    time_rows = {ln.split()[0]: ln.split()[1:] for ln in times.splitlines()[2:] if ln.startswith("  ") and ln.split()}
     assert set(time_rows) == set(METHODS)
     for cells in time_rows.values():  # p50 ≤ p99 ≤ max, in ms
         p50, p99, mx = map(float, cells)
