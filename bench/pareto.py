@@ -3,7 +3,8 @@
 Scene U at T2, the same seeds for every point (each run rebuilds its scene and script from the
 seed). x is the p99 of every decision's time pooled over the seeds, y the mean reset rate. The
 settings varied, one at a time around DESIGN's defaults: PIHR's placement cell (1, 2, 3, 5, 10
-cm), RATIO_D (0.5–1.0), RATIO_R (0.3–0.8) and K (8–64); CC1 and CC2 as they are.
+cm), RATIO_D (0.5–1.0), RATIO_R (0.3–0.8) and K (8–64); CC1 and CC2 as they are; the
+expected-reset planner, the look-ahead k = 1..3, and the look-ahead k = 3 with beams 2, 4, 10.
 
     python bench/pareto.py --seeds 30 --out runs/bench
 """
@@ -45,6 +46,14 @@ def settings_grid() -> list[tuple[str, str, RunConfig]]:
         pihr(f"PIHR RATIO_R {r:g}", "RATIO_R", ratio_r=r)
     for k in (8, 16, 28, 48, 64):
         pihr(f"PIHR K {k}", "K", k_samples=k)
+    # beyond the paper (docs/ahead.md): the expected-reset planner, the look-ahead by horizon, and
+    # the look-ahead k = 3 by beam width (the default 6 is the k = 3 point)
+    points.append(("Expected", "expected", RunConfig("expected", keep_times=True)))
+    for k in (1, 2, 3):
+        points.append((f"Look-ahead k={k}", "look-ahead", RunConfig(f"lookahead{k}", keep_times=True)))
+    for w in (2, 4, 10):
+        points.append((f"Look-ahead k=3 beam {w}", "look-ahead beam",
+                       RunConfig("lookahead3", settings=DEFAULTS.with_(beam_width=w), keep_times=True)))
     return points
 
 
@@ -88,7 +97,8 @@ def chart(doc: dict, path: Path) -> None:
     plt = pyplot()
 
     colors = {"CC1": "tab:gray", "CC2": "black", "cell": "tab:blue", "RATIO_D": "tab:orange",
-              "RATIO_R": "tab:green", "K": "tab:purple"}
+              "RATIO_R": "tab:green", "K": "tab:purple", "expected": "tab:red", "look-ahead": "tab:olive",
+              "look-ahead beam": "tab:cyan"}
     fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12, 4.8), dpi=110, gridspec_kw={"width_ratios": [1, 1.4]})
     pts = doc["points"]
     for a in (ax, zoom):

@@ -40,7 +40,8 @@ def test_a_small_pareto_run_has_every_setting_and_a_chart(tmp_path):
     pareto = _bench("pareto")
     doc = pareto.run(seeds=2, moves=4, workers=1)
     labels = [p["label"] for p in doc["points"]]
-    assert labels[:2] == ["CC1", "CC2"] and len(labels) == len(set(labels)) == 2 + 5 + 6 + 6 + 5
+    assert labels[:2] == ["CC1", "CC2"] and len(labels) == len(set(labels)) == 2 + 5 + 6 + 6 + 5 + 1 + 3 + 3
+    assert {"Expected", "Look-ahead k=1", "Look-ahead k=3", "Look-ahead k=3 beam 2"} <= set(labels)
     for p in doc["points"]:
         assert 0.0 <= p["reset_rate"] <= 1.0 and 0 < p["decision_ms_p50"] <= p["decision_ms_p99"]
         assert p["decisions"] == 2 * 2 * 4
@@ -111,3 +112,29 @@ def test_pihr_bench_runs_the_benchmarks_and_writes_json_and_charts(tmp_path):
     assert {p.name for p in tmp_path.iterdir()} == {"pareto.json", "pareto.png", "decisions.json"}
     with pytest.raises(SystemExit, match="unknown benchmark nope"):
         main(["bench", "--only", "nope", "--out", str(tmp_path)])
+
+
+def test_the_ahead_study_runs_small_and_its_verdicts_follow_its_figures(tmp_path):
+    ahead = _bench("ahead")
+    assert ahead.main(["--quick", "--workers", "1", "--out", str(tmp_path)]) == 0
+    import json
+    doc = json.loads((tmp_path / "ahead.json").read_text())
+    assert [(r["scene"], r["threshold"]) for r in doc["rows"]] == [("U", "T2"), ("C", "T2"), ("TWO-USER", "T2")]
+    for row in doc["rows"]:
+        assert set(row["methods"]) == set(ahead.METHODS)
+        for name, cell in row["methods"].items():
+            assert 0.0 <= cell["reset_rate"] <= 1.0 and len(cell["resets"]) == 2
+            assert ("search_s_median" in cell) == (name == "oracle")
+    assert [s["beam"] for s in doc["beam_sweep"]] == [1, 4]
+    assert (tmp_path / "ahead.png").stat().st_size > 10_000 and (tmp_path / "ahead-beam.png").exists()
+    # the verdicts are the comparisons of the figures
+    row = {"scene": "U", "threshold": "T2", "methods": {m: {"reset_rate": r, "decision_ms_p99": t} for m, r, t in (
+        ("cc1", 0.46, 1), ("pihr", 0.43, 2), ("expected", 0.35, 3), ("lookahead1", 0.30, 5), ("lookahead2", 0.25, 9),
+        ("lookahead3", 0.21, 12), ("oracle", 0.20, 0))}}
+    row["methods"]["oracle"] = {"reset_rate": 0.20}
+    v = ahead.verdicts([row])
+    assert v["expected_below_pihr"] == [["U T2", True]]
+    assert v["lookahead_within_10pct_of_oracle"] == [["U T2", {"lookahead1": False, "lookahead2": False,
+                                                                "lookahead3": True}]]
+    assert v["within_frame"]["lookahead2"]["ok"] and not v["within_frame"]["lookahead3"]["ok"]
+    assert v["bar_lookahead3_under_0.22"] and v["bar_expected_under_0.38"]
