@@ -17,6 +17,7 @@ at U T2.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -61,10 +62,16 @@ def cell(runs: list[dict]) -> dict:
     return out
 
 
-def study(seeds: int, beam: int, workers: int | None, scenes=SCENES, thresholds=THRESHOLDS) -> list[dict]:
+def study(seeds: int, beam: int, workers: int | None, scenes=SCENES, thresholds=THRESHOLDS,
+          only: list[tuple[str, str]] | None = None, checkpoint: Path | None = None) -> list[dict]:
+    """Every (scene, threshold), or those in ``only``, in that order; each row written to
+    ``checkpoint`` (JSON) as soon as it is done."""
     rows = []
-    for kind, moves in scenes:
-        for th in thresholds:
+    moves_of = dict(scenes)
+    cells = only or [(kind, th) for kind, _ in scenes for th in thresholds]
+    for kind, th in cells:
+        moves = moves_of[kind]
+        if True:
             t0 = time.monotonic()
             cfgs = configs(kind, beam)
             runs = run_many(GeneratedScene(kind, moves, Thresholds.preset(th)), cfgs, range(seeds), workers=workers,
@@ -75,6 +82,9 @@ def study(seeds: int, beam: int, workers: int | None, scenes=SCENES, thresholds=
             row["seconds"] = time.monotonic() - t0
             rows.append(row)
             print(_line(row), flush=True)
+            if checkpoint is not None:
+                checkpoint.parent.mkdir(parents=True, exist_ok=True)
+                checkpoint.write_text(json.dumps({"rows": rows}, indent=1))
     return rows
 
 
@@ -88,9 +98,10 @@ def _line(row: dict) -> str:
     return "  ".join(parts)
 
 
-def beam_sweep(seeds: int, beams: list[int], workers: int | None, kind: str = "U", threshold: str = "T2") -> list[dict]:
+def beam_sweep(seeds: int, beams: list[int], workers: int | None, kind: str = "U", threshold: str = "T2",
+               moves: int | None = None) -> list[dict]:
     """The oracle's bound as its beam widens, on the same seeds."""
-    moves = dict(SCENES)[kind]
+    moves = moves or dict(SCENES)[kind]
     runs = run_many(GeneratedScene(kind, moves, Thresholds.preset(threshold)), [RunConfig("oracle", beam=b) for b in beams],
                     range(seeds), workers=workers, progress=False)
     out = []
@@ -107,6 +118,8 @@ def beam_sweep(seeds: int, beams: list[int], workers: int | None, kind: str = "U
 
 def verdicts(rows: list[dict]) -> dict:
     """The issue's goals, checked on the figures."""
+    if not rows:
+        return {}
     out = {"expected_below_pihr": [], "lookahead_within_10pct_of_oracle": [], "within_frame": {}}
     for row in rows:
         m, where = row["methods"], f"{row['scene']} {row['threshold']}"
@@ -179,25 +192,39 @@ def main(argv=None) -> int:
     p.add_argument("--sweep", default="1,4,16,64,256", help="oracle beam widths of the sweep")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
+    p.add_argument("--name", default="ahead", help="file name of the JSON and PNG (default ahead)")
     p.add_argument("--quick", action="store_true", help="2 seeds, 6 moves, T2 only, small beams")
+    p.add_argument("--rows", default=None, help="only these cells, in this order: e.g. U:T1,TWO-USER:T3 "
+                                                "(with --no-sweep, to run parts of the study in parallel)")
+    p.add_argument("--no-sweep", action="store_true", help="skip the oracle's beam sweep")
+    p.add_argument("--merge", nargs="+", type=Path, default=None,
+                   help="combine the rows (and sweep) of these ahead JSON files instead of running")
     args = p.parse_args(argv)
     tune_allocator()
     limit_threads()
     t0 = time.monotonic()
-    if args.quick:
-        global SCENES
-        SCENES = (("U", 6), ("C", 6), ("TWO-USER", 3))
-        rows = study(2, 4, args.workers, SCENES, ("T2",))
-        sweep = beam_sweep(2, [1, 4], args.workers)
+    if args.merge:
+        parts = [json.loads(p.read_text()) for p in args.merge]
+        order = {(k, t): i for i, (k, t) in enumerate((k, t) for k, _ in SCENES for t in THRESHOLDS)}
+        rows = sorted((r for d in parts for r in d["rows"]), key=lambda r: order[(r["scene"], r["threshold"])])
+        sweep = next((d["beam_sweep"] for d in parts if d.get("beam_sweep")), [])
+    elif args.quick:
+        small = (("U", 6), ("C", 6), ("TWO-USER", 3))
+        rows = study(2, 4, args.workers, small, ("T2",))
+        sweep = beam_sweep(2, [1, 4], args.workers, moves=6)
     else:
-        rows = study(args.seeds, args.beam, args.workers)
-        sweep = beam_sweep(args.sweep_seeds, [int(b) for b in args.sweep.split(",")], args.workers)
+        only = [tuple(c.split(":")) for c in args.rows.split(",")] if args.rows else None
+        rows = study(args.seeds, args.beam, args.workers, only=only,
+                     checkpoint=args.out / f"{args.name}.partial.json")
+        sweep = [] if args.no_sweep else beam_sweep(args.sweep_seeds, [int(b) for b in args.sweep.split(",")],
+                                                    args.workers)
     doc = {"rows": rows, "beam_sweep": sweep, "verdicts": verdicts(rows), "seconds": time.monotonic() - t0,
            "frame_ms": FRAME_MS}
-    path = write_doc(doc, args.out, "ahead", "ahead.py", argv)
-    chart(doc, args.out / "ahead.png")
+    path = write_doc(doc, args.out, args.name, "ahead.py", argv)
+    if rows:
+        chart(doc, args.out / f"{args.name}.png")
     print(f"verdicts: {doc['verdicts']}")
-    print(f"wrote {path} and {args.out / 'ahead.png'} ({doc['seconds']:.0f} s)")
+    print(f"wrote {path} and {args.out / (args.name + '.png')} ({doc['seconds']:.0f} s)")
     return 0
 
 

@@ -438,7 +438,7 @@ def _add_bench(sub) -> None:
                                    "plain-loop Algorithm 3; with --stability, where each method fails.")
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
     p.add_argument("--stability", action="store_true", help="run only the stability sweep")
-    p.add_argument("--only", type=_csv, default=None, help="comma list of pareto,scaling,server,reference")
+    p.add_argument("--only", type=_csv, default=None, help="comma list of pareto,scaling,server,reference,ahead")
     p.add_argument("--seeds", type=int, default=None, help="seeds per point (default: each benchmark's own)")
     p.add_argument("--quick", action="store_true", help="a small run of everything (for a smoke test)")
     p.set_defaults(func=cmd_bench)
@@ -457,6 +457,7 @@ def cmd_bench(args) -> int:
                    "--duration", "1" if q else "10", "--block", "0.5" if q else "5",
                    "--json", f"{out}/server_rtt.json", "--png", f"{out}/server_rtt.png"],
         "reference": ["decisions.py", "--json", f"{out}/decisions.json", *(["--repeats", "20", "--ref-repeats", "2"] if q else [])],
+        "ahead": ["ahead.py", "--out", out, *(["--quick"] if q else seeds)],
     }
     if args.stability:
         chosen = {"stability": ["stability.py", "--out", out, *(["--seeds", "1", "--moves", "4"] if q else seeds)]}
@@ -478,6 +479,53 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _add_export(sub) -> None:
+    p = sub.add_parser("export", help="a session log as CSV files (events, interactions, poses, users, meta)",
+                       description="Write a session log's records as CSV files a pandas or R user reads "
+                                   "directly; the columns are in docs/study.md. The log is opened read-only.")
+    p.add_argument("db", type=Path, help="the session log (pihr serve --db)")
+    p.add_argument("--out", type=Path, required=True, help="folder for the CSV files")
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_export(args) -> int:
+    from .export import ExportError, export
+    try:
+        counts = export(args.db, args.out)
+    except ExportError as e:
+        print(f"pihr export: {e}", file=sys.stderr)
+        return 2
+    for name, n in counts.items():
+        print(f"{args.out / name}: {n} rows")
+    return 0
+
+
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="the paper's kind of results tables and box plots from logs and JSON",
+                       description="Group runs (pihr simulate / pihr demo JSON, session logs) by condition, pair "
+                                   "them by subject (seed or session), and write per metric mean ± sd, the "
+                                   "reduction against each other condition, paired t-tests, Cohen's d, a "
+                                   "repeated-measures ANOVA with sphericity check and Greenhouse-Geisser "
+                                   "correction, and box plots: Markdown, CSV and PNG.")
+    p.add_argument("inputs", nargs="+", type=Path, help="JSON files from pihr simulate --json, or session logs (.db)")
+    p.add_argument("--out", type=Path, required=True, help="folder for report.md, the CSV tables and boxplots.png")
+    p.add_argument("--title", default="Study report")
+    p.set_defaults(func=cmd_report)
+
+
+def cmd_report(args) -> int:
+    from .export import ExportError
+    from .study_report import ReportError, report
+    try:
+        report(args.inputs, args.out, args.title)
+    except (ReportError, ExportError) as e:
+        print(f"pihr report: {e}", file=sys.stderr)
+        return 2
+    print((args.out / "report.md").read_text())
+    print(f"wrote {args.out}/report.md, summary.csv, pairs.csv, anova.csv, boxplots.png")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from .runtime import limit_threads, tune_allocator
     from .scene_file import SceneFileError
@@ -492,6 +540,8 @@ def main(argv: list[str] | None = None) -> int:
     _add_track(sub)
     _add_calibrate(sub)
     _add_bench(sub)
+    _add_export(sub)
+    _add_report(sub)
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     args.argv = argv
