@@ -9,11 +9,16 @@ the WebSocket layer itself (uvicorn's ``ws_max_size``), which closes with code 1
 from __future__ import annotations
 
 import asyncio
+import hmac
 import itertools
+import json
+import secrets
 import time
 from collections import deque
+from pathlib import Path
 
 from fastapi import FastAPI, WebSocket, WebSocketDisconnect
+from fastapi.responses import HTMLResponse
 
 from .eventlog import EventLog
 from .journal import Journal
@@ -21,6 +26,14 @@ from protocol import ErrorMsg
 
 from .limits import CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
 from .sync import Outgoing, SyncManager
+from .view import view_state
+
+VIEW_PAGE = Path(__file__).resolve().parent / "static" / "view.html"
+VIEW_HZ = 20.0
+"""How often a viewer connection is sent the view when it changed."""
+MAX_VIEWERS = 8
+CLOSE_FORBIDDEN = 4403
+"""Close code for a viewer connection without the viewer token."""
 
 UVICORN_WS_SETTINGS = Limits().uvicorn_settings()
 """Passed to ``uvicorn.Config`` by default: see ``Limits.uvicorn_settings``."""
@@ -97,11 +110,17 @@ class Outbox:
                 await self.websocket.send_text(text)
 
 
-def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = False) -> FastAPI:
+def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = False,
+               viewer_token: str | None = None) -> FastAPI:
     """The app around ``sync`` (already resumed from ``log`` when it is a restart, see
     ``journal.open_log``). ``echo`` adds ``/echo``, a bare echo WebSocket on the same stack, the
-    baseline of ``bench/server_rtt.py``."""
+    baseline of ``bench/server_rtt.py``. The live view (``/`` and ``/view``) reads the session over
+    ``/view/ws?token=…`` with ``viewer_token`` (made at random when None: ``app.state.viewer_token``);
+    a viewer can never change the scene: what it sends is dropped."""
     app = FastAPI(title="pihr", description="Proxy-importance haptic retargeting server")
+    app.state.viewer_token = viewer_token = viewer_token or secrets.token_urlsafe(12)
+    page = VIEW_PAGE.read_text(encoding="utf-8")
+    viewers: set[int] = set()
     outboxes: dict[str, Outbox] = {}
     ids = itertools.count(1)
     limits = sync.limits
@@ -134,6 +153,43 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
         box = outboxes.get(own) if own is not None else None
         for kind, text in mine:
             await box.reply(kind, text)
+
+    @app.get("/", response_class=HTMLResponse)
+    @app.get("/view", response_class=HTMLResponse)
+    def view_page() -> HTMLResponse:
+        """The experimenter's live view: open it as /view?token=VIEWER_TOKEN."""
+        return HTMLResponse(page)
+
+    @app.websocket("/view/ws")
+    async def view_ws(websocket: WebSocket, token: str = "") -> None:
+        await websocket.accept()
+        if not hmac.compare_digest(token.encode(), viewer_token.encode()):
+            await websocket.close(code=CLOSE_FORBIDDEN, reason="wrong or missing viewer token")
+            return
+        if len(viewers) >= MAX_VIEWERS:
+            await websocket.close(code=CLOSE_FULL, reason=f"the server has {MAX_VIEWERS} viewers")
+            return
+        me = id(websocket)
+        viewers.add(me)
+
+        async def drain() -> None:  # read-only: whatever a viewer sends goes nowhere
+            while (await websocket.receive())["type"] != "websocket.disconnect":
+                pass
+
+        reader = asyncio.create_task(drain())
+        last = None
+        try:
+            while not reader.done():
+                text = json.dumps(view_state(sync.session, set(sync.user_conn)))
+                if text != last:
+                    await websocket.send_text(text)
+                    last = text
+                await asyncio.wait({reader}, timeout=1.0 / VIEW_HZ)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            reader.cancel()
+            viewers.discard(me)
 
     @app.get("/health")
     def health() -> dict:

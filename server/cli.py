@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import secrets
 import sys
 from pathlib import Path
 
@@ -131,6 +132,8 @@ def _add_serve(sub) -> None:
                    help="SQLite session log (default runs/<scene name>.db); a server started again on the "
                         "same log resumes its session")
     p.add_argument("--echo", action="store_true", help="also serve /echo, a bare echo WebSocket (latency baseline)")
+    p.add_argument("--viewer-token", default=None,
+                   help="token of the read-only live view at /view (default: made once and kept in the log)")
     lim = p.add_argument_group("limits (docs/reliability.md)")
     d = Limits()
     lim.add_argument("--max-connections", type=int, default=d.max_connections)
@@ -202,10 +205,13 @@ def cmd_serve(args) -> int:
     print(f"pihr: listening on ws://{args.host}:{args.port}/ws  (health: http://{args.host}:{args.port}/health)")
     for user, token in tokens.items():
         print(f"pihr: user {user} token {token}")
+    viewer = args.viewer_token or log.meta().get("viewer_token") or secrets.token_urlsafe(12)
+    log.set_meta({"viewer_token": viewer})  # the same view link after a restart
+    print(f"pihr: live view (read-only) http://{args.host}:{args.port}/view?token={viewer}")
     sys.stdout.flush()
     try:
-        uvicorn.run(create_app(sync, log, echo=args.echo), host=args.host, port=args.port, log_level="warning",
-                    **limits.uvicorn_settings())
+        uvicorn.run(create_app(sync, log, echo=args.echo, viewer_token=viewer), host=args.host, port=args.port,
+                    log_level="warning", **limits.uvicorn_settings())
     finally:
         log.close()
     return 0
@@ -228,6 +234,7 @@ def _add_demo(sub) -> None:
                    help="how much faster than a person the bots move (default 8; 1 = real time)")
     p.add_argument("--rate", type=float, default=60.0, help="poses per second (bot time) while a hand moves")
     p.add_argument("--port", type=int, default=0, help="port (default: any free one)")
+    p.add_argument("--viewer-token", default=None, help="token of the live view (default: a random one, printed)")
     p.add_argument("--db", type=Path, default=Path("runs") / "demo.db", help="session log (started afresh)")
     p.add_argument("--json", type=Path, help="write the live run and the simulated ones to this JSON file")
     p.set_defaults(func=cmd_demo)
@@ -269,8 +276,9 @@ async def _demo(spec, args) -> int:
     sync, tokens = build_sync(spec, args.method, args.strategy, "script")
     log = EventLog(args.db)
     open_log(log, sync, identity(sync, args.method, args.strategy, "script"))
-    config = uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=args.port, log_level="warning",
-                            **UVICORN_WS_SETTINGS)
+    viewer = args.viewer_token or secrets.token_urlsafe(12)
+    config = uvicorn.Config(create_app(sync, log, viewer_token=viewer), host="127.0.0.1", port=args.port,
+                            log_level="warning", **UVICORN_WS_SETTINGS)
     server = uvicorn.Server(config)
     serving = asyncio.create_task(server.serve())
     while not server.started:
@@ -283,6 +291,7 @@ async def _demo(spec, args) -> int:
     n = len(spec.script)
     print(f"pihr demo: {spec.name!r}, {args.method}/{args.strategy}, {len(spec.users)} users, {n} moves; "
           f"server {url}, log {args.db}; bots at {args.speed:g}× a person's speed")
+    print(f"pihr demo: live view http://127.0.0.1:{port}/view?token={viewer}", flush=True)
     model = UserModel()
     bots = [ScriptedUser(u.id, tokens[u.id], movement_time=model.movement_time, reset_pause=model.reset_pause,
                          rate_hz=args.rate) for u in spec.users]

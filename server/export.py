@@ -27,7 +27,7 @@ INTERACTION_COLUMNS = ("id", "user", "move", "phase", "object", "prop", "needs_r
 POSE_COLUMNS = ("id", "t", "user", "seq", "x", "y", "z")
 USER_COLUMNS = ("user", "moves", "redirections", "resets", "reset_rate", "hand_distance_m",
                 "hand_distance_per_move_m", "first_t", "last_t")
-SECRET_META = {"tokens"}
+SECRET_META = {"tokens", "viewer_token"}
 
 
 class ExportError(RuntimeError):

@@ -12,14 +12,14 @@ import uvicorn
 from server.app import create_app
 
 
-def _server(sync, log, port: int, log_level: str) -> uvicorn.Server:
-    return uvicorn.Server(uvicorn.Config(create_app(sync, log), host="127.0.0.1", port=port, log_level=log_level,
-                                         **sync.limits.uvicorn_settings()))
+def _server(sync, log, port: int, log_level: str, viewer_token: str | None = None) -> uvicorn.Server:
+    return uvicorn.Server(uvicorn.Config(create_app(sync, log, viewer_token=viewer_token), host="127.0.0.1", port=port,
+                                         log_level=log_level, **sync.limits.uvicorn_settings()))
 
 
-def serve_in_thread(sync, log=None, log_level: str = "warning"):
+def serve_in_thread(sync, log=None, log_level: str = "warning", viewer_token: str | None = None):
     """Start the app in a thread; returns (server, thread, port). Stop: ``server.should_exit = True``."""
-    server = _server(sync, log, 0, log_level)
+    server = _server(sync, log, 0, log_level, viewer_token)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     deadline = time.monotonic() + 20
@@ -30,9 +30,9 @@ def serve_in_thread(sync, log=None, log_level: str = "warning"):
 
 
 @contextlib.contextmanager
-def served_in_thread(sync, log=None, log_level: str = "warning"):
+def served_in_thread(sync, log=None, log_level: str = "warning", viewer_token: str | None = None):
     """``serve_in_thread`` as a context: yields the port, stops the server on the way out."""
-    server, thread, port = serve_in_thread(sync, log, log_level)
+    server, thread, port = serve_in_thread(sync, log, log_level, viewer_token)
     try:
         yield port
     finally:

@@ -133,6 +133,9 @@ class Session:
         self.cursor = 0
         self.started = False
         self.done = False
+        self.last_place: Decision | None = None
+        """The last placement decided, with its candidates and scores (for the live view)."""
+        self.last_place_user: str | None = None
 
     # --- driving --------------------------------------------------------------------------
 
@@ -302,6 +305,7 @@ class Session:
         user.plan_ms = (self.timer() - t0) * 1e3
         decision.obj = user.obj
         user.plan, user.target = decision, target
+        self.last_place, self.last_place_user = decision, user.id
         return self._start_redirection(user, decision, "place", t)
 
     # --- events ---------------------------------------------------------------------------
