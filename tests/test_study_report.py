@@ -100,7 +100,8 @@ def test_report_figures_match_independent_computations(sim_json):
         assert p["reduction"] == pytest.approx((by[b].mean() - by[a].mean()) / by[b].mean())
         t = stats.ttest_rel(by[a], by[b])
         assert p["t"] == pytest.approx(t.statistic) and p["p"] == pytest.approx(t.pvalue)
-        assert np.sign(p["d"]) == np.sign(by[a].mean() - by[b].mean()) and p["effect"] == effect_label(p["d"])
+        d_avg = (by[a].mean() - by[b].mean()) / np.sqrt((by[a].var(ddof=1) + by[b].var(ddof=1)) / 2)
+        assert p["d"] == pytest.approx(d_avg) and p["effect"] == effect_label(p["d"])
         assert pairs[(b, a)]["d"] == pytest.approx(-p["d"])
     # the ANOVA's F from the sums of squares of a one-way repeated-measures design
     y = np.stack([by[c] for c in ("pihr", "cc1", "cc2")], axis=1)  # subjects × conditions
