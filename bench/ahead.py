@@ -17,6 +17,7 @@ at U T2.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import sys
 import time
@@ -116,7 +117,64 @@ def beam_sweep(seeds: int, beams: list[int], workers: int | None, kind: str = "U
     return out
 
 
-def verdicts(rows: list[dict]) -> dict:
+class _Recorder:
+    """Wraps a planner and keeps a copy of every call it answers."""
+
+    def __init__(self, planner, calls: list) -> None:
+        self.planner, self.calls = planner, calls
+        self.uses_upcoming = getattr(planner, "uses_upcoming", False)
+        self.horizon = getattr(planner, "horizon", 0)
+        self.settings, self.name = planner.settings, planner.name
+
+    def select(self, *a, **k):
+        self.calls.append(("select", copy.deepcopy(a), copy.deepcopy(k)))
+        return self.planner.select(*a, **k)
+
+    def place(self, *a, **k):
+        self.calls.append(("place", copy.deepcopy(a), copy.deepcopy(k)))
+        return self.planner.place(*a, **k)
+
+
+def timing(seeds: int, methods=METHODS[:-1], scenes=SCENES, thresholds=THRESHOLDS, repeats: int = 3) -> list[dict]:
+    """Decision times measured quietly: the decisions of ``seeds`` runs recorded, then each one
+    timed ``repeats`` times in this process alone and its fastest kept (a shared machine's other
+    work only ever adds time). p50, p99 and max of those per method and (scene, threshold)."""
+    import server.simulator.runner as runner
+    from server.retargeting import make_planner
+    out = []
+    real = runner.make_planner
+    for kind, moves in scenes:
+        for th in thresholds:
+            row = {"scene": kind, "threshold": th, "seeds": seeds, "methods": {}}
+            for m in methods:
+                calls: list = []
+                runner.make_planner = lambda *a, **k: _Recorder(real(*a, **k), calls)  # noqa: B023
+                try:
+                    factory = GeneratedScene(kind, moves, Thresholds.preset(th))
+                    for seed in range(seeds):
+                        runner.run_one(factory(seed), RunConfig(m, strategy="weighted" if (kind == "TWO-USER" and m == "pihr")
+                                                                else "equivalent"), seed)
+                finally:
+                    runner.make_planner = real
+                planner = make_planner(m, Thresholds.preset(th))
+                best = []
+                for kind_, a, k in calls:
+                    t = np.inf
+                    for _ in range(repeats):
+                        t0 = time.perf_counter()
+                        getattr(planner, kind_)(*a, **k)
+                        t = min(t, time.perf_counter() - t0)
+                    best.append(t * 1e3)
+                b = np.array(best)
+                row["methods"][m] = {"p50": float(np.percentile(b, 50)), "p99": float(np.percentile(b, 99)),
+                                     "max": float(b.max()), "decisions": int(b.size)}
+            print(f"timing {kind:>8} {th}: " + "  ".join(f"{m} p99 {c['p99']:.2f} ms" for m, c in row["methods"].items()),
+                  flush=True)
+            out.append(row)
+    return out
+
+
+def verdicts(rows: list[dict], quiet: list[dict] | None = None) -> dict:
     """The issue's goals, checked on the figures."""
     if not rows:
         return {}
@@ -130,6 +188,9 @@ def verdicts(rows: list[dict]) -> dict:
     for name in METHODS[:-1]:
         worst = max(row["methods"][name]["decision_ms_p99"] for row in rows)
         out["within_frame"][name] = {"worst_p99_ms": worst, "ok": worst <= FRAME_MS}
+        if quiet:
+            q = max(row["methods"][name]["p99"] for row in quiet if name in row["methods"])
+            out["within_frame"][name].update(quiet_worst_p99_ms=q, quiet_ok=q <= FRAME_MS)
     u2 = next((r for r in rows if r["scene"] == "U" and r["threshold"] == "T2"), None)
     if u2:
         out["bar_lookahead3_under_0.22"] = u2["methods"]["lookahead3"]["reset_rate"] < 0.22
@@ -197,6 +258,8 @@ def main(argv=None) -> int:
     p.add_argument("--rows", default=None, help="only these cells, in this order: e.g. U:T1,TWO-USER:T3 "
                                                 "(with --no-sweep, to run parts of the study in parallel)")
     p.add_argument("--no-sweep", action="store_true", help="skip the oracle's beam sweep")
+    p.add_argument("--timing", type=int, default=0, metavar="SEEDS",
+                   help="also time the decisions of this many seeds per cell quietly (fastest of 3 each)")
     p.add_argument("--merge", nargs="+", type=Path, default=None,
                    help="combine the rows (and sweep) of these ahead JSON files instead of running")
     args = p.parse_args(argv)
@@ -218,8 +281,14 @@ def main(argv=None) -> int:
                      checkpoint=args.out / f"{args.name}.partial.json")
         sweep = [] if args.no_sweep else beam_sweep(args.sweep_seeds, [int(b) for b in args.sweep.split(",")],
                                                     args.workers)
-    doc = {"rows": rows, "beam_sweep": sweep, "verdicts": verdicts(rows), "seconds": time.monotonic() - t0,
-           "frame_ms": FRAME_MS}
+    if args.timing:
+        quiet = timing(args.timing)
+    elif args.merge:
+        quiet = next((d["timing"] for d in parts if d.get("timing")), None)
+    else:
+        quiet = None
+    doc = {"rows": rows, "beam_sweep": sweep, "timing": quiet, "verdicts": verdicts(rows, quiet),
+           "seconds": time.monotonic() - t0, "frame_ms": FRAME_MS}
     path = write_doc(doc, args.out, args.name, "ahead.py", argv)
     if rows:
         chart(doc, args.out / f"{args.name}.png")

@@ -117,6 +117,8 @@ def test_pihr_bench_runs_the_benchmarks_and_writes_json_and_charts(tmp_path):
 def test_the_ahead_study_runs_small_and_its_verdicts_follow_its_figures(tmp_path):
     ahead = _bench("ahead")
     assert ahead.main(["--quick", "--workers", "1", "--out", str(tmp_path)]) == 0
+    quiet = ahead.timing(1, methods=("pihr", "lookahead1"), scenes=(("U", 3),), thresholds=("T2",), repeats=2)
+    assert quiet[0]["methods"]["lookahead1"]["decisions"] == 6 and 0 < quiet[0]["methods"]["pihr"]["p50"] <= quiet[0]["methods"]["pihr"]["p99"]
     import json
     doc = json.loads((tmp_path / "ahead.json").read_text())
     assert [(r["scene"], r["threshold"]) for r in doc["rows"]] == [("U", "T2"), ("C", "T2"), ("TWO-USER", "T2")]
