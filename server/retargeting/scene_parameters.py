@@ -28,30 +28,11 @@ def coverage(distances: np.ndarray, n_objects: int, d: float) -> float:
 def valid_proxy_distance(props, objects, ratio_d: float = 0.8, tol: float = 1e-3) -> float:
     """Smallest D with coverage(D) ≥ ratio_d, by binary search over [min, max] pair distance until
     the interval is under ``tol``; 2 × the final midpoint when no probe satisfied it (Algorithm 1)."""
-    dist = pair_distances(props, objects)
-    n_objects = dist.shape[1]
-    if dist.size == 0:
-        raise ValueError("valid proxy distance needs at least one prop and one object")
-    flat = np.sort(dist.ravel())
-    # coverage(mid) ≥ ratio  ⟺  #{pairs < mid} ≥ need  ⟺  mid > flat[need − 1]: the search then
-    # runs on plain floats, with the same probes and result as counting at every step.
-    need = next(c for c in range(flat.size + 2) if c / n_objects >= ratio_d or c > flat.size)
-    critical = -np.inf if need == 0 else (np.inf if need > flat.size else float(flat[need - 1]))
-    lo, hi = float(flat[0]), float(flat[-1])
-    found = False
-    mid = (lo + hi) / 2.0
-    while hi - lo >= tol:
-        mid = (lo + hi) / 2.0
-        if mid > critical:
-            hi, found = mid, True
-        else:
-            lo = mid
-    return hi if found else 2.0 * mid
+    return float(valid_proxy_distances(np.asarray(props, dtype=float).reshape(1, -1, 2), objects, ratio_d, tol)[0])
 
 
 def valid_proxy_distances(props, objects, ratio_d: float = 0.8, tol: float = 1e-3) -> np.ndarray:
-    """``valid_proxy_distance`` of B layouts at once: props (B, K, 2), the same objects (M, 2).
-    The same probes and results, each layout's search stopping when its own interval is small."""
+    """``valid_proxy_distance`` of B layouts at once: props (B, K, 2), the same objects (M, 2)."""
     p = np.asarray(props, dtype=float)
     v = np.asarray(objects, dtype=float).reshape(-1, 2)
     n_objects = v.shape[0]
@@ -60,16 +41,17 @@ def valid_proxy_distances(props, objects, ratio_d: float = 0.8, tol: float = 1e-
     if flat.shape[1] == 0:
         raise ValueError("valid proxy distance needs at least one prop and one object")
     size = flat.shape[1]
+    # coverage(mid) ≥ ratio  ⟺  #{pairs < mid} ≥ need  ⟺  mid > flat[need − 1]: the search then
+    # runs on plain floats, with the same probes and result as counting at every step.
     need = next(c for c in range(size + 2) if c / n_objects >= ratio_d or c > size)
-    critical = np.full(p.shape[0], -np.inf if need == 0 else np.inf) if need == 0 or need > size \
-        else flat[:, need - 1]
     out = np.empty(p.shape[0])
-    for i in range(p.shape[0]):  # the search on plain floats, as valid_proxy_distance's
-        lo, hi, c = float(flat[i, 0]), float(flat[i, -1]), float(critical[i])
+    for i in range(p.shape[0]):
+        critical = -np.inf if need == 0 else (np.inf if need > size else float(flat[i, need - 1]))
+        lo, hi = float(flat[i, 0]), float(flat[i, -1])
         found, mid = False, (lo + hi) / 2.0
         while hi - lo >= tol:
             mid = (lo + hi) / 2.0
-            if mid > c:
+            if mid > critical:
                 hi, found = mid, True
             else:
                 lo = mid
