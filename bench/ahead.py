@@ -245,6 +245,43 @@ def chart(doc: dict, path: Path) -> None:
         save(fig, path.with_name(path.stem + "-beam.png"))
 
 
+def markdown(doc: dict) -> str:
+    """The study's tables, as docs/ahead.md shows them."""
+    names = {"cc1": "CC1", "pihr": "PIHR", "expected": "expected", "lookahead1": "look-ahead 1",
+             "lookahead2": "look-ahead 2", "lookahead3": "look-ahead 3", "oracle": "oracle"}
+    lines = ["| scene | T | " + " | ".join(names[m] for m in METHODS) + " |",
+             "|---|---|" + "---:|" * len(METHODS)]
+    for r in doc["rows"]:
+        best_live = min(r["methods"][m]["reset_rate"] for m in METHODS[:-1])
+        cells = []
+        for m in METHODS:
+            c = r["methods"][m]
+            txt = f"{c['reset_rate']:.3f} ± {c['reset_rate_sd']:.3f}"
+            cells.append(f"**{txt}**" if m != "oracle" and c["reset_rate"] == best_live else txt)
+        lines.append(f"| {r['scene']} | {r['threshold']} | " + " | ".join(cells) + " |")
+    lines += ["", "p99 decision time (ms) in those runs, every decision of the 50 seeds pooled (two studies "
+              "ran at once on the 2 cores); the oracle: its search per run (s):", "",
+              "| scene | T | " + " | ".join(names[m] for m in METHODS) + " |", "|---|---|" + "---:|" * len(METHODS)]
+    for r in doc["rows"]:
+        cells = [f"{r['methods'][m]['decision_ms_p99']:.2f}" for m in METHODS[:-1]]
+        cells.append(f"{r['methods']['oracle']['search_s_median']:.1f} s")
+        lines.append(f"| {r['scene']} | {r['threshold']} | " + " | ".join(cells) + " |")
+    if doc.get("timing"):
+        lines += ["", "p99 / max decision time (ms) measured quietly (`--timing`: each recorded decision re-run 3 "
+                  "times alone, its fastest kept):", "",
+                  "| scene | T | " + " | ".join(names[m] for m in METHODS[:-1]) + " |",
+                  "|---|---|" + "---:|" * (len(METHODS) - 1)]
+        for r in doc["timing"]:
+            cells = [f"{r['methods'][m]['p99']:.2f} / {r['methods'][m]['max']:.2f}" for m in METHODS[:-1]]
+            lines.append(f"| {r['scene']} | {r['threshold']} | " + " | ".join(cells) + " |")
+    if doc.get("beam_sweep"):
+        lines += ["", "| oracle beam | " + " | ".join(str(s["beam"]) for s in doc["beam_sweep"]) + " |",
+                  "|---|" + "---:|" * len(doc["beam_sweep"]),
+                  "| reset rate | " + " | ".join(f"{s['reset_rate']:.3f}" for s in doc["beam_sweep"]) + " |",
+                  "| search per run (s) | " + " | ".join(f"{s['search_s_median']:.1f}" for s in doc["beam_sweep"]) + " |"]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, default=50)
@@ -290,6 +327,8 @@ def main(argv=None) -> int:
     doc = {"rows": rows, "beam_sweep": sweep, "timing": quiet, "verdicts": verdicts(rows, quiet),
            "seconds": time.monotonic() - t0, "frame_ms": FRAME_MS}
     path = write_doc(doc, args.out, args.name, "ahead.py", argv)
+    if rows:
+        (args.out / f"{args.name}.md").write_text(markdown(doc) + "\n")
     if rows:
         chart(doc, args.out / f"{args.name}.png")
     print(f"verdicts: {doc['verdicts']}")

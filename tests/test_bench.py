@@ -129,6 +129,8 @@ def test_the_ahead_study_runs_small_and_its_verdicts_follow_its_figures(tmp_path
             assert ("search_s_median" in cell) == (name == "oracle")
     assert [s["beam"] for s in doc["beam_sweep"]] == [1, 4]
     assert (tmp_path / "ahead.png").stat().st_size > 10_000 and (tmp_path / "ahead-beam.png").exists()
+    md = (tmp_path / "ahead.md").read_text()
+    assert md.count("| U | T2 |") == 2 and "oracle beam" in md
     # the verdicts are the comparisons of the figures
     row = {"scene": "U", "threshold": "T2", "methods": {m: {"reset_rate": r, "decision_ms_p99": t} for m, r, t in (
         ("cc1", 0.46, 1), ("pihr", 0.43, 2), ("expected", 0.35, 3), ("lookahead1", 0.30, 5), ("lookahead2", 0.25, 9),
