@@ -220,15 +220,17 @@ def chart(doc: dict, path: Path) -> None:
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=7, ncol=2)
     ax = axes[-1]
+    quiet = {(t["scene"], t["threshold"]): t for t in (doc.get("timing") or [])}
     for name in METHODS[:-1]:
-        xs = [r["methods"][name]["decision_ms_p99"] for r in rows]
+        xs = [quiet[(r["scene"], r["threshold"])]["methods"][name]["p99"] if quiet else r["methods"][name]["decision_ms_p99"]
+              for r in rows]
         ys = [r["methods"][name]["reset_rate"] for r in rows]
         ax.scatter(xs, ys, color=colors[name], s=18, label=name)
     ax.axvline(FRAME_MS, color="red", lw=0.8, ls="--", label="one 90 Hz frame")
     ax.set_xscale("log")
-    ax.set_xlabel("p99 decision time (ms, log)")
+    ax.set_xlabel("p99 decision time (ms, log)" + (", measured quietly" if quiet else ""))
     ax.set_ylabel("reset rate")
-    ax.set_title("speed against accuracy (every scene, threshold)")
+    ax.set_title("speed against accuracy (each scene × threshold)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     save(fig, path)
