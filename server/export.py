@@ -38,7 +38,7 @@ def _connect(path: Path) -> sqlite3.Connection:
     if not path.is_file():
         raise ExportError(f"{path}: no such log")
     try:
-        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        db = sqlite3.connect(path.resolve().as_uri() + "?mode=ro", uri=True)  # as_uri escapes # ? %
         tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     except sqlite3.DatabaseError as e:
         raise ExportError(f"{path}: not a pihr session log ({e})") from None

@@ -22,7 +22,6 @@ import math
 import warnings
 from pathlib import Path
 
-import numpy as np
 
 METRICS = {"reset_rate": "Reset rate", "hand_distance_per_move_m": "Hand distance per move (m)",
            "completion_time_s": "Task completion time (s)"}
@@ -109,9 +108,12 @@ def analyse(runs: list[dict]) -> dict:
                 if tests is not None:
                     t = tests[((tests.A == a) & (tests.B == b)) | ((tests.A == b) & (tests.B == a))].iloc[0]
                     sign = 1.0 if t.A == a else -1.0  # pingouin's d is A against B
-                    d = sign * float(t["cohen"])
-                    p = float(t["p_unc"]) if "p_unc" in t else float(t["p-unc"])
-                    row.update(t=sign * float(t["T"]), p=p, d=d, effect=effect_label(d))
+                    if "T" in t and "cohen" in t:
+                        d = sign * float(t["cohen"])
+                        p = float(t["p_unc"]) if "p_unc" in t else float(t["p-unc"])
+                        row.update(t=sign * float(t["T"]), p=p, d=d, effect=effect_label(d))
+                    else:  # pingouin leaves the test out when every pair of values is equal
+                        row.update(t=0.0, p=float("nan"), d=0.0, effect=effect_label(0.0))
                 m["pairs"].append(row)
         if len(conditions) >= 3 and len(subjects) > 1:
             with warnings.catch_warnings():
@@ -203,6 +205,17 @@ def box_plots(runs: list[dict], result: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def _finite(x):
+    """JSON has no NaN: undefined figures (a test on equal values) become null."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
 def report(paths, out: str | Path, title: str = "Study report") -> dict:
     runs = load_runs(paths)
     result = analyse(runs)
@@ -211,6 +224,5 @@ def report(paths, out: str | Path, title: str = "Study report") -> dict:
     (out / "report.md").write_text(markdown(result, title) + "\n![box plots](boxplots.png)\n")
     write_csv(result, out)
     box_plots(runs, result, out / "boxplots.png")
-    (out / "report.json").write_text(json.dumps(result, indent=1, default=lambda x: None if
-                                               isinstance(x, float) and np.isnan(x) else x))
+    (out / "report.json").write_text(json.dumps(_finite(result), indent=1))
     return result

@@ -21,7 +21,7 @@ from server.retargeting.scene_parameters import valid_proxy_distance
 from server.retargeting.search import Beam, Problem, Step, search
 from server.scenario import generate
 from server.scene_file import load_scene
-from server.session import Session, SessionConfig
+from server.session import Grabbed, Pose, ResetDone, Session, SessionConfig
 from server.simulator import RunConfig, run_one
 from server.simulator.oracle import oracle_plan, problem_of, script_steps
 
@@ -300,3 +300,59 @@ def test_search_candidates_are_legal_everywhere():
     for kind, method in itertools.product(("U", "C", "TWO-USER"), ("expected", "lookahead2")):
         spec = generate(kind, 7, 8, T2)
         run_one(spec, RunConfig(method, check_legal=True), 7)
+
+
+# ---- edge cases found in review ---------------------------------------------------------------------
+@pytest.mark.parametrize("method", ["expected", "lookahead1"])
+def test_putting_an_object_back_keeps_the_prop_where_it_is_without_a_reset(method):
+    props = np.array([[1.0, 1.0], [0.3, 0.3], [1.7, 0.3]])
+    objects = np.array([[1.0, 1.0], [0.5, 1.6], [1.5, 1.6]])
+    dec = make_planner(method, T2).place(Scene(Table(), props, objects), 0, 0, objects[0].copy())
+    assert not dec.needs_reset and np.array_equal(dec.location, props[0])
+    off = np.array([[1.013, 0.987], [0.3, 0.3]])  # the prop off the grid laid on the target
+    dec = make_planner(method, T2).place(Scene(Table(), off, objects[:2]), 0, 0, objects[0].copy())
+    assert not dec.needs_reset and np.array_equal(dec.location, off[0])
+
+
+def test_a_put_back_in_free_mode_does_not_stop_the_session():
+    spec = generate("U", 0, 1, T2)
+    import dataclasses
+    from server.scenario import ObjectSpec, PropSpec
+    spec = dataclasses.replace(spec, props=(PropSpec("R1", (1.0, 1.0)), PropSpec("R2", (0.3, 0.3))),
+                               objects=(ObjectSpec("V1", (1.0, 1.0)), ObjectSpec("V2", (1.6, 1.6))), script=())
+    from server.session import Pick, Place
+    s = Session(spec, make_planner("expected", T2), SessionConfig(mode="free", detect_from_pose=False))
+    s.start()
+    u = spec.users[0].id
+    s.handle(Pick(u, 0.0, "V1"))
+    s.handle(Pose(u, 1.0, tuple(s.users[u].plan.location)))
+    for ev in ([] if not s.users[u].phase.startswith("reset") else [ResetDone(u, 1.0)]):
+        s.handle(ev)
+    s.handle(Grabbed(u, 2.0))
+    out = s.handle(Place(u, 3.0, (1.0, 1.0)))
+    plan = next(o for o in out if type(o).__name__ == "Plan")
+    assert not plan.reset and tuple(plan.physical_target) == (1.0, 1.0)
+
+
+def test_where_the_coarse_grid_has_no_room_the_engine_grid_is_used_before_the_last_resort():
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(400):  # small tables: the 6 cm grid within D is often empty where the 3 cm one is not
+        props = rng.uniform(0.05, 0.35, (3, 2))
+        objects = rng.uniform(0.05, 0.35, (2, 2))
+        scene = Scene(Table(size=(0.4, 0.4)), props, objects)
+        target = rng.uniform(0.05, 0.35, 2)
+        d = valid_proxy_distance(props, objects)
+        grid = grid_candidates(target, d, 0.03, 0.1, scene.table, props[1:], np.full(2, 0.1))
+        dec = make_planner("expected", T2).place(scene, 0, 0, target)
+        if len(grid):
+            checked += 1
+            assert dec.fallback is None and fits_on_table(scene, 0, dec.location)
+    assert checked > 50
+
+
+def test_the_oracle_refuses_placement_noise():
+    from server.simulator import UserModel
+    from server.simulator.runner import SimulationError
+    with pytest.raises(SimulationError, match="exact placements"):
+        run_one(generate("U", 0, 4, T2), RunConfig("oracle", beam=2, user_model=UserModel(placement_noise=0.01)), 0)

@@ -153,3 +153,25 @@ def test_report_refuses_bad_input(tmp_path, capsys):
     dup.write_text(json.dumps({"runs": [r, r]}))
     assert main(["report", str(dup), "--out", str(tmp_path / "o")]) == 2
     assert "twice" in capsys.readouterr().err
+
+
+def test_equal_conditions_give_no_test_and_valid_json(tmp_path):
+    runs = [{"method": m, "seed": s, "reset_rate": 0.0, "hand_distance_per_move_m": 2.0 + s,
+             "completion_time_s": 100.0 + s} for m in ("a", "b", "c") for s in range(4)]
+    path = tmp_path / "eq.json"
+    path.write_text(json.dumps({"runs": runs}))
+    assert main(["report", str(path), "--out", str(tmp_path / "o")]) == 0
+    doc = json.loads((tmp_path / "o" / "report.json").read_text())  # strict JSON: no NaN
+    pair = doc["metrics"]["reset_rate"]["pairs"][0]
+    assert pair["p"] is None and pair["d"] == 0.0 and pair["effect"] == "Negligible"
+    assert "n/a" in (tmp_path / "o" / "report.md").read_text()
+
+
+def test_export_takes_any_file_name(demo_log, tmp_path):
+    import shutil
+    odd = tmp_path / "run #1 ?x%.db"
+    shutil.copy(demo_log / "demo.db", odd)
+    counts = __import__("server.export", fromlist=["export"]).export(odd, tmp_path / "out")
+    assert counts["interactions.csv"] > 0
+    # nothing written beside the log but its own WAL files (the '#' and '?' were once a URI's)
+    assert {p.name for p in tmp_path.iterdir()} - {"out"} <= {odd.name, odd.name + "-wal", odd.name + "-shm"}

@@ -189,8 +189,10 @@ def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target
     length = float(np.hypot(*move_v))
     g, half_angle = th.translation, np.radians(th.angular_deg)
     if length < EPS:
-        empty = np.zeros(0, dtype=int)
-        return empty, empty, np.zeros((0, 2))
+        # The object goes nowhere: the one reset-free placement is the prop put back where it
+        # stands (no real move either, DESIGN §2), on the grid or not.
+        pb, pk = np.nonzero(allowed)
+        return pb, pk, props[pb, pk].copy()
     # Bounding box of {w: angle(w, v) ≤ θ_T, |v|/g_T ≤ |w| ≤ g_T|v|}: its two arcs and, where the
     # angular range crosses an axis, the arcs' extreme points.
     base = np.arctan2(move_v[1], move_v[0])
@@ -385,7 +387,8 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
     base = beam.resets[:, None] + pick
     pb, pk = np.nonzero(allowed & ((base + 1.0 <= threshold) | (~has_cone & (base <= threshold))))
     if pb.size:
-        r_locs, r_fits, r_free = grid(fine if reset_cell is None else reset_cell, pb, pk)
+        coarse = fine if reset_cell is None else reset_cell
+        r_locs, r_fits, r_free = grid(coarse, pb, pk)
         lost = ~has_cone[pb, pk] & ~r_fits.any(axis=1)
         take = r_fits & ~r_free & (base[pb, pk] + 1.0 <= threshold)[:, None]
         pp, gg = np.nonzero(take)
@@ -393,6 +396,16 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
             parts.append((pb[pp], pk[pp], r_locs[gg]))
             codes.append(np.zeros(pp.size, dtype=np.int8))
             scored.append(evaluate(*parts[-1], threshold))
+        if lost.any() and coarse != fine:
+            # nothing fits on the coarse grid: the engine's own grid, before the last resort
+            f_locs, f_fits, f_free = grid(fine, pb[lost], pk[lost])
+            found_fine = f_fits.any(axis=1)
+            pp, gg = np.nonzero(f_fits & ~f_free & found_fine[:, None])
+            if pp.size:
+                parts.append((pb[lost][pp], pk[lost][pp], f_locs[gg]))
+                codes.append(np.zeros(pp.size, dtype=np.int8))
+                scored.append(evaluate(*parts[-1], threshold))
+            lost[np.flatnonzero(lost)[found_fine]] = False
         if lost.any():
             li, lj = pb[lost], pk[lost]
             found = [nearest_free_location(target, float(problem.sizes[j]), problem.table,
@@ -406,7 +419,7 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
     loc = np.concatenate([p[2] for p in parts])
     place, travel, key = (np.concatenate([sc[i] for sc in scored]) for i in range(3))
     code = np.concatenate(codes)
-    if bb.size == 0:
+    if bb.size == 0:  # every allowed pair has a candidate (a grid point, or the last resort)
         raise ValueError("no legal move: no prop may be picked")
 
     # The per_prop best placements of every (state, prop), then the width best of those.

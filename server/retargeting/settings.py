@@ -38,8 +38,9 @@ class EngineSettings:
     beam_per_prop: int = 1
     """Look-ahead planner: placements kept per (state, prop) in its beam search."""
     future_cell: float = 0.06
-    """Look-ahead planner: placement grid cell (m) of the moves after the one decided; coarser
-    than ``cell``, as those placements are only looked at, not made."""
+    """Expected-reset and look-ahead planners: grid cell (m) of the placements that need a reset
+    (the reset-free ones are on ``cell``'s grid); a subset of the engine's grid, as after a reset
+    only the placement's future counts. Where nothing fits on it, ``cell``'s grid is used."""
     horizon: int = 3
     """Look-ahead planner: known next tasks it looks at (k), when the method name gives none."""
 

@@ -5,8 +5,9 @@ plans them all at once (``retargeting.search`` over the whole script, the engine
 sets, resets as the cost, the next known pick as the heuristic). Its plan is then played on the
 session like any other run (``Replay``), so that its reset rate is counted by the same code as
 every method's, and a plan the session counts differently is an error, not a figure.
-A wider beam finds as few resets or fewer, never provably the fewest: it bounds how well a planner
-could do from above.
+A wider beam usually finds fewer resets (not always: a beam search is not monotone in its width),
+never provably the fewest: it bounds how well a planner could do from above. It assumes exact
+placements: with placement noise its plan is stale from the first miss, so it refuses noise.
 """
 
 from __future__ import annotations

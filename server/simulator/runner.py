@@ -61,6 +61,8 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
     oracle = None
     if config.method == "oracle":
         from .oracle import Replay, oracle_plan
+        if config.user_model.placement_noise > 0:
+            raise SimulationError("the oracle plans exact placements: run it without placement noise")
         path, search_s = oracle_plan(spec, config.settings, config.beam, config.per_prop)
         planner = Replay(spec.thresholds, config.settings, path)
         oracle = {"beam": config.beam, "per_prop": config.per_prop, "planned_resets": path.resets,
@@ -109,8 +111,8 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
             queue.extend(session.handle(ev))
     record = run_record(session, config.condition, seed, decision_ms)
     if oracle is not None:
-        # The session counts the plan's resets itself; with exact placements they must be the plan's.
-        if model.placement_noise == 0 and record["resets"] != oracle["planned_resets"]:
+        # The session counts the plan's resets itself: they must be the plan's.
+        if record["resets"] != oracle["planned_resets"]:
             raise SimulationError(f"oracle planned {oracle['planned_resets']} resets, the session counted "
                                   f"{record['resets']}")
         record["oracle"] = oracle
