@@ -121,6 +121,9 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     app.state.viewer_token = viewer_token = viewer_token or secrets.token_urlsafe(12)
     page = VIEW_PAGE.read_text(encoding="utf-8")
     viewers: set[int] = set()
+    changes = [0]
+    """Counts the messages the session has handled (and the connections it lost): a viewer builds
+    the view again only when it moved on."""
     outboxes: dict[str, Outbox] = {}
     ids = itertools.count(1)
     limits = sync.limits
@@ -177,13 +180,15 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                 pass
 
         reader = asyncio.create_task(drain())
-        last = None
+        last, seen = None, None
         try:
             while not reader.done():
-                text = json.dumps(view_state(sync.session, set(sync.user_conn)))
-                if text != last:
-                    await websocket.send_text(text)
-                    last = text
+                if changes[0] != seen:
+                    seen = changes[0]
+                    text = json.dumps(view_state(sync.session, set(sync.user_conn)))
+                    if text != last:
+                        await websocket.send_text(text)
+                        last = text
                 await asyncio.wait({reader}, timeout=1.0 / VIEW_HZ)
         except (WebSocketDisconnect, RuntimeError):
             pass
@@ -281,6 +286,7 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                     continue
                 user = sync.conn_user.get(conn)  # before the message: a bye unbinds the connection
                 frames = sync.handle(conn, msg, now)
+                changes[0] += 1
                 if journal is not None:  # committed before any answer goes out
                     journal.commit(now, user, msg, frames)
                     if journal.notices:  # the log failed or came back: everybody is told
@@ -299,6 +305,7 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
             if journal is not None and user is not None:
                 journal.leave(time.monotonic() - t0, user, conn, ended[0] if ended else "closed")
             outboxes.pop(conn, None)
+            changes[0] += 1
             await dispatch(sync.disconnect(conn))
 
     if echo:

@@ -76,10 +76,10 @@ def frame(runs: list[dict]):
     return df
 
 
-def analyse(runs: list[dict]) -> dict:
-    """Every figure of the report, as plain data."""
+def analyse(runs: list[dict], df=None) -> dict:
+    """Every figure of the report, as plain data (``df``: ``frame(runs)``, when already made)."""
     import pingouin as pg
-    df = frame(runs)
+    df = frame(runs) if df is None else df
     conditions = list(dict.fromkeys(df["condition"]))
     subjects = sorted(set.intersection(*(set(df.loc[df.condition == c, "subject"]) for c in conditions)))
     out = {"conditions": conditions, "subjects": len(subjects), "metrics": {}}
@@ -187,11 +187,10 @@ def write_csv(result: dict, out: Path) -> None:
                 w.writerow([metric, *[m["anova"][k] for k in keys]])
 
 
-def box_plots(runs: list[dict], result: dict, path: Path) -> None:
+def box_plots(df, result: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    df = frame(runs)
     metrics = list(result["metrics"])
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.8), dpi=110, squeeze=False)
     for ax, metric in zip(axes[0], metrics):
@@ -218,11 +217,12 @@ def _finite(x):
 
 def report(paths, out: str | Path, title: str = "Study report") -> dict:
     runs = load_runs(paths)
-    result = analyse(runs)
+    df = frame(runs)
+    result = analyse(runs, df)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.md").write_text(markdown(result, title) + "\n![box plots](boxplots.png)\n")
     write_csv(result, out)
-    box_plots(runs, result, out / "boxplots.png")
+    box_plots(df, result, out / "boxplots.png")
     (out / "report.json").write_text(json.dumps(_finite(result), indent=1))
     return result

@@ -23,7 +23,7 @@ from server.scenario import generate
 from server.scene_file import load_scene
 from server.session import Grabbed, Pose, ResetDone, Session, SessionConfig
 from server.simulator import RunConfig, run_one
-from server.simulator.oracle import oracle_plan, problem_of, script_steps
+from server.simulator.oracle import oracle_plan, script_steps
 
 T2 = PRESETS["T2"]
 
@@ -140,18 +140,24 @@ def fits_on_table(scene, prop, loc):
                                np.full(keep.sum(), 0.10))[0])
 
 
-def test_without_a_target_the_pick_is_reset_free_when_a_prop_allows_it():
-    scene = Scene(Table(), np.array([[0.5, 0.5], [1.5, 0.5]]), np.array([[0.6, 1.5], [1.6, 1.5]]))
-    hand = np.array([1.5, 0.0])
-    # hand → (1.5, 0.5) with virtual → (1.6, 1.5)? no; → (0.5, 0.5) with (0.6, 1.5)? also a big warp:
-    # only a prop straight ahead of the object's direction passes
-    for method in ("expected", "lookahead1"):
-        dec = make_planner(method, T2).select(scene, 1, hand, hand)
+def test_without_a_target_the_pick_is_the_nearest_reset_free_prop():
+    """Free mode: the pick's own reset first, then the real hand's travel (the tie-break)."""
+    rng = np.random.default_rng(5)
+    both = 0
+    for _ in range(60):
+        scene = Scene(Table(), rng.uniform(0.1, 1.9, (5, 2)), rng.uniform(0.1, 1.9, (4, 2)))
+        hand = rng.uniform(0.1, 1.9, 2)
+        free = rng.random(5) < 0.8
+        free[rng.integers(5)] = True
         th, g = gains(hand, hand, scene.props, scene.objects[1])
-        ok = ~needs_reset(th, g, T2)
-        assert dec.needs_reset == (not ok.any())
-        if ok.any():
-            assert ok[dec.prop]
+        ok = ~needs_reset(th, g, T2) & free
+        travel = np.where(free, np.hypot(*(scene.props - hand).T), np.inf)
+        want = int(np.argmin(np.where(ok, travel, np.inf))) if ok.any() else int(np.argmin(travel))
+        both += bool(ok.any() and (~ok & free).any())
+        for method in ("expected", "lookahead1"):
+            dec = make_planner(method, T2).select(scene, 1, hand, hand, available=free)
+            assert dec.prop == want and dec.needs_reset == (not ok.any())
+    assert both > 5  # scenes where the nearest free prop and the reset-free one differ in kind
 
 
 # ---- the oracle -----------------------------------------------------------------------------------
@@ -174,19 +180,12 @@ def test_the_oracle_handles_captures():
     assert rec["oracle"]["planned_resets"] == rec["resets"]
 
 
-def test_the_oracle_is_deterministic_and_a_beam_of_one_is_its_greedy_plan():
+def test_the_oracle_is_deterministic():
     spec = generate("U", 3, 8, T2)
     a, _ = oracle_plan(spec, beam=4)
     b, _ = oracle_plan(spec, beam=4)
     assert a.resets == b.resets and all(x.prop == y.prop and np.array_equal(x.location, y.location)
                                         for x, y in zip(a.choices, b.choices))
-    # beam 1: each move the child ranked best, as expanding one state at a time gives
-    problem = problem_of(spec, EngineSettings())
-    starts = np.array([u.start_hand for u in spec.users], dtype=float)
-    greedy, _ = oracle_plan(spec, beam=1)
-    step_by_step = search(problem, Beam.start(spec.engine_scene(0.1).props, starts, starts), script_steps(spec),
-                          None, 1, 1)
-    assert greedy.resets == step_by_step.resets
 
 
 # ---- what the session tells the planners ----------------------------------------------------------

@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .gains import gains, needs_reset
-from .planners import Decision, _available, _Base
+from .planners import _available, _Base
 from .scene import Scene
 from .search import Beam, Problem, Step, search
 
@@ -164,4 +164,4 @@ class Lookahead(_Ahead):
         return self.settings.beam_width, self.settings.beam_per_prop
 
 
-__all__ = ["Expected", "Lookahead", "Task", "Upcoming", "Decision"]
+__all__ = ["Expected", "Lookahead", "Task", "Upcoming"]

@@ -10,6 +10,20 @@ from .scene import Table
 EDGE_SLACK = 1e-12
 """A footprint flush with the table's edge is on the table even when rounding puts it a few ulps
 over (e.g. a centre computed as edge + half a side, then tested as centre − half a side)."""
+TOUCH_SLACK = 1e-12
+"""Two squares overlap when their centres are closer than their half sides' sum less this, on both
+axes: squares that only touch do not overlap."""
+
+
+def on_table_axis(c, half, table: Table, axis: int) -> np.ndarray:
+    """Where a footprint of half side ``half`` centred at coordinates ``c`` (along ``axis``) stays
+    on the table: the one edge test every footprint check uses."""
+    return (c - half >= table.lo[axis] - EDGE_SLACK) & (c + half <= table.hi[axis] + EDGE_SLACK)
+
+
+def reach(size, other_sizes) -> np.ndarray:
+    """Closest centre distance per axis at which two squares do not overlap (less TOUCH_SLACK)."""
+    return (np.asarray(size, dtype=float) + np.asarray(other_sizes, dtype=float)) / 2.0 - TOUCH_SLACK
 
 
 def footprint_fits(points, size: float, table: Table, others, other_sizes) -> np.ndarray:
@@ -18,13 +32,12 @@ def footprint_fits(points, size: float, table: Table, others, other_sizes) -> np
     Squares that only touch do not overlap."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     half = size / 2.0
-    on_table = np.all((pts - half >= table.lo - EDGE_SLACK) & (pts + half <= table.hi + EDGE_SLACK), axis=1)
+    on_table = on_table_axis(pts[:, 0], half, table, 0) & on_table_axis(pts[:, 1], half, table, 1)
     others = np.asarray(others, dtype=float).reshape(-1, 2)
     if others.shape[0] == 0:
         return on_table
-    reach = (size + np.asarray(other_sizes, dtype=float)) / 2.0  # (K,)
     gap = np.abs(pts[:, None, :] - others[None, :, :])  # (N, K, 2)
-    overlap = np.all(gap < (reach - 1e-12)[None, :, None], axis=2)
+    overlap = np.all(gap < reach(size, other_sizes)[None, :, None], axis=2)
     return on_table & ~overlap.any(axis=1)
 
 
@@ -58,14 +71,12 @@ def _free_mask(xs: np.ndarray, ys: np.ndarray, size: float, table: Table, others
     """[row (y), col (x)] mask of the grid points xs × ys where the prop fits (``footprint_fits``
     on the grid, from per-axis tests: squares overlap iff they overlap on both axes)."""
     half = size / 2.0
-    ok_x = (xs - half >= table.lo[0] - EDGE_SLACK) & (xs + half <= table.hi[0] + EDGE_SLACK)
-    ok_y = (ys - half >= table.lo[1] - EDGE_SLACK) & (ys + half <= table.hi[1] + EDGE_SLACK)
-    keep = ok_y[:, None] & ok_x[None, :]
+    keep = on_table_axis(ys, half, table, 1)[:, None] & on_table_axis(xs, half, table, 0)[None, :]
     others = np.asarray(others, dtype=float).reshape(-1, 2)
     if others.shape[0]:
-        reach = (size + np.asarray(other_sizes, dtype=float)) / 2.0 - 1e-12  # (K,)
-        near_x = np.abs(xs[None, :] - others[:, 0, None]) < reach[:, None]  # (K, cols)
-        near_y = np.abs(ys[None, :] - others[:, 1, None]) < reach[:, None]  # (K, rows)
+        r = reach(size, other_sizes)  # (K,)
+        near_x = np.abs(xs[None, :] - others[:, 0, None]) < r[:, None]  # (K, cols)
+        near_y = np.abs(ys[None, :] - others[:, 1, None]) < r[:, None]  # (K, rows)
         keep &= ~((near_y.T.astype(np.int32) @ near_x.astype(np.int32)) > 0)
     return keep
 

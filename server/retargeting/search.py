@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .gains import EPS, Thresholds, gains, gains_of_moves, needs_reset, passes
-from .geometry import EDGE_SLACK, nearest_free_location
+from .geometry import nearest_free_location, on_table_axis, reach
 from .scene import Table
 from .scene_parameters import valid_proxy_distances
 from .settings import EngineSettings
@@ -168,12 +168,11 @@ def _fits(problem: Problem, locs: np.ndarray, props: np.ndarray, pb: np.ndarray,
     standing: the comparisons of ``geometry.footprint_fits``."""
     table, sizes = problem.table, problem.sizes
     half = sizes[pk, None] / 2.0  # (P, 1)
-    fits = ((locs[None, :, 0] - half >= table.lo[0] - EDGE_SLACK) & (locs[None, :, 0] + half <= table.hi[0] + EDGE_SLACK)
-            & (locs[None, :, 1] - half >= table.lo[1] - EDGE_SLACK) & (locs[None, :, 1] + half <= table.hi[1] + EDGE_SLACK))
+    fits = on_table_axis(locs[None, :, 0], half, table, 0) & on_table_axis(locs[None, :, 1], half, table, 1)
     q = props[pb]  # (P, Kq, 2)
-    reach = ((sizes[pk, None] + sizes[None, :]) / 2.0 - 1e-12)[:, :, None]  # (P, Kq, 1)
-    near = ((np.abs(locs[None, None, :, 0] - q[:, :, None, 0]) < reach)
-            & (np.abs(locs[None, None, :, 1] - q[:, :, None, 1]) < reach))  # (P, Kq, G)
+    r = reach(sizes[pk, None], sizes[None, :])[:, :, None]  # (P, Kq, 1)
+    near = ((np.abs(locs[None, None, :, 0] - q[:, :, None, 0]) < r)
+            & (np.abs(locs[None, None, :, 1] - q[:, :, None, 1]) < r))  # (P, Kq, G)
     near[np.arange(pb.size), pk] = False  # its own old place
     return fits & ~near.any(axis=1)
 
@@ -221,8 +220,8 @@ def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target
     x, y = target[0] + ox, target[1] + oy
     table, sizes = problem.table, problem.sizes
     half = (sizes[pk] / 2.0)[:, None]
-    ok_x = (x - half >= table.lo[0] - EDGE_SLACK) & (x + half <= table.hi[0] + EDGE_SLACK)
-    ok_y = (y - half >= table.lo[1] - EDGE_SLACK) & (y + half <= table.hi[1] + EDGE_SLACK)
+    ok_x = on_table_axis(x, half, table, 0)
+    ok_y = on_table_axis(y, half, table, 1)
     ok = (ok_y[:, :, None] & ok_x[:, None, :]
           & (ox[:, None, :] ** 2 + oy[:, :, None] ** 2 <= (d_valid[pb] ** 2)[:, None, None]))
     q = props[pb, pk]
@@ -230,9 +229,9 @@ def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target
     pp, jy, jx = np.nonzero(ok)
     bb, kk = pb[pp], pk[pp]
     at = np.stack([x[pp, jx], y[pp, jy]], axis=1)  # (C, 2)
-    reach = (sizes[kk][:, None] + sizes[None, :]) / 2.0 - 1e-12  # (C, Kq)
+    r = reach(sizes[kk][:, None], sizes[None, :])  # (C, Kq)
     gap = np.abs(at[:, None, :] - props[bb])  # (C, Kq, 2)
-    near = (gap[..., 0] < reach) & (gap[..., 1] < reach)
+    near = (gap[..., 0] < r) & (gap[..., 1] < r)
     near[np.arange(bb.size), kk] = False
     free = ~near.any(axis=1)
     return bb[free], kk[free], at[free]

@@ -217,11 +217,13 @@ class Session:
         if self.config.mode == "script" and user.move is not None:
             horizon = int(getattr(self.planner, "horizon", 0))
             view_of = {int(j): i for i, j in enumerate(kept)}
-            for move in self.spec.script[user.move + 1:user.move + 2 + horizon]:
-                next_users.append(order[move.user])
+            future = self.spec.script[user.move + 1:user.move + 2 + horizon]
+            next_users = [order[m.user] for m in future]
+            for move in future[:horizon]:
                 obj = view_of.get(self.object_index[move.object])
-                if len(tasks) < horizon and obj is not None and len(tasks) == len(next_users) - 1:
-                    tasks.append(NextTask(order[move.user], obj, np.asarray(move.target, dtype=float)))
+                if obj is None:  # a piece off the board now: what is known stops there
+                    break
+                tasks.append(NextTask(order[move.user], obj, np.asarray(move.target, dtype=float)))
         nan = np.full(2, np.nan)
         return {"upcoming": Upcoming(
             order[user.id], np.array([u.hand_real for u in users]), np.array([u.hand_virtual for u in users]),
