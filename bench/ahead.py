@@ -72,20 +72,19 @@ def study(seeds: int, beam: int, workers: int | None, scenes=SCENES, thresholds=
     cells = only or [(kind, th) for kind, _ in scenes for th in thresholds]
     for kind, th in cells:
         moves = moves_of[kind]
-        if True:
-            t0 = time.monotonic()
-            cfgs = configs(kind, beam)
-            runs = run_many(GeneratedScene(kind, moves, Thresholds.preset(th)), cfgs, range(seeds), workers=workers,
-                            progress=False)
-            row = {"scene": kind, "threshold": th, "moves": moves, "seeds": seeds, "methods": {}}
-            for i, c in enumerate(cfgs):
-                row["methods"][c.method] = cell(runs[i * seeds:(i + 1) * seeds])
-            row["seconds"] = time.monotonic() - t0
-            rows.append(row)
-            print(_line(row), flush=True)
-            if checkpoint is not None:
-                checkpoint.parent.mkdir(parents=True, exist_ok=True)
-                checkpoint.write_text(json.dumps({"rows": rows}, indent=1))
+        t0 = time.monotonic()
+        cfgs = configs(kind, beam)
+        runs = run_many(GeneratedScene(kind, moves, Thresholds.preset(th)), cfgs, range(seeds), workers=workers,
+                        progress=False)
+        row = {"scene": kind, "threshold": th, "moves": moves, "seeds": seeds, "methods": {}}
+        for i, c in enumerate(cfgs):
+            row["methods"][c.method] = cell(runs[i * seeds:(i + 1) * seeds])
+        row["seconds"] = time.monotonic() - t0
+        rows.append(row)
+        print(_line(row), flush=True)
+        if checkpoint is not None:
+            checkpoint.parent.mkdir(parents=True, exist_ok=True)
+            checkpoint.write_text(json.dumps({"rows": rows}, indent=1))
     return rows
 
 
