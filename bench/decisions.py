@@ -127,15 +127,17 @@ def main(argv=None) -> int:
     ap.add_argument("--no-tune", action="store_true", help="leave glibc's allocator thresholds alone")
     ap.add_argument("--candidates", type=int, nargs=2, default=list(CANDIDATE_RANGE), metavar=("MIN", "MAX"),
                     help="placement candidate count wanted (default %(default)s)")
+    ap.add_argument("--translation-rule", choices=("one-sided", "two-sided"), default="one-sided",
+                    help="how the translation gain is read, by the engine and the reference alike")
     args = ap.parse_args(argv)
 
     tuned = False if args.no_tune else runtime.tune_allocator()
 
     import numpy as np
     import reference_alg3 as ref
-    from server.retargeting import PIHR, PRESETS
+    from server.retargeting import PIHR, Thresholds
 
-    thresholds = PRESETS["T2"]
+    thresholds = Thresholds.preset("T2", args.translation_rule)
     planner = PIHR(thresholds)
     scene, rng = build_scene(args.seed)
     hand = np.array(RESET_POINT)
@@ -176,7 +178,8 @@ def main(argv=None) -> int:
     result = {
         "benchmark": "bench/decisions.py",
         "scene": {"table_m": list(TABLE), "objects": N_OBJECTS, "props": N_PROPS, "layout": "U (uniform, non-overlapping)",
-                  "thresholds": thresholds.name, "seed": args.seed,
+                  "thresholds": thresholds.name,
+                  "translation_rule": thresholds.translation_rule, "seed": args.seed,
                   "props_xy": scene.props.round(4).tolist(), "objects_xy": scene.objects.round(4).tolist()},
         "allocator_tuned": tuned,
         "allocator_tuning_requested": not args.no_tune,

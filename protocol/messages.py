@@ -92,6 +92,10 @@ class Thresholds(_FromServer):
     angular_deg: float
     translation: float
     name: str
+    translation_rule: Literal["one-sided", "two-sided"] = "one-sided"
+    """How the translation gain g is read: ``one-sided`` g = |v|/|p| (only a virtual path longer
+    than the real one is limited), ``two-sided`` g = max(|v|/|p|, |p|/|v|). A redirection needs a
+    reset when its angle is over ``angular_deg`` or g is over ``translation``."""
 
 
 class Welcome(_FromServer):

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .limits import Limits
 from .retargeting import Thresholds
-from .retargeting.gains import PRESETS
+from .retargeting.gains import ONE_SIDED, PRESETS, TRANSLATION_RULES
 from .retargeting.methods import METHODS
 
 SIM_METHODS = (*METHODS, "oracle")
@@ -22,12 +22,27 @@ def _csv(value: str) -> list[str]:
     return [v.strip() for v in value.split(",") if v.strip()]
 
 
-def _thresholds(args) -> Thresholds:
+def _thresholds(args, rule: str = ONE_SIDED) -> Thresholds:
+    """The thresholds the flags give; the translation rule is ``rule`` unless --translation-rule says."""
+    rule = args.translation_rule or rule
     if args.angular is not None or args.translation is not None:
         if args.angular is None or args.translation is None:
             raise SystemExit("pihr: --angular and --translation go together")
-        return Thresholds(args.angular, args.translation, f"{args.angular:g}°/{args.translation:g}")
-    return Thresholds.preset(args.threshold)
+        return Thresholds(args.angular, args.translation, f"{args.angular:g}°/{args.translation:g}", rule)
+    return Thresholds.preset(args.threshold, rule)
+
+
+def _add_translation_rule(p) -> None:
+    p.add_argument("--translation-rule", choices=TRANSLATION_RULES, default=None,
+                   help="how the translation gain is read (docs/design.md §2): one-sided |v|/|p| or two-sided "
+                        "max(|v|/|p|, |p|/|v|) (default: the scene file's, one-sided when it says nothing)")
+
+
+def _with_rule(spec, args):
+    """``spec`` with the --translation-rule given, if any."""
+    if args.translation_rule is None:
+        return spec
+    return spec.with_thresholds(spec.thresholds.with_rule(args.translation_rule))
 
 
 def _add_simulate(sub) -> None:
@@ -42,6 +57,7 @@ def _add_simulate(sub) -> None:
                    help="gain thresholds preset (default: the scene's, T2 for generated scenes)")
     p.add_argument("--angular", type=float, help="custom angular threshold (degrees)")
     p.add_argument("--translation", type=float, help="custom translation-gain threshold")
+    _add_translation_rule(p)
     p.add_argument("--methods", type=_csv, default=["pihr", "cc1", "cc2"],
                    help="comma list of " + ",".join(SIM_METHODS) + " (oracle: the bound of a beam search over "
                         "the whole known script; docs/ahead.md)")
@@ -79,7 +95,8 @@ def cmd_simulate(args) -> int:
     if args.scene:
         spec = load_scene(args.scene)
         if args.threshold or args.angular is not None:
-            spec = spec.with_thresholds(_thresholds(args))
+            spec = spec.with_thresholds(_thresholds(args, spec.thresholds.translation_rule))
+        spec = _with_rule(spec, args)
         factory = FixedScene(spec, args.moves)
         label = f"scene {spec.name}"
         if spec.script:
@@ -100,7 +117,8 @@ def cmd_simulate(args) -> int:
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     runs = run_many(factory, configs, seeds, workers=args.workers, progress=False if args.no_progress else None)
     summary = summarise(runs)
-    title = f"{label}, thresholds {thresholds.name} ({thresholds.angular_deg:g}°, {thresholds.translation:g}), " \
+    title = f"{label}, thresholds {thresholds.name} ({thresholds.angular_deg:g}°, {thresholds.translation:g}, " \
+            f"{thresholds.translation_rule}), " \
             f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves" + ("" if args.scene else " per user")
     conditions = [c.condition for c in configs]
     reference = "pihr/weighted" if "pihr/weighted" in conditions else None
@@ -110,6 +128,8 @@ def cmd_simulate(args) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         doc = {"command": " ".join(["pihr"] + args.argv), "scene": label, "threshold": thresholds.name,
+               "thresholds": {"angular_deg": thresholds.angular_deg, "translation": thresholds.translation,
+                              "translation_rule": thresholds.translation_rule},
                "seeds": list(seeds), "moves": args.moves, "runs": runs, "summary": summary}
         args.json.write_text(json.dumps(doc, indent=1))
         print(f"\nwrote {args.json}")
@@ -126,6 +146,7 @@ def _add_serve(sub) -> None:
     p.add_argument("--method", default="pihr", choices=sorted(METHODS))
     p.add_argument("--strategy", default="weighted", choices=STRATEGIES)
     p.add_argument("--mode", default="script", choices=["script", "free"])
+    _add_translation_rule(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
     p.add_argument("--db", type=Path, default=None,
@@ -178,7 +199,7 @@ def cmd_serve(args) -> int:
     from .eventlog import EventLog
     from .journal import LogMismatch, identity, open_log, stored_tokens
 
-    spec = load_scene(args.scene)
+    spec = _with_rule(load_scene(args.scene), args)
     if args.mode == "script" and not spec.script:
         spec = spec.with_script(generate_script(spec, args.seed, args.moves))
     db = args.db or Path("runs") / f"{spec.name}.db"
@@ -228,6 +249,7 @@ def _add_demo(sub) -> None:
     p.add_argument("--scene", type=Path, default=DEMO_SCENE, help="scene file (default: the chess scene)")
     p.add_argument("--method", default="pihr", choices=sorted(METHODS))
     p.add_argument("--strategy", default="weighted", choices=STRATEGIES)
+    _add_translation_rule(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
     p.add_argument("--speed", type=float, default=8.0,
@@ -248,7 +270,7 @@ def cmd_demo(args) -> int:
 
     if args.speed <= 0 or args.rate <= 0:
         raise SystemExit("pihr: --speed and --rate must be positive")
-    spec = load_scene(args.scene)
+    spec = _with_rule(load_scene(args.scene), args)
     if not spec.script:
         spec = spec.with_script(generate_script(spec, args.seed, args.moves))
     for suffix in ("", "-wal", "-shm"):

@@ -38,7 +38,8 @@ def identity(sync: SyncManager, method: str, strategy: str, mode: str) -> dict[s
     """What a log must have been written by to be resumed: the scene (hashed) and the settings."""
     scene = json.dumps(public_scene(sync.session.spec), sort_keys=True, default=str)
     return {"scene": sync.session.spec.name, "scene_sha256": hashlib.sha256(scene.encode()).hexdigest(),
-            "method": method, "strategy": strategy, "mode": mode}
+            "method": method, "strategy": strategy, "mode": mode,
+            "translation_rule": sync.session.spec.thresholds.translation_rule}
 
 
 def stored_tokens(log: EventLog) -> dict[str, str]:

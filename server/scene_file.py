@@ -16,7 +16,7 @@ import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .retargeting import Table, Thresholds
-from .retargeting.gains import PRESETS
+from .retargeting.gains import ONE_SIDED, PRESETS
 from .scenario import OBJECT_SIZE, MoveSpec, ObjectSpec, PropSpec, SceneSpec, UserSpec
 
 DEFAULT_PROP_SIZE = 0.10
@@ -44,6 +44,8 @@ class ThresholdsModel(_Strict):
     preset: Literal["T1", "T2", "T3"] | None = None
     angular_deg: Annotated[float, Field(gt=0, le=180, allow_inf_nan=False)] | None = None
     translation: Annotated[float, Field(gt=1, allow_inf_nan=False)] | None = None
+    translation_rule: Literal["one-sided", "two-sided"] = ONE_SIDED
+    """How the translation gain is read (docs/design.md §2): one-sided |v|/|p|, or two-sided."""
 
     @model_validator(mode="after")
     def _one_way(self):
@@ -56,8 +58,8 @@ class ThresholdsModel(_Strict):
 
     def build(self) -> Thresholds:
         if self.preset is not None:
-            return PRESETS[self.preset]
-        return Thresholds(self.angular_deg, self.translation, "custom")
+            return PRESETS[self.preset].with_rule(self.translation_rule)
+        return Thresholds(self.angular_deg, self.translation, "custom", self.translation_rule)
 
 
 class UserModel(_Strict):
@@ -218,8 +220,10 @@ def load_scene(path: str | Path) -> SceneSpec:
 def scene_to_dict(spec: SceneSpec) -> dict:
     """The inverse of :func:`parse_scene` (for saving generated scenes)."""
     th = spec.thresholds
-    thresholds = {"preset": th.name} if th.name in PRESETS and PRESETS[th.name] == th else \
+    thresholds = {"preset": th.name} if th.name in PRESETS and PRESETS[th.name] == th.with_rule(ONE_SIDED) else \
         {"angular_deg": th.angular_deg, "translation": th.translation}
+    if th.translation_rule != ONE_SIDED:  # the default is left unsaid, as in a hand-written file
+        thresholds["translation_rule"] = th.translation_rule
 
     def pt(p):
         return [float(p[0]), float(p[1])]

@@ -161,7 +161,7 @@ class SyncManager:
         th = s.spec.thresholds
         out.append(Outgoing(Welcome(protocol=PROTOCOL_VERSION, user=msg.user, scene=public_scene(s.spec),
                                     thresholds=Thresholds(angular_deg=th.angular_deg, translation=th.translation,
-                                                          name=th.name)), conn=conn))
+                                                          name=th.name, translation_rule=th.translation_rule)), conn=conn))
         out.append(Outgoing(self.state()))  # to everybody: the user is connected
         u = s.users[msg.user]
         if u.move is not None and u.target is not None and u.obj is not None:  # mid-move: its task again

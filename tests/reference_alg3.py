@@ -7,12 +7,13 @@ meant to be obviously right, so that the tests (``tests/test_importance.py``,
 vectorised engine against it.
 
 Inputs may be numpy arrays or sequences of ``(x, y)``; they are read into tuples of floats.
-Thresholds may be an engine ``Thresholds`` (duck-typed: ``angular_deg``, ``translation``), a
-``(θ_T, g_T)`` pair, or a preset name ``"T1"``–``"T3"``.
+Thresholds may be an engine ``Thresholds`` (duck-typed: ``angular_deg``, ``translation``,
+``translation_rule``), a ``(θ_T, g_T)`` or ``(θ_T, g_T, rule)`` tuple, or a preset name
+``"T1"``–``"T3"``; the translation rule is ``"one-sided"`` (``g = |v|/|p|``) unless given.
 
 API (all positions on the table plane, metres):
 
-- ``gains(p0, v0, p1, v1)`` → ``(θ, g)``; ``needs_reset``, ``normalised_gain``, ``check_gain``
+- ``gains(p0, v0, p1, v1, rule)`` → ``(θ, g)``; ``needs_reset``, ``normalised_gain``, ``check_gain``
 - ``coverage``, ``valid_proxy_distance`` (Algorithm 1), ``no_reset_fraction``,
   ``reset_region_radius`` (Algorithm 2), ``reset_check``
 - ``proxy_closeness``, ``reset_avoidance``, ``punishment``, ``importance`` (Algorithm 3, one
@@ -54,13 +55,14 @@ def _pts(a) -> list[Point]:
     return [_pt(p) for p in a]
 
 
-def _thr(thresholds) -> tuple[float, float]:
+def _thr(thresholds) -> tuple[float, float, str]:
     if isinstance(thresholds, str):
-        return PRESETS[thresholds.upper()]
+        return (*PRESETS[thresholds.upper()], "one-sided")
     if hasattr(thresholds, "angular_deg"):
-        return float(thresholds.angular_deg), float(thresholds.translation)
-    a, g = thresholds
-    return float(a), float(g)
+        return (float(thresholds.angular_deg), float(thresholds.translation),
+                getattr(thresholds, "translation_rule", "one-sided"))
+    a, g, *rule = thresholds
+    return float(a), float(g), (rule[0] if rule else "one-sided")
 
 
 def dist(a, b) -> float:
@@ -68,8 +70,9 @@ def dist(a, b) -> float:
 
 
 # ---- §2 gains -----------------------------------------------------------------------------------
-def gains(p0, v0, p1, v1, eps: float = EPS) -> tuple[float, float]:
-    """θ (degrees) and two-sided g of the redirection real P0→P1, virtual V0→V1."""
+def gains(p0, v0, p1, v1, rule: str = "one-sided", eps: float = EPS) -> tuple[float, float]:
+    """θ (degrees) and g of the redirection real P0→P1, virtual V0→V1: |v|/|p| one-sided,
+    max(|v|/|p|, |p|/|v|) two-sided."""
     px, py = p1[0] - p0[0], p1[1] - p0[1]
     vx, vy = v1[0] - v0[0], v1[1] - v0[1]
     lp, lv = math.hypot(px, py), math.hypot(vx, vy)
@@ -79,22 +82,22 @@ def gains(p0, v0, p1, v1, eps: float = EPS) -> tuple[float, float]:
         return 0.0, math.inf
     cos = (px * vx + py * vy) / (lp * lv)
     cos = max(-1.0, min(1.0, cos))
-    return math.degrees(math.acos(cos)), max(lv / lp, lp / lv)
+    return math.degrees(math.acos(cos)), (max(lv / lp, lp / lv) if rule == "two-sided" else lv / lp)
 
 
 def needs_reset(theta: float, g: float, thresholds) -> bool:
-    theta_t, g_t = _thr(thresholds)
+    theta_t, g_t, _ = _thr(thresholds)
     return theta > theta_t or g > g_t
 
 
 def normalised_gain(theta: float, g: float, thresholds) -> float:
-    theta_t, g_t = _thr(thresholds)
-    return max(theta / theta_t, math.log(g) / math.log(g_t))  # math.log(inf) = inf
+    theta_t, g_t, _ = _thr(thresholds)
+    return max(theta / theta_t, max(math.log(g), 0.0) / math.log(g_t))  # math.log(inf) = inf
 
 
 def check_gain(p0, v0, p1, v1, thresholds, eps: float = EPS) -> bool:
     """True iff the redirection (P0→P1, V0→V1) needs **no** reset."""
-    theta, g = gains(p0, v0, p1, v1, eps)
+    theta, g = gains(p0, v0, p1, v1, _thr(thresholds)[2], eps)
     return not needs_reset(theta, g, thresholds)
 
 
@@ -223,7 +226,7 @@ def reset_avoidance(P, V, props, objects, weights, skip_prop: int, skip_object: 
 
 def punishment(p0, v0, P, V, thresholds, eps: float = EPS) -> tuple[float, float, float, bool]:
     """PN = G + p of the current redirection (P0, V0)→(P, V); returns (PN, θ, g, needs)."""
-    theta, g = gains(p0, v0, P, V, eps)
+    theta, g = gains(p0, v0, P, V, _thr(thresholds)[2], eps)
     needs = needs_reset(theta, g, thresholds)
     return normalised_gain(theta, g, thresholds) + (1.0 if needs else 0.0), theta, g, needs
 

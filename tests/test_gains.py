@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.retargeting.gains import (EPS, PRESETS, Thresholds, gains, gains_of_moves, needs_reset,
-                                      normalised_gain, passes)
+from server.retargeting.gains import (EPS, ONE_SIDED, PRESETS, TRANSLATION_RULES, TWO_SIDED, Thresholds, gains,
+                                      gains_of_moves, needs_reset, normalised_gain, passes)
 
 import reference_alg3 as ref
 
@@ -36,19 +36,48 @@ def test_unknown_preset_and_invalid_thresholds_raise():
 
 
 # ---- plain values -------------------------------------------------------------------------------
-@pytest.mark.parametrize("p, v, theta, g", [
-    ((1, 0), (1, 0), 0.0, 1.0),
-    ((1, 0), (0, 1), 90.0, 1.0),
-    ((1, 0), (-2, 0), 180.0, 2.0),
-    ((2, 0), (0, 1), 90.0, 2.0),
-    ((0.3, 0.4), (0.6, 0.8), 0.0, 2.0),
+@pytest.mark.parametrize("p, v, theta, g_one, g_two", [
+    ((1, 0), (1, 0), 0.0, 1.0, 1.0),
+    ((1, 0), (0, 1), 90.0, 1.0, 1.0),
+    ((1, 0), (-2, 0), 180.0, 2.0, 2.0),
+    ((2, 0), (0, 1), 90.0, 0.5, 2.0),      # the virtual path half the real one
+    ((0.3, 0.4), (0.6, 0.8), 0.0, 2.0, 2.0),
+    ((0.6, 0.8), (0.3, 0.4), 0.0, 0.5, 2.0),
 ])
-def test_known_gains(p, v, theta, g):
-    th, gg = gains_of_moves(np.array(p, float), np.array(v, float))
-    assert th == pytest.approx(theta, abs=1e-6)
-    assert gg == pytest.approx(g, rel=1e-12)
-    th2, gg2 = gains((5, 5), (-1, 2), np.add((5, 5), p), np.add((-1, 2), v))
-    assert th2 == pytest.approx(theta, abs=1e-6) and gg2 == pytest.approx(g, rel=1e-12)
+def test_known_gains(p, v, theta, g_one, g_two):
+    for rule, g in ((ONE_SIDED, g_one), (TWO_SIDED, g_two)):
+        th, gg = gains_of_moves(np.array(p, float), np.array(v, float), rule)
+        assert th == pytest.approx(theta, abs=1e-6)
+        assert gg == pytest.approx(g, rel=1e-12)
+        th2, gg2 = gains((5, 5), (-1, 2), np.add((5, 5), p), np.add((-1, 2), v), rule)
+        assert th2 == pytest.approx(theta, abs=1e-6) and gg2 == pytest.approx(g, rel=1e-12)
+    assert gains_of_moves(np.array(p, float), np.array(v, float))[1] == pytest.approx(g_one)  # the default
+
+
+def test_one_sided_shrinking_is_free_two_sided_is_not():
+    """A virtual path 0.7 of the real one, straight ahead: no reset one-sided (g = 0.7, G = 0),
+    a reset two-sided at T2 (g = 1/0.7 ≈ 1.43 > 1.2)."""
+    one, two = Thresholds.preset("T2"), Thresholds.preset("T2", TWO_SIDED)
+    p, v = np.array([1.0, 0.0]), np.array([0.7, 0.0])
+    th, g = gains_of_moves(p, v, one.translation_rule)
+    assert g == pytest.approx(0.7) and not needs_reset(th, g, one) and normalised_gain(th, g, one) == 0.0
+    th, g = gains_of_moves(p, v, two.translation_rule)
+    assert g == pytest.approx(1 / 0.7) and needs_reset(th, g, two)
+    assert normalised_gain(th, g, two) == pytest.approx(math.log(1 / 0.7) / math.log(1.2))
+    # stretching is limited the same under both
+    for t in (one, two):
+        th, g = gains_of_moves(p, np.array([1.3, 0.0]), t.translation_rule)
+        assert g == pytest.approx(1.3) and needs_reset(th, g, t)
+
+
+def test_translation_rule_is_checked():
+    with pytest.raises(ValueError, match="one-sided or two-sided"):
+        Thresholds(15.0, 1.2, translation_rule="both")
+    with pytest.raises(ValueError, match="translation rule"):
+        gains_of_moves(np.ones(2), np.ones(2), "sideways")
+    assert Thresholds.preset("T2", TWO_SIDED).translation_rule == TWO_SIDED
+    assert PRESETS["T2"].translation_rule == ONE_SIDED
+    assert Thresholds.preset("T2", TWO_SIDED) != PRESETS["T2"]  # a distinct key for every cache
 
 
 def test_gains_broadcast_over_candidates():
@@ -66,11 +95,15 @@ def test_degenerate_moves():
     assert (th, g) == (0.0, 1.0)
     th, g = gains_of_moves(tiny, -tiny)  # both below ε, opposite: still no redirection
     assert (th, g) == (0.0, 1.0)
-    for p, v in [(zero, big), (big, zero), (tiny, big), (big, tiny)]:
-        th, g = gains_of_moves(p, v)
-        assert g == math.inf and not math.isnan(th)
-        assert normalised_gain(th, g, PRESETS["T2"]) == math.inf
-        assert needs_reset(th, g, PRESETS["T2"])
+    for rule in TRANSLATION_RULES:
+        assert gains_of_moves(zero, zero, rule) == (0.0, 1.0)
+        for p, v in [(zero, big), (big, zero), (tiny, big), (big, tiny)]:  # impossible under both readings
+            th, g = gains_of_moves(p, v, rule)
+            assert g == math.inf and not math.isnan(th)
+            t = Thresholds.preset("T2", rule)
+            assert normalised_gain(th, g, t) == math.inf
+            assert needs_reset(th, g, t)
+            assert not passes(*p, *v, t)
     assert normalised_gain(0.0, 1.0, PRESETS["T2"]) == 0.0
     assert not needs_reset(0.0, 1.0, PRESETS["T1"])
 
@@ -81,13 +114,13 @@ angles = st.floats(0.0, 2 * math.pi)
 
 
 @settings(max_examples=200, deadline=None)
-@given(lengths, angles, lengths, angles)
-def test_gains_never_nan_and_in_range(lp, ap, lv, av):
+@given(lengths, angles, lengths, angles, st.sampled_from(TRANSLATION_RULES))
+def test_gains_never_nan_and_in_range(lp, ap, lv, av, rule):
     p = np.array([lp * math.cos(ap), lp * math.sin(ap)])
     v = np.array([lv * math.cos(av), lv * math.sin(av)])
-    th, g = gains_of_moves(p, v)
+    th, g = gains_of_moves(p, v, rule)
     assert not (np.isnan(th) or np.isnan(g))
-    assert 0.0 <= th <= 180.0 and g >= 1.0
+    assert 0.0 <= th <= 180.0 and g > 0.0
     small_p, small_v = np.hypot(*p) < EPS, np.hypot(*v) < EPS
     if small_p and small_v:
         assert (th, g) == (0.0, 1.0)
@@ -95,13 +128,18 @@ def test_gains_never_nan_and_in_range(lp, ap, lv, av):
         assert g == math.inf
     else:
         assert math.isfinite(g)
-        # symmetric in p and v
-        th2, g2 = gains_of_moves(v, p)
-        assert th2 == pytest.approx(float(th), abs=1e-9) and g2 == pytest.approx(float(g), rel=1e-12)
+        th2, g2 = gains_of_moves(v, p, rule)
+        assert th2 == pytest.approx(float(th), abs=1e-9)
+        if rule == TWO_SIDED:  # symmetric in p and v, and never below 1
+            assert g >= 1.0 and g2 == pytest.approx(float(g), rel=1e-12)
+        else:  # swapping the moves inverts the ratio
+            assert g == pytest.approx(np.hypot(*v) / np.hypot(*p), rel=1e-12)
+            assert g2 == pytest.approx(1.0 / float(g), rel=1e-9)
     for t in PRESETS.values():
-        assert not np.isnan(normalised_gain(th, g, t))
+        t = t.with_rule(rule)
+        assert not np.isnan(normalised_gain(th, g, t)) and normalised_gain(th, g, t) >= 0.0
     # the reference agrees
-    rth, rg = ref.gains((0.0, 0.0), (0.0, 0.0), tuple(p), tuple(v))
+    rth, rg = ref.gains((0.0, 0.0), (0.0, 0.0), tuple(p), tuple(v), rule)
     assert rg == pytest.approx(float(g), rel=1e-12)
     if math.isfinite(rg):
         assert rth == pytest.approx(float(th), abs=1e-5)  # arccos near ±1: ~sqrt(ulp) rad
@@ -156,15 +194,16 @@ def _random_moves(rng, n):
     return p, v
 
 
+@pytest.mark.parametrize("rule", TRANSLATION_RULES)
 @pytest.mark.parametrize("name", ["T1", "T2", "T3"])
-def test_passes_equals_not_needs_reset(name):
-    t = PRESETS[name]
+def test_passes_equals_not_needs_reset(name, rule):
+    t = Thresholds.preset(name, rule)
     rng = np.random.default_rng({"T1": 11, "T2": 12, "T3": 13}[name])
     p, v = _random_moves(rng, 200_000)
     # exact degenerate cases
     p[:4] = [[0, 0], [0, 0], [1, 0], [2e-4, 0]]
     v[:4] = [[0, 0], [1, 0], [0, 0], [-3e-4, 1e-4]]
-    th, g = gains_of_moves(p, v)
+    th, g = gains_of_moves(p, v, rule)
     expected = ~needs_reset(th, g, t)
     got = passes(p[:, 0], p[:, 1], v[:, 0], v[:, 1], t)
     assert got.dtype == bool
@@ -195,7 +234,8 @@ def plane_moves():
 
 
 def test_random_plane_averages(plane_moves):
-    """DESIGN §2: mean θ = 90°, mean two-sided g = max(|v|/|p|, |p|/|v|) ≈ 2.50, mean |v|/|p| ≈ 1.54.
+    """docs/design.md §2: mean θ = 90°, mean two-sided g = max(|v|/|p|, |p|/|v|) ≈ 2.52 (exact 2.5155), mean
+    one-sided g = |v|/|p| ≈ 1.55: the engine's g under each reading.
 
     Exact values, for comparison (|p|, |v| are iid distances between two uniform points of a
     square; the ratio is scale-free): E θ = 90° exactly (p → −p maps θ to 180° − θ);
@@ -214,7 +254,8 @@ def test_random_plane_averages(plane_moves):
     Moves with |p| or |v| under ε = 1 mm (g = ∞ by §2; about 2 in 10⁶ here) are left out of the
     engine's average of g, as the paper's simulation has no such rule."""
     p, v = plane_moves
-    theta, g = gains_of_moves(p, v)
+    theta, g = gains_of_moves(p, v, TWO_SIDED)
+    _, g_one = gains_of_moves(p, v, ONE_SIDED)
     lp, lv = np.hypot(p[:, 0], p[:, 1]), np.hypot(v[:, 0], v[:, 1])
     proper = (lp >= EPS) & (lv >= EPS)
     assert (~proper).sum() < 20
@@ -228,7 +269,8 @@ def test_random_plane_averages(plane_moves):
     mean_two_sided = np.maximum(ratio, 1.0 / ratio).mean()
 
     assert mean_theta == pytest.approx(90.0, abs=0.3)
-    assert mean_g == pytest.approx(mean_two_sided, rel=1e-12)  # the engine's g is the two-sided one
+    assert mean_g == pytest.approx(mean_two_sided, rel=1e-12)  # the engine's two-sided g
+    assert g_one[proper].mean() == pytest.approx(mean_ratio, rel=1e-12)  # and its one-sided g
     assert mean_g == pytest.approx(2.5155, abs=0.025)
     assert mean_ratio == pytest.approx(1.5502, abs=0.02)
     # DESIGN §2's figures

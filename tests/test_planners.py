@@ -48,7 +48,8 @@ def scenes(draw, max_props=8, max_objects=15):
     return scene, point
 
 
-thresholds = st.sampled_from(["T1", "T2", "T3"]).map(lambda n: PRESETS[n])
+thresholds = st.builds(lambda n, rule: PRESETS[n].with_rule(rule), st.sampled_from(["T1", "T2", "T3"]),
+                       st.sampled_from(["one-sided", "two-sided"]))
 methods = st.sampled_from(sorted(METHODS))
 translations = st.tuples(st.integers(-16, 16), st.integers(-16, 16)).map(lambda t: np.array(t, float) / 4.0)
 
@@ -130,7 +131,7 @@ def fits(scene: Scene, prop: int, location, tol=OVERLAP_TOL) -> bool:
 def check_decision_sane(dec: Decision, scene: Scene):
     assert np.all(np.isfinite(dec.location)) and dec.location.shape == (2,)
     assert not math.isnan(dec.theta) and not math.isnan(dec.gain)
-    assert 0.0 <= dec.theta <= 180.0 and dec.gain >= 1.0
+    assert 0.0 <= dec.theta <= 180.0 and dec.gain > 0.0  # one-sided g < 1 when the virtual path is shorter
     if dec.d_valid is not None:
         # D = 0 when every prop stands on every object (all pair distances 0, Algorithm 1's 2 × 0)
         assert math.isfinite(dec.d_valid) and dec.d_valid >= 0

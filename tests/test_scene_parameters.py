@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.retargeting import PRESETS, PIHR, reset_region_radius, valid_proxy_distance
+from server.retargeting import PRESETS, PIHR, Thresholds, reset_region_radius, valid_proxy_distance
 from server.retargeting.scene_parameters import coverage, no_reset_fraction, pair_distances
 
 import reference_alg3 as ref
@@ -136,7 +136,7 @@ def brute_force_r(d, thresholds, step, ratio=0.5, k=28):
         lp, lv = np.hypot(px, py), np.hypot(vx, vy)
         cos = np.clip((px * vx + py * vy) / (lp * lv), -1, 1)
         theta = np.degrees(np.arccos(cos))
-        g = np.maximum(lv / lp, lp / lv)
+        g = np.maximum(lv / lp, lp / lv) if thresholds.translation_rule == "two-sided" else lv / lp
         ok = (theta <= theta_t) & (g <= g_t) & (lp >= 1e-3) & (lv >= 1e-3)
         frac = ok.sum(axis=1) / k
         hit = np.flatnonzero(frac >= ratio)
@@ -145,10 +145,11 @@ def brute_force_r(d, thresholds, step, ratio=0.5, k=28):
         r_hi *= 2
 
 
+@pytest.mark.parametrize("rule", ["one-sided", "two-sided"])
 @pytest.mark.parametrize("name", ["T1", "T2", "T3"])
 @pytest.mark.parametrize("d", [0.05, 0.43, 1.3])
-def test_r_within_a_millimetre_of_brute_force(name, d):
-    t = PRESETS[name]
+def test_r_within_a_millimetre_of_brute_force(name, d, rule):
+    t = Thresholds.preset(name, rule)
     step = 2.5e-4
     best = brute_force_r(d, t, step)
     r = reset_region_radius(d, t)
@@ -160,14 +161,17 @@ def test_r_within_a_millimetre_of_brute_force(name, d):
     assert ref.no_reset_fraction(r_ref, d, t) >= 0.5
 
 
-@pytest.mark.parametrize("name, factor", [("T1", 10.0), ("T2", 3.8), ("T3", 2.3)])
-def test_r_over_d_as_design_says(name, factor):
-    """DESIGN §5: R ≈ 10·D at T1, 3.8·D at T2, 2.3·D at T3 (the engine gives 10.24, 3.80, 2.32)."""
-    t = PRESETS[name]
+@pytest.mark.parametrize("name, rule, factor", [
+    ("T1", "two-sided", 10.24), ("T2", "two-sided", 3.80), ("T3", "two-sided", 2.32),
+    ("T1", "one-sided", 9.46), ("T2", "one-sided", 3.44), ("T3", "one-sided", 1.83)])
+def test_r_over_d_as_design_says(name, rule, factor):
+    """docs/design.md §5: R/D is a constant of the thresholds, near 10 at T1, 3.8 at T2 and 2.3 at
+    T3 two-sided; one-sided a little less (9.5, 3.4, 1.8), as more of the circle passes."""
+    t = Thresholds.preset(name, rule)
     for d in (0.1, 0.43, 1.0, 2.0):
         ratio = reset_region_radius(d, t) / d
-        assert ratio == pytest.approx(factor, rel=0.03)
-    assert reset_region_radius(0.43, PRESETS["T2"]) == pytest.approx(1.6, abs=0.05)  # DESIGN's example
+        assert ratio == pytest.approx(factor, rel=0.01)
+    assert reset_region_radius(0.43, Thresholds.preset("T2", "two-sided")) == pytest.approx(1.6, abs=0.05)
 
 
 def test_r_degenerate_and_scaling():

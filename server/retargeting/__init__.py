@@ -4,7 +4,8 @@ numpy/scipy only. Nothing here knows about sockets, asyncio, files or pydantic, 
 simulator, the server and the benchmarks all make the same decisions with the same code.
 """
 
-from .gains import EPS, PRESETS, Thresholds, gains, needs_reset, normalised_gain
+from .gains import (EPS, ONE_SIDED, PRESETS, TRANSLATION_RULES, TWO_SIDED, Thresholds, gains, needs_reset,
+                    normalised_gain)
 from .planners import CC1, CC2, PIHR, Decision, Planner
 from .ahead import Expected, Lookahead, Upcoming
 from .methods import METHODS, make_planner
@@ -14,7 +15,7 @@ from .settings import EngineSettings
 from .warp import Redirection, warp_offset
 
 __all__ = [
-    "EPS", "PRESETS", "Thresholds", "gains", "needs_reset", "normalised_gain",
+    "EPS", "ONE_SIDED", "TWO_SIDED", "TRANSLATION_RULES", "PRESETS", "Thresholds", "gains", "needs_reset", "normalised_gain",
     "CC1", "CC2", "PIHR", "Decision", "Planner", "make_planner", "METHODS",
     "Expected", "Lookahead", "Upcoming",
     "Scene", "Table", "reset_region_radius", "valid_proxy_distance",

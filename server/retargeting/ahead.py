@@ -111,7 +111,8 @@ class _Ahead(_Base):
         real[up.user], virtual[up.user] = hand_real, hand_virtual
         if up.target is None:
             # Free mode: the target comes with the placement. The pick's own reset, then travel.
-            theta, g = gains(real[up.user], virtual[up.user], scene.props, scene.objects[obj])
+            theta, g = gains(real[up.user], virtual[up.user], scene.props, scene.objects[obj],
+                             self.thresholds.translation_rule)
             key = needs_reset(theta, g, self.thresholds) + self.settings.tie_travel * np.hypot(
                 *(scene.props - real[up.user]).T)
             prop = int(np.argmin(np.where(mask, key, np.inf)))

@@ -7,32 +7,55 @@ candidate at once; they never return NaN.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 EPS = 1e-3
 """Moves shorter than this (metres) count as no move (DESIGN §2: 1 mm)."""
 
+ONE_SIDED = "one-sided"
+"""g = |v|/|p|: only a virtual path longer than the real one is limited (the default; DESIGN §2)."""
+TWO_SIDED = "two-sided"
+"""g = max(|v|/|p|, |p|/|v|): shrinking is limited as much as stretching (DESIGN §2)."""
+TRANSLATION_RULES = (ONE_SIDED, TWO_SIDED)
+
+
+def check_rule(rule: str) -> str:
+    """``rule`` if it is a translation rule, else a ValueError naming the two."""
+    if rule not in TRANSLATION_RULES:
+        raise ValueError(f"unknown translation rule {rule!r}; choose {' or '.join(TRANSLATION_RULES)}")
+    return rule
+
 
 @dataclass(frozen=True)
 class Thresholds:
-    """The largest unnoticeable redirection: angle in degrees and two-sided translation gain."""
+    """The largest unnoticeable redirection: angle in degrees, translation gain, and how the
+    translation gain is read (``translation_rule``)."""
 
     angular_deg: float
     translation: float
     name: str = "custom"
+    translation_rule: str = ONE_SIDED
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.angular_deg) and 0.0 < self.angular_deg <= 180.0):
             raise ValueError(f"angular threshold must be in (0, 180] degrees, got {self.angular_deg}")
         if not (np.isfinite(self.translation) and self.translation > 1.0):
             raise ValueError(f"translation threshold must be > 1, got {self.translation}")
+        check_rule(self.translation_rule)
+
+    @property
+    def two_sided(self) -> bool:
+        return self.translation_rule == TWO_SIDED
+
+    def with_rule(self, rule: str) -> "Thresholds":
+        return self if rule == self.translation_rule else replace(self, translation_rule=check_rule(rule))
 
     @classmethod
-    def preset(cls, name: str) -> "Thresholds":
+    def preset(cls, name: str, rule: str = ONE_SIDED) -> "Thresholds":
         try:
-            return PRESETS[name.upper()]
+            return PRESETS[name.upper()].with_rule(rule)
         except KeyError:
             raise ValueError(f"unknown threshold preset {name!r}; choose one of {', '.join(PRESETS)}") from None
 
@@ -44,14 +67,17 @@ PRESETS: dict[str, Thresholds] = {
 }
 
 
-def gains(p0, v0, p1, v1, eps: float = EPS) -> tuple[np.ndarray, np.ndarray]:
-    """Angular gain θ (degrees, [0, 180]) and two-sided translation gain g ≥ 1 (∞ if impossible)."""
+def gains(p0, v0, p1, v1, rule: str = ONE_SIDED, eps: float = EPS) -> tuple[np.ndarray, np.ndarray]:
+    """Angular gain θ (degrees, [0, 180]) and translation gain g under ``rule`` (∞ if impossible):
+    ``|v|/|p|`` one-sided, ``max(|v|/|p|, |p|/|v|) ≥ 1`` two-sided. Callers that hold thresholds
+    pass ``thresholds.translation_rule``."""
     p = np.asarray(p1, dtype=float) - np.asarray(p0, dtype=float)
     v = np.asarray(v1, dtype=float) - np.asarray(v0, dtype=float)
-    return gains_of_moves(p, v, eps)
+    return gains_of_moves(p, v, rule, eps)
 
 
-def gains_of_moves(p: np.ndarray, v: np.ndarray, eps: float = EPS) -> tuple[np.ndarray, np.ndarray]:
+def gains_of_moves(p: np.ndarray, v: np.ndarray, rule: str = ONE_SIDED, eps: float = EPS
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Gains from the real move ``p`` and the virtual move ``v`` (broadcastable ``(..., 2)``)."""
     p = np.asarray(p, dtype=float)
     v = np.asarray(v, dtype=float)
@@ -65,7 +91,9 @@ def gains_of_moves(p: np.ndarray, v: np.ndarray, eps: float = EPS) -> tuple[np.n
     with np.errstate(divide="ignore", invalid="ignore"):
         cos = (px * vx + py * vy) / (lp * lv)
         theta = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-        g = np.maximum(lv / lp, lp / lv)
+        g = lv / lp
+        if check_rule(rule) == TWO_SIDED:
+            g = np.maximum(g, lp / lv)
     theta = np.where(small_p | small_v, 0.0, theta)
     g = np.where(small_p & small_v, 1.0, np.where(small_p ^ small_v, np.inf, g))
     return theta, g
@@ -77,10 +105,11 @@ def needs_reset(theta, g, thresholds: Thresholds) -> np.ndarray:
 
 
 def normalised_gain(theta, g, thresholds: Thresholds) -> np.ndarray:
-    """G = max(θ/θ_T, ln g / ln g_T): 1 exactly on the threshold, ∞ for an impossible move."""
+    """G = max(θ/θ_T, ln g / ln g_T): 1 exactly on the threshold, ∞ for an impossible move; a
+    one-sided g below 1 (the virtual path shorter) counts as ln g = 0 (DESIGN §2)."""
     with np.errstate(divide="ignore"):
         return np.maximum(np.asarray(theta) / thresholds.angular_deg,
-                          np.log(np.asarray(g, dtype=float)) / np.log(thresholds.translation))
+                          np.maximum(np.log(np.asarray(g, dtype=float)), 0.0) / np.log(thresholds.translation))
 
 
 def passes(px, py, vx, vy, thresholds: Thresholds, eps: float = EPS) -> np.ndarray:
@@ -93,7 +122,9 @@ def passes(px, py, vx, vy, thresholds: Thresholds, eps: float = EPS) -> np.ndarr
     lv2 = vx * vx + vy * vy
     g2 = thresholds.translation * thresholds.translation
     ok = ((px * vx + py * vy >= (np.cos(np.radians(thresholds.angular_deg)) * np.sqrt(lp2)) * np.sqrt(lv2))
-          & (lv2 <= g2 * lp2) & (lp2 <= g2 * lv2))
+          & (lv2 <= g2 * lp2))
+    if thresholds.two_sided:
+        ok &= lp2 <= g2 * lv2
     eps2 = eps * eps
     small_p = lp2 < eps2
     small_v = lv2 < eps2

@@ -74,7 +74,9 @@ def reset_avoidance(candidates, shift_real, from_virtual, props, objects, weight
     dot = (props @ v.T)[:, :, None] - (v[:, 0, None] * sx + v[:, 1, None] * sy)[None, :, :]
     lp2_ = lp2[:, None, :]
     ok = ((dot >= np.sqrt(lp2)[:, None, :] * (cos_t * np.sqrt(lv2))[None, :, None])
-          & (lp2_ >= (lv2 / g2)[None, :, None]) & (lp2_ <= (lv2 * g2)[None, :, None]))
+          & (lp2_ >= (lv2 / g2)[None, :, None]))
+    if thresholds.two_sided:
+        ok &= lp2_ <= (lv2 * g2)[None, :, None]
     small_p = lp2 < eps * eps
     small_v = lv2 < eps * eps
     if small_p.any() or small_v.any():
@@ -97,7 +99,7 @@ def reset_avoidance(candidates, shift_real, from_virtual, props, objects, weight
 def punishment(origin_real, origin_virtual, candidates, target_virtual, thresholds: Thresholds
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """PN = G + p of the current redirection (P0, V0)→(candidate, V): returns PN, θ, g, needs."""
-    theta, g = gains(origin_real, origin_virtual, candidates, target_virtual)
+    theta, g = gains(origin_real, origin_virtual, candidates, target_virtual, thresholds.translation_rule)
     needs = needs_reset(theta, g, thresholds)
     return normalised_gain(theta, g, thresholds) + needs, theta, g, needs
 

@@ -97,7 +97,7 @@ class _Base:
         self.settings = settings or EngineSettings()
 
     def _redirection(self, real0, virtual0, real1, virtual1) -> tuple[float, float, bool]:
-        theta, g = gains(real0, virtual0, real1, virtual1)
+        theta, g = gains(real0, virtual0, real1, virtual1, self.thresholds.translation_rule)
         return float(theta), float(g), bool(needs_reset(theta, g, self.thresholds))
 
     def _selected(self, scene: Scene, obj: int, prop: int, hand_real, hand_virtual, **kw) -> Decision:

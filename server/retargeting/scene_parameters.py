@@ -64,7 +64,7 @@ def no_reset_fraction(radius: float, d: float, thresholds: Thresholds, k: int) -
     (0, 0) and an object at (d, 0) for which (prop→c, object→c) needs no reset."""
     phi = 2.0 * np.pi * np.arange(k) / k
     c = np.stack([d / 2.0 + radius * np.cos(phi), radius * np.sin(phi)], axis=1)
-    theta, g = gains(np.zeros(2), np.array([d, 0.0]), c, c)
+    theta, g = gains(np.zeros(2), np.array([d, 0.0]), c, c, thresholds.translation_rule)
     return float(np.count_nonzero(~needs_reset(theta, g, thresholds))) / k
 
 

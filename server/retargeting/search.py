@@ -192,17 +192,19 @@ def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target
         # stands (no real move either, DESIGN §2), on the grid or not.
         pb, pk = np.nonzero(allowed)
         return pb, pk, props[pb, pk].copy()
-    # Bounding box of {w: angle(w, v) ≤ θ_T, |v|/g_T ≤ |w| ≤ g_T|v|}: its two arcs and, where the
-    # angular range crosses an axis, the arcs' extreme points.
+    # Bounding box of {w: angle(w, v) ≤ θ_T, |v|/g_T ≤ |w| ≤ g_T|v|} (two-sided; one-sided the
+    # outer arc is the table's diagonal, as no real move on the table is longer): its two arcs
+    # and, where the angular range crosses an axis, the arcs' extreme points.
+    outer = g if th.two_sided else max(g, (float(np.hypot(*problem.table.size)) + 2 * cell) / length)
     base = np.arctan2(move_v[1], move_v[0])
     angles = np.concatenate([np.linspace(-half_angle, half_angle, 33) + base,
                              [a for a in np.arange(-4, 5) * (np.pi / 2) if abs(_wrap(a - base)) <= half_angle]])
-    radii = np.array([length / g, length * g])
+    radii = np.array([length / g, length * outer])
     pts = radii[:, None, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)[None]
     lo, hi = pts.reshape(-1, 2).min(axis=0), pts.reshape(-1, 2).max(axis=0)
     # Only the (state, prop) pairs whose cone reaches the disc: the cone lies within ρ of the
     # ideal point prop + v, which is |prop − object| from the target.
-    rho = length * max(abs(g * np.exp(1j * half_angle) - 1.0), abs(np.exp(1j * half_angle) / g - 1.0))
+    rho = length * max(abs(outer * np.exp(1j * half_angle) - 1.0), abs(np.exp(1j * half_angle) / g - 1.0))
     ideal = props + move_v - target
     reach_ok = np.hypot(ideal[..., 0], ideal[..., 1]) <= d_valid[:, None] + rho + 2 * cell
     pb, pk = np.nonzero(allowed & reach_ok)
@@ -325,7 +327,7 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         pick_travel = np.zeros((b, k))
     else:
         r0, v0 = beam.real[:, u, None], beam.virtual[:, u, None]
-        theta, gain = gains(r0, v0, beam.props, obj_pos)
+        theta, gain = gains(r0, v0, beam.props, obj_pos, th.translation_rule)
         pick = needs_reset(theta, gain, th)
         pick_travel = np.where(pick, _dist(r0, reset_u) + _dist(reset_u, beam.props), _dist(beam.props, r0))
 
@@ -349,7 +351,7 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         branch and bound: in order of the key without it, until the next one's cannot enter the
         width best (key ∞ for those not scored)."""
         origin = beam.props[bb, kk]
-        theta, gain = gains_of_moves(loc - origin, move_v)
+        theta, gain = gains_of_moves(loc - origin, move_v, th.translation_rule)
         place = needs_reset(theta, gain, th)
         travel = np.where(place, _dist(origin, reset_u) + _dist(reset_u, loc), _dist(loc, origin))
         travel += pick_travel[bb, kk] + beam.travel[bb]

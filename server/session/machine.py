@@ -246,7 +246,8 @@ class Session:
         if decision.needs_reset:
             user.stats["resets"] += 1
             user.move_resets += 1
-            th, g = gains(user.reset_point, user.reset_point, real1, virt1)
+            th, g = gains(user.reset_point, user.reset_point, real1, virt1,
+                         self.spec.thresholds.translation_rule)
             theta_r, gain_r = float(th), float(g)
             user.phase = f"reset_{phase}"
             user.redirection = Redirection.between(user.hand_real, user.hand_virtual,
