@@ -20,13 +20,16 @@ import json
 import sqlite3
 from pathlib import Path
 
+from .session.figures import new_stats, stats_metrics, user_figures
+
 EVENT_COLUMNS = ("id", "t", "user", "kind", "seq", "phase", "object", "prop", "reset",
                  "physical_x", "physical_y", "virtual_x", "virtual_y", "data")
 INTERACTION_COLUMNS = ("id", "user", "move", "phase", "object", "prop", "needs_reset", "theta_deg", "gain",
-                       "theta_from_reset_deg", "gain_from_reset", "decision_ms")
+                       "theta_from_reset_deg", "gain_from_reset", "over_from_reset", "decision_ms")
 POSE_COLUMNS = ("id", "t", "user", "seq", "x", "y", "z")
 USER_COLUMNS = ("user", "moves", "redirections", "resets", "reset_rate", "hand_distance_m",
-                "hand_distance_per_move_m", "first_t", "last_t")
+                "hand_distance_per_move_m", "post_reset_over_threshold", "post_reset_over_threshold_rate",
+                "first_t", "last_t")
 SECRET_META = {"tokens", "viewer_token"}
 
 
@@ -86,7 +89,7 @@ def export(db_path: str | Path, out: str | Path) -> dict[str, int]:
             d = json.loads(data)
             yield (iid, d.get("user"), d.get("move"), d.get("phase"), d.get("object"), d.get("prop"),
                    d.get("needs_reset"), d.get("theta"), d.get("gain"), d.get("theta_from_reset"),
-                   d.get("gain_from_reset"), d.get("decision_ms"))
+                   d.get("gain_from_reset"), d.get("over_from_reset"), d.get("decision_ms"))
 
     counts["interactions.csv"] = _write(out / "interactions.csv", INTERACTION_COLUMNS, interactions())
     counts["poses.csv"] = _write(out / "poses.csv", POSE_COLUMNS,
@@ -98,19 +101,20 @@ def export(db_path: str | Path, out: str | Path) -> dict[str, int]:
     return counts
 
 
-def user_rows(db: sqlite3.Connection):
-    """Each user's figures from the log's last session state (the session's own counters)."""
+def _stats(db: sqlite3.Connection) -> dict[str, dict]:
+    """Each user's counters in the log's last session state (none before the first state)."""
     row = db.execute("SELECT data FROM state WHERE id = 1").fetchone() if _has(db, "state") else None
     if row is None:
-        return []
-    users = json.loads(row[0]).get("users", {})
+        return {}
+    return {uid: {**new_stats(), **u.get("stats", {})} for uid, u in json.loads(row[0]).get("users", {}).items()}
+
+
+def user_rows(db: sqlite3.Connection):
+    """Each user's figures from the log's last session state (the session's own counters)."""
     out = []
-    for uid, u in users.items():
-        s = u.get("stats", {})
-        moves, red, resets = s.get("moves", 0), s.get("redirections", 0), s.get("resets", 0)
-        dist = s.get("hand_distance", 0.0)
-        out.append((uid, moves, red, resets, resets / red if red else 0.0, dist, dist / moves if moves else 0.0,
-                    s.get("first_t"), s.get("last_t")))
+    for uid, s in _stats(db).items():
+        f = user_figures(s)
+        out.append((uid, *(f[k] for k in USER_COLUMNS[1:-2]), s["first_t"], s["last_t"]))
     return out
 
 
@@ -124,19 +128,11 @@ def log_run(db_path: str | Path) -> dict:
     the scene's name, its figures from the session's own counters."""
     db = _connect(Path(db_path))
     meta = dict(db.execute("SELECT key, value FROM meta"))
-    users = user_rows(db)
+    stats = _stats(db)
     db.close()
-    if not users:
+    if not stats:
         raise ExportError(f"{db_path}: the log holds no session state yet")
-    red = sum(u[2] for u in users)
-    resets = sum(u[3] for u in users)
-    moves = sum(u[1] for u in users)
-    dist = sum(u[5] for u in users)
-    firsts = [u[7] for u in users if u[7] is not None]
-    lasts = [u[8] for u in users if u[8] is not None]
     method, strategy = meta.get("method", "?"), meta.get("strategy", "equivalent")
     condition = method if method != "pihr" or strategy == "equivalent" else f"{method}/{strategy}"
     return {"method": condition, "seed": meta.get("scene", str(db_path)), "source": str(db_path),
-            "moves": moves, "redirections": red, "resets": resets, "reset_rate": resets / red if red else 0.0,
-            "hand_distance_per_move_m": dist / moves if moves else 0.0,
-            "completion_time_s": (max(lasts) - min(firsts)) if firsts and lasts else 0.0}
+            "translation_rule": meta.get("translation_rule"), **stats_metrics(stats)}

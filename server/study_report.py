@@ -24,7 +24,11 @@ from pathlib import Path
 
 
 METRICS = {"reset_rate": "Reset rate", "hand_distance_per_move_m": "Hand distance per move (m)",
-           "completion_time_s": "Task completion time (s)"}
+           "completion_time_s": "Task completion time (s)",
+           "post_reset_over_threshold_rate": "Post-reset over-threshold rate (of resets)",
+           "reset_rate_gap": "Reset-rate gap between users (max − min)"}
+RATES = {"reset_rate", "post_reset_over_threshold_rate", "reset_rate_gap"}
+"""Figures shown with three decimals."""
 LABELS = ((2.0, "Huge"), (1.2, "Very Large"), (0.8, "Large"), (0.5, "Medium"), (0.2, "Small"), (0.01, "Very Small"))
 
 
@@ -66,7 +70,9 @@ def load_runs(paths) -> list[dict]:
 
 def frame(runs: list[dict]):
     import pandas as pd
-    rows = [{"condition": r["method"], "subject": str(r["seed"]), **{m: float(r[m]) for m in METRICS if m in r}}
+    several = any(len(r.get("users") or ()) > 1 for r in runs)  # the gap is a figure of shared sessions only
+    rows = [{"condition": r["method"], "subject": str(r["seed"]),
+             **{m: float(r[m]) for m in METRICS if m in r and (several or m != "reset_rate_gap")}}
             for r in runs]
     df = pd.DataFrame(rows)
     dup = df.duplicated(["condition", "subject"])
@@ -82,7 +88,7 @@ def analyse(runs: list[dict], df=None) -> dict:
     df = frame(runs) if df is None else df
     conditions = list(dict.fromkeys(df["condition"]))
     subjects = sorted(set.intersection(*(set(df.loc[df.condition == c, "subject"]) for c in conditions)))
-    out = {"conditions": conditions, "subjects": len(subjects), "metrics": {}}
+    out = {"conditions": conditions, "subjects": len(subjects), "metrics": {}, "per_user": per_user(runs)}
     paired = df[df.subject.isin(subjects)]
     for metric, title in METRICS.items():
         if metric not in df:
@@ -131,6 +137,21 @@ def analyse(runs: list[dict], df=None) -> dict:
     return out
 
 
+USER_FIGURES = ("reset_rate", "hand_distance_per_move_m", "post_reset_over_threshold_rate")
+
+
+def per_user(runs: list[dict]) -> list[dict]:
+    """Each condition's mean figures per user over its runs, for sessions of several users."""
+    out = []
+    for c in dict.fromkeys(r["method"] for r in runs):
+        rs = [r for r in runs if r["method"] == c and len(r.get("users") or ()) > 1]
+        for uid in dict.fromkeys(u for r in rs for u in r["users"]):
+            vals = [r["users"][uid] for r in rs if uid in r["users"]]
+            out.append({"condition": c, "user": uid, "n": len(vals),
+                        **{k: sum(v.get(k, 0.0) for v in vals) / len(vals) for k in USER_FIGURES}})
+    return out
+
+
 def _fmt_p(p: float) -> str:
     return "n/a" if p is None or math.isnan(p) else ("< 0.001" if p < 0.001 else f"{p:.3f}")
 
@@ -141,7 +162,7 @@ def markdown(result: dict, title: str = "Study report") -> str:
              "(Huge > 2.0, Very Large > 1.2, Large > 0.8, Medium > 0.5, Small > 0.2, Very Small > 0.01); "
              "reduction of A against B = (B − A) / B. Statistics: pingouin.", ""]
     for metric, m in result["metrics"].items():
-        digits = 3 if metric == "reset_rate" else (1 if metric == "completion_time_s" else 2)
+        digits = 3 if metric in RATES else (1 if metric == "completion_time_s" else 2)
         lines += [f"## {m['title']}", "", "| condition | n | mean ± sd |", "|---|---:|---:|"]
         for s in m["summary"]:
             lines.append(f"| {s['condition']} | {s['n']} | {s['mean']:.{digits}f} ± {s['sd']:.{digits}f} |")
@@ -159,6 +180,13 @@ def markdown(result: dict, title: str = "Study report") -> str:
                       f"p {_fmt_p(a['p'])}; Mauchly's W = {a['W']:.3f}, p {_fmt_p(a['p_sphericity'])} "
                       f"(sphericity {sph}); Greenhouse–Geisser ε = {a['eps']:.3f}, corrected p {_fmt_p(a['p_gg'])}; "
                       f"generalised η² = {a['ng2']:.3f}."]
+        lines.append("")
+    if result.get("per_user"):
+        lines += ["## Per user", "", "| condition | user | n | reset rate | hand distance per move (m) | "
+                  "post-reset over-threshold rate |", "|---|---|---:|---:|---:|---:|"]
+        for u in result["per_user"]:
+            lines.append(f"| {u['condition']} | {u['user']} | {u['n']} | {u['reset_rate']:.3f} | "
+                         f"{u['hand_distance_per_move_m']:.2f} | {u['post_reset_over_threshold_rate']:.3f} |")
         lines.append("")
     return "\n".join(lines)
 

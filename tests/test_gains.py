@@ -234,7 +234,7 @@ def plane_moves():
 
 
 def test_random_plane_averages(plane_moves):
-    """docs/design.md §2: mean θ = 90°, mean two-sided g = max(|v|/|p|, |p|/|v|) ≈ 2.52 (exact 2.5155), mean
+    """DESIGN §2: mean θ = 90°, mean two-sided g = max(|v|/|p|, |p|/|v|) ≈ 2.52 (exact 2.5155), mean
     one-sided g = |v|/|p| ≈ 1.55: the engine's g under each reading.
 
     Exact values, for comparison (|p|, |v| are iid distances between two uniform points of a

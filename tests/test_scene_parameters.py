@@ -165,7 +165,7 @@ def test_r_within_a_millimetre_of_brute_force(name, d, rule):
     ("T1", "two-sided", 10.24), ("T2", "two-sided", 3.80), ("T3", "two-sided", 2.32),
     ("T1", "one-sided", 9.46), ("T2", "one-sided", 3.44), ("T3", "one-sided", 1.83)])
 def test_r_over_d_as_design_says(name, rule, factor):
-    """docs/design.md §5: R/D is a constant of the thresholds, near 10 at T1, 3.8 at T2 and 2.3 at
+    """DESIGN §5: R/D is a constant of the thresholds, near 10 at T1, 3.8 at T2 and 2.3 at
     T3 two-sided; one-sided a little less (9.5, 3.4, 1.8), as more of the circle passes."""
     t = Thresholds.preset(name, rule)
     for d in (0.1, 0.43, 1.0, 2.0):

@@ -22,10 +22,11 @@ from typing import Callable
 
 import numpy as np
 
-from ..retargeting import Decision, Planner, Redirection, Scene, gains
+from ..retargeting import Decision, Planner, Redirection, Scene, gains, needs_reset
 from ..retargeting.ahead import Task as NextTask, Upcoming
 from ..retargeting.strategies import WeightedParams, object_weights
 from ..scenario import SceneSpec
+from .figures import new_stats, stats_metrics
 from .events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Pose, ResetClear,
                      ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
 
@@ -66,6 +67,9 @@ class Interaction:
     theta_from_reset: float | None
     gain_from_reset: float | None
     decision_ms: float
+    over_from_reset: bool | None = None
+    """A reset redirection still over the thresholds from the reset point (DESIGN §4):
+    a warp the user can notice although a reset was made. None when no reset was needed."""
 
 
 @dataclass
@@ -91,8 +95,7 @@ class UserState:
     late_event_ok: str | None = None
     """``grabbed``/``placed`` when the pose already detected it: the client's late event is ignored."""
     last_pose_t: float | None = None
-    stats: dict = field(default_factory=lambda: {"moves": 0, "redirections": 0, "resets": 0,
-                                                 "hand_distance": 0.0, "first_t": None, "last_t": None})
+    stats: dict = field(default_factory=lambda: new_stats())
 
     @property
     def offset(self) -> np.ndarray:
@@ -241,7 +244,7 @@ class Session:
     def _start_redirection(self, user: UserState, decision: Decision, phase: str, t: float) -> list[Out]:
         """Record the redirection, and start it (or the reset before it)."""
         user.stats["redirections"] += 1
-        theta_r = gain_r = None
+        theta_r = gain_r = over = None
         real1, virt1 = decision.location, decision.virtual_target
         if decision.needs_reset:
             user.stats["resets"] += 1
@@ -249,6 +252,8 @@ class Session:
             th, g = gains(user.reset_point, user.reset_point, real1, virt1,
                          self.spec.thresholds.translation_rule)
             theta_r, gain_r = float(th), float(g)
+            over = bool(needs_reset(th, g, self.spec.thresholds))
+            user.stats["post_reset_over"] += over
             user.phase = f"reset_{phase}"
             user.redirection = Redirection.between(user.hand_real, user.hand_virtual,
                                                    user.reset_point, user.reset_point)
@@ -258,7 +263,7 @@ class Session:
         self.interactions.append(Interaction(
             user.id, -1 if user.move is None else user.move, phase, self.spec.objects[decision.obj].id,
             self.spec.props[decision.prop].id, decision.needs_reset, decision.theta, decision.gain,
-            theta_r, gain_r, user.plan_ms))
+            theta_r, gain_r, user.plan_ms, over))
         plan = Plan(user.id, phase, self.spec.objects[decision.obj].id, self.spec.props[decision.prop].id,
                     real1, virt1, decision.origin_real, decision.origin_virtual, decision.needs_reset,
                     user.reset_point, decision, user.plan_ms, user.redirection.origin,
@@ -465,25 +470,4 @@ class Session:
     # --- views ----------------------------------------------------------------------------
 
     def metrics(self) -> dict:
-        per_user = {}
-        total = {"moves": 0, "redirections": 0, "resets": 0, "hand_distance": 0.0}
-        for uid, u in self.users.items():
-            s = u.stats
-            per_user[uid] = {
-                "moves": s["moves"], "redirections": s["redirections"], "resets": s["resets"],
-                "reset_rate": s["resets"] / s["redirections"] if s["redirections"] else 0.0,
-                "hand_distance_per_move_m": s["hand_distance"] / s["moves"] if s["moves"] else 0.0,
-            }
-            for k in total:
-                total[k] += s[k]
-        firsts = [u.stats["first_t"] for u in self.users.values() if u.stats["first_t"] is not None]
-        lasts = [u.stats["last_t"] for u in self.users.values() if u.stats["last_t"] is not None]
-        return {
-            "users": per_user,
-            "moves": total["moves"], "redirections": total["redirections"], "resets": total["resets"],
-            "reset_rate": total["resets"] / total["redirections"] if total["redirections"] else 0.0,
-            "hand_distance_per_move_m": total["hand_distance"] / total["moves"] if total["moves"] else 0.0,
-            "hand_distance_per_redirection_m":
-                total["hand_distance"] / total["redirections"] if total["redirections"] else 0.0,
-            "completion_time_s": (max(lasts) - min(firsts)) if firsts and lasts else 0.0,
-        }
+        return stats_metrics({uid: u.stats for uid, u in self.users.items()})

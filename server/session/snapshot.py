@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..retargeting import Decision, Redirection
+from .figures import new_stats
 from .machine import Session
 
 SNAPSHOT_VERSION = 1
@@ -95,5 +96,5 @@ def restore(session: Session, data: dict) -> Session:
         r = entry["redirection"]
         u.redirection = None if r is None else Redirection(*(_np(r[k]) for k in _REDIRECTION))
         u.plan = _unplan(entry["plan"])
-        u.stats = dict(entry["stats"])
+        u.stats = {**new_stats(), **entry["stats"]}  # a counter added since the snapshot starts at 0
     return session

@@ -13,7 +13,11 @@ from scipy import stats
 LABELS = ((2.0, "Huge"), (1.2, "Very Large"), (0.8, "Large"), (0.5, "Medium"), (0.2, "Small"), (0.01, "Very Small"))
 TITLES = {"reset_rate": "Reset rate", "hand_distance_per_move_m": "Hand distance per move (m)",
           "hand_distance_per_redirection_m": "Hand distance per redirection (m)",
-          "completion_time_s": "Task completion time (s)"}
+          "completion_time_s": "Task completion time (s)",
+          "post_reset_over_threshold_rate": "Post-reset over-threshold rate (of resets: still over the "
+                                            "thresholds from the reset point)",
+          "reset_rate_gap": "Reset-rate gap between users (max − min)"}
+RATES = {"reset_rate", "post_reset_over_threshold_rate", "reset_rate_gap"}
 
 
 def effect_label(d: float) -> str:
@@ -60,7 +64,8 @@ def comparison_rows(runs: list[dict], metric: str, reference: str) -> list[dict]
     return rows
 
 
-def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_move_m", "completion_time_s"),
+def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_move_m", "completion_time_s",
+                                           "post_reset_over_threshold_rate"),
                  reference: str | None = None, title: str = "") -> str:
     methods = list(dict.fromkeys(r["method"] for r in runs))
     reference = reference or next((m for m in methods if m.startswith("pihr")), methods[0])
@@ -68,7 +73,7 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
     if title:
         out.append(title)
     for metric in metrics:
-        digits = 1 if metric == "completion_time_s" else (3 if metric == "reset_rate" else 2)
+        digits = 1 if metric == "completion_time_s" else (3 if metric in RATES else 2)
         out.append(f"\n{TITLES.get(metric, metric)}  (reduction = (CC − {reference}) / CC; paired t-test over seeds)")
         header = f"  {'condition':<22} {'mean ± sd':>18} {'reduction':>10} {'p':>9} {'Cohen d':>8}  effect"
         out.append(header)
@@ -108,11 +113,13 @@ def format_decision_times(runs: list[dict]) -> str:
 
 
 def format_per_user(runs: list[dict]) -> str:
-    """Per condition and user: reset rate and hand distance per move, mean ± sd over seeds."""
+    """Per condition and user: reset rate and hand distance per move, mean ± sd over seeds; and
+    the fairness figure, the gap between the users' reset rates (max − min), mean ± sd."""
     methods = list(dict.fromkeys(r["method"] for r in runs))
     users = list(runs[0]["users"])
-    out = ["Per user  (reset rate; hand distance per move, m)",
-           f"  {'condition':<22} " + " ".join(f"{u + ' reset':>16} {u + ' dist':>13}" for u in users)]
+    out = ["Per user  (reset rate; hand distance per move, m; reset-rate gap between users)",
+           f"  {'condition':<22} " + " ".join(f"{u + ' reset':>16} {u + ' dist':>13}" for u in users)
+           + f" {'gap':>16}"]
     for m in methods:
         rs = [r for r in runs if r["method"] == m]
         cells = []
@@ -121,5 +128,7 @@ def format_per_user(runs: list[dict]) -> str:
             hd = np.array([r["users"][u]["hand_distance_per_move_m"] for r in rs])
             sd = (lambda a: a.std(ddof=1) if len(a) > 1 else 0.0)
             cells.append(f"{rr.mean():>8.3f} ± {sd(rr):.3f} {hd.mean():>6.2f} ± {sd(hd):.2f}")
+        gap = np.array([r["reset_rate_gap"] for r in rs])
+        cells.append(f"{gap.mean():>8.3f} ± {sd(gap):.3f}")
         out.append(f"  {m:<22} " + " ".join(cells))
     return "\n".join(out)

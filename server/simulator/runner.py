@@ -163,6 +163,7 @@ def run_record(session: Session, condition: str, seed: int, decision_ms: list[fl
         "seed": int(seed),
         "scene": spec.name,
         "threshold": spec.thresholds.name,
+        "translation_rule": spec.thresholds.translation_rule,
         "moves": m["moves"],
         "redirections": m["redirections"],
         "resets": m["resets"],
@@ -170,6 +171,9 @@ def run_record(session: Session, condition: str, seed: int, decision_ms: list[fl
         "hand_distance_per_move_m": m["hand_distance_per_move_m"],
         "hand_distance_per_redirection_m": m["hand_distance_per_redirection_m"],
         "completion_time_s": m["completion_time_s"],
+        "post_reset_over_threshold": m["post_reset_over_threshold"],
+        "post_reset_over_threshold_rate": m["post_reset_over_threshold_rate"],
+        "reset_rate_gap": m["reset_rate_gap"],
         "decision_ms": {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
                         "max": float(ms.max())},
         "users": m["users"],
@@ -247,7 +251,8 @@ def run_many(factory: SceneFactory, configs: Iterable[RunConfig], seeds: Iterabl
                          disable=(not progress) if progress is not None else None))
 
 
-METRICS = ("reset_rate", "hand_distance_per_move_m", "hand_distance_per_redirection_m", "completion_time_s")
+METRICS = ("reset_rate", "hand_distance_per_move_m", "hand_distance_per_redirection_m", "completion_time_s",
+           "post_reset_over_threshold", "post_reset_over_threshold_rate", "reset_rate_gap")
 
 
 def summarise(runs: list[dict]) -> dict:
@@ -257,6 +262,8 @@ def summarise(runs: list[dict]) -> dict:
         rs = [r for r in runs if r["method"] == method]
         entry = {"runs": len(rs)}
         for k in METRICS:
+            if any(k not in r for r in rs):  # a run recorded before the figure existed
+                continue
             vals = np.array([r[k] for r in rs], dtype=float)
             entry[k] = {"mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if len(vals) > 1 else 0.0}
         p99 = np.array([r["decision_ms"]["p99"] for r in rs])
