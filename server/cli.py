@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from .limits import Limits
-from .retargeting import Thresholds
+from .retargeting import EngineSettings, Thresholds
 from .retargeting.gains import ONE_SIDED, PRESETS, TRANSLATION_RULES
 from .retargeting.methods import METHODS
 
@@ -38,6 +38,12 @@ def _add_translation_rule(p) -> None:
                         "max(|v|/|p|, |p|/|v|) (default: the scene file's, one-sided when it says nothing)")
 
 
+def _add_reset_aware(p) -> None:
+    p.add_argument("--reset-aware", action="store_true",
+                   help="PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the "
+                        "reset point (docs/ahead.md)")
+
+
 def _with_rule(spec, args):
     """``spec`` with the --translation-rule given, if any."""
     if args.translation_rule is None:
@@ -62,6 +68,9 @@ def _add_simulate(sub) -> None:
                    help="comma list of " + ",".join(SIM_METHODS) + " (oracle: the bound of a beam search over "
                         "the whole known script; docs/ahead.md)")
     p.add_argument("--beam", type=int, default=64, help="oracle: beam width of its search (default 64)")
+    p.add_argument("--reset-aware", choices=["off", "on", "both"], default="off",
+                   help="PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the "
+                        "reset point (docs/ahead.md); both: each PIHR condition both ways, side by side")
     p.add_argument("--strategies", type=_csv, default=["equivalent"], help="comma list of " + ",".join(STRATEGIES))
     p.add_argument("--seeds", type=int, default=10, help="number of seeds (default 10)")
     p.add_argument("--seed-start", type=int, default=0)
@@ -111,9 +120,12 @@ def cmd_simulate(args) -> int:
     model = UserModel(placement_noise=args.noise)
     several = len(factory(args.seed_start).users) > 1 or len(args.strategies) > 1
     configs = []
+    ways = {"off": [False], "on": [True], "both": [False, True]}[args.reset_aware]
     for m in args.methods:
         for s in (args.strategies if m == "pihr" else ["equivalent"]):
-            configs.append(RunConfig(method=m, strategy=s, user_model=model, named_strategy=several, beam=args.beam))
+            for aware in (ways if m == "pihr" else [False]):
+                configs.append(RunConfig(method=m, strategy=s, user_model=model, named_strategy=several,
+                                         beam=args.beam, settings=EngineSettings(reset_aware=aware)))
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     runs = run_many(factory, configs, seeds, workers=args.workers, progress=False if args.no_progress else None)
     summary = summarise(runs)
@@ -121,7 +133,7 @@ def cmd_simulate(args) -> int:
             f"{thresholds.translation_rule}), " \
             f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves" + ("" if args.scene else " per user")
     conditions = [c.condition for c in configs]
-    reference = "pihr/weighted" if "pihr/weighted" in conditions else None
+    reference = next((c for c in ("pihr/weighted", "pihr/weighted+reset-aware") if c in conditions), None)
     print(format_table(runs, title=title, reference=reference))
     if len(runs[0]["users"]) > 1:
         print("\n" + format_per_user(runs))
@@ -147,6 +159,7 @@ def _add_serve(sub) -> None:
     p.add_argument("--strategy", default="weighted", choices=STRATEGIES)
     p.add_argument("--mode", default="script", choices=["script", "free"])
     _add_translation_rule(p)
+    _add_reset_aware(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
     p.add_argument("--db", type=Path, default=None,
@@ -173,7 +186,8 @@ def limits_from(args) -> "Limits":
                   ping_interval_s=args.ping_interval, ping_timeout_s=args.ping_timeout)
 
 
-def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None, known_tokens=None, limits=None):
+def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None, known_tokens=None, limits=None,
+               settings=None):
     """The SyncManager for ``spec``: each user's token from the scene file, else the one the log
     remembers (``known_tokens``), else a new random one."""
     import secrets
@@ -185,7 +199,7 @@ def build_sync(spec, method: str, strategy: str, mode: str, token_factory=None, 
     make = token_factory or (lambda: secrets.token_urlsafe(12))
     known = known_tokens or {}
     tokens = {u.id: u.token or known.get(u.id) or make() for u in spec.users}
-    session = Session(spec, make_planner(method, spec.thresholds), SessionConfig(strategy=strategy, mode=mode))
+    session = Session(spec, make_planner(method, spec.thresholds, settings), SessionConfig(strategy=strategy, mode=mode))
     return SyncManager(session, tokens, limits=limits), tokens
 
 
@@ -207,6 +221,7 @@ def cmd_serve(args) -> int:
     try:
         limits = limits_from(args)
         sync, tokens = build_sync(spec, args.method, args.strategy, args.mode, known_tokens=stored_tokens(log),
+                                  settings=EngineSettings(reset_aware=args.reset_aware),
                                   limits=limits)
     except ValueError as e:
         log.close()
@@ -250,6 +265,7 @@ def _add_demo(sub) -> None:
     p.add_argument("--method", default="pihr", choices=sorted(METHODS))
     p.add_argument("--strategy", default="weighted", choices=STRATEGIES)
     _add_translation_rule(p)
+    _add_reset_aware(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
     p.add_argument("--speed", type=float, default=8.0,
@@ -295,7 +311,8 @@ async def _demo(spec, args) -> int:
     from .simulator.report import format_per_user, format_table
     from .simulator.runner import run_record
 
-    sync, tokens = build_sync(spec, args.method, args.strategy, "script")
+    settings = EngineSettings(reset_aware=args.reset_aware)
+    sync, tokens = build_sync(spec, args.method, args.strategy, "script", settings=settings)
     log = EventLog(args.db)
     open_log(log, sync, identity(sync, args.method, args.strategy, "script"))
     viewer = args.viewer_token or secrets.token_urlsafe(12)
@@ -342,7 +359,7 @@ async def _demo(spec, args) -> int:
         log.close()
     ms = [i.decision_ms for i in sync.session.interactions]
     live_run = run_record(sync.session, f"{args.method}/{args.strategy} (wire)", args.seed, ms)
-    sim = run_one(spec, RunConfig(args.method, args.strategy, named_strategy=True), args.seed)
+    sim = run_one(spec, RunConfig(args.method, args.strategy, named_strategy=True, settings=settings), args.seed)
     sim["method"] += " (sim)"
     base = run_one(spec, RunConfig("cc1"), args.seed)
     base["method"] += " (sim)"

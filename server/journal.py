@@ -39,7 +39,8 @@ def identity(sync: SyncManager, method: str, strategy: str, mode: str) -> dict[s
     scene = json.dumps(public_scene(sync.session.spec), sort_keys=True, default=str)
     return {"scene": sync.session.spec.name, "scene_sha256": hashlib.sha256(scene.encode()).hexdigest(),
             "method": method, "strategy": strategy, "mode": mode,
-            "translation_rule": sync.session.spec.thresholds.translation_rule}
+            "translation_rule": sync.session.spec.thresholds.translation_rule,
+            "reset_aware": str(sync.session.planner.settings.reset_aware).lower()}
 
 
 def stored_tokens(log: EventLog) -> dict[str, str]:

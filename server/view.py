@@ -27,9 +27,12 @@ def _num(x) -> float | None:
 
 
 def view_state(session: Session, connected: set[str] | None = None) -> dict:
-    """The table, props, objects (by owner), each user's hands, plan, reset prompt and figures,
-    and the last placement's candidates with the planner's scores (its "why")."""
+    """The table, props, objects (by owner), each user's hands, plan, reset prompt and figures
+    (with the resets still over the thresholds from the reset point, DESIGN §4), the session's
+    thresholds and translation rule, and the last placement's candidates with the planner's
+    scores (its "why")."""
     spec, scene = session.spec, session.scene
+    th = spec.thresholds
     users = list(session.users.values())
     colour = {u.id: PALETTE[i % len(PALETTE)] for i, u in enumerate(users)}
     sizes = scene.sizes(getattr(session.planner.settings, "footprint", 0.10))
@@ -51,7 +54,10 @@ def view_state(session: Session, connected: set[str] | None = None) -> dict:
             "reset_point": _xy(u.reset_point), "rest_point": _xy(u.rest_point),
             "reset_prompt": u.phase.startswith("reset_"), "plan": plan,
             "figures": {"moves": m["moves"], "redirections": m["redirections"], "resets": m["resets"],
-                        "reset_rate": round(m["reset_rate"], 4)}})
+                        "reset_rate": round(m["reset_rate"], 4),
+                        "post_reset_over_threshold": m["post_reset_over_threshold"],
+                        "post_reset_over_threshold_rate": round(m["post_reset_over_threshold_rate"], 4),
+                        "hand_distance_per_move_m": round(m["hand_distance_per_move_m"], 4)}})
     last = session.last_place
     candidates = None
     if last is not None and last.candidates is not None and len(last.candidates):
@@ -74,6 +80,11 @@ def view_state(session: Session, connected: set[str] | None = None) -> dict:
         "users": out_users,
         "candidates": candidates,
         "figures": {"moves": metrics["moves"], "redirections": metrics["redirections"], "resets": metrics["resets"],
-                    "reset_rate": round(metrics["reset_rate"], 4), "cursor": session.cursor,
+                    "reset_rate": round(metrics["reset_rate"], 4),
+                    "post_reset_over_threshold": metrics["post_reset_over_threshold"],
+                    "post_reset_over_threshold_rate": round(metrics["post_reset_over_threshold_rate"], 4),
+                    "reset_rate_gap": round(metrics["reset_rate_gap"], 4), "cursor": session.cursor,
                     "script": len(spec.script), "done": session.done},
+        "thresholds": {"angular_deg": float(th.angular_deg), "translation": float(th.translation),
+                       "name": th.name, "translation_rule": th.translation_rule},
     }

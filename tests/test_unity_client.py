@@ -23,7 +23,7 @@ from servers import serve_in_thread
 
 from clients.bot import ScriptedUser
 from clients.netbot import NetBot
-from protocol import PlanMsg, parse_client, parse_server
+from protocol import PlanMsg, Thresholds, Welcome, parse_client, parse_server
 from server.retargeting import make_planner
 from server.scenario import generate
 from server.session import Session, SessionConfig
@@ -99,6 +99,26 @@ def test_the_runtime_reads_and_writes_every_message_as_the_server_does(cli):
         assert back.returncode == 0, back.stderr
         assert parse_server(back.stdout.strip()) == want
         assert ("warp_origin_real" in back.stdout) == (want.warp_origin_real is not None)
+
+
+def test_the_runtime_keeps_the_welcomes_translation_rule(cli):
+    """``thresholds.translation_rule`` as the server writes it comes back the same; a welcome
+    without it (an older server) reads as one-sided; an unknown rule is refused."""
+    scene = {"users": [{"id": "u1", "reset_point": [1.9, 0.1]}]}
+    for rule in ("one-sided", "two-sided"):
+        welcome = Welcome(protocol="1.0", user="u1", scene=scene,
+                          thresholds=Thresholds(angular_deg=15.0, translation=1.2, name="T2", translation_rule=rule))
+        back = _run([*cli, "--parse", welcome.model_dump_json()], timeout=30)
+        assert back.returncode == 0, back.stderr
+        assert parse_server(back.stdout.strip()) == welcome
+    older = {"type": "welcome", "protocol": "1.0", "user": "u1", "scene": scene,
+             "thresholds": {"angular_deg": 15.0, "translation": 1.2, "name": "T2"}}
+    back = _run([*cli, "--parse", json.dumps(older)], timeout=30)
+    assert back.returncode == 0, back.stderr
+    assert json.loads(back.stdout)["thresholds"]["translation_rule"] == "one-sided"
+    older["thresholds"]["translation_rule"] = "sideways"
+    bad = _run([*cli, "--parse", json.dumps(older)], timeout=30)
+    assert bad.returncode != 0 and "translation_rule" in bad.stderr
 
 
 def _dist_xy(a, b) -> float:

@@ -103,7 +103,8 @@ class _Ahead(_Base):
                        candidates=None if path.candidates is None else path.candidates + ref)
         return path, len(steps) - 1
 
-    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, upcoming=None):
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, upcoming=None,
+               reset_point=None):
         mask = _available(scene, available)
         up = upcoming or Upcoming.alone(scene, hand_real, hand_virtual)
         real = np.asarray(up.hands_real, dtype=float).copy()
@@ -124,7 +125,7 @@ class _Ahead(_Base):
                               extra=_extra(path, ahead))
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None, upcoming=None):
+              next_from_virtual=None, upcoming=None, reset_point=None):
         real0, virt0 = self._origin(scene, prop, obj, origin_real, origin_virtual)
         target = np.asarray(target, dtype=float)
         up = upcoming or Upcoming.alone(scene, real0, virt0, rest_point=next_from_virtual)

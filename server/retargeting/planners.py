@@ -64,11 +64,14 @@ class Planner(Protocol):
     name: str
 
     def select(self, scene: Scene, obj: int, hand_real, hand_virtual, *,
-               available: np.ndarray | None = None, weights: np.ndarray | None = None) -> Decision: ...
+               available: np.ndarray | None = None, weights: np.ndarray | None = None,
+               reset_point=None) -> Decision: ...
 
     def place(self, scene: Scene, prop: int, obj: int, target, *, origin_real=None,
               origin_virtual=None, weights: np.ndarray | None = None,
-              next_from_virtual=None) -> Decision: ...
+              next_from_virtual=None, reset_point=None) -> Decision: ...
+    """``reset_point``: the user's, where a redirection that needs a reset starts from (a
+    reset-aware planner judges such a candidate from there; others ignore it)."""
 
 
 def _available(scene: Scene, available) -> np.ndarray:
@@ -138,7 +141,7 @@ class _Base:
 class _NearestProp(_Base):
     """Both baselines pick the free prop nearest the selected object."""
 
-    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None):
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None):
         return self._selected(scene, obj, _nearest_prop(scene, obj, _available(scene, available)),
                               hand_real, hand_virtual)
 
@@ -149,7 +152,7 @@ class CC1(_NearestProp):
     name = "cc1"
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None):
+              next_from_virtual=None, reset_point=None):
         real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
         target = np.asarray(target, dtype=float)
         loc, fallback = self._free_near(scene, prop, scene.props[prop] + (target - scene.objects[obj]))
@@ -192,7 +195,7 @@ class CC2(_NearestProp):
     name = "cc2"
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None):
+              next_from_virtual=None, reset_point=None):
         real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
         target = np.asarray(target, dtype=float)
         after = scene.objects.copy()
@@ -218,6 +221,31 @@ class PIHR(_Base):
         d = valid_proxy_distance(props, objects, s.ratio_d, s.search_tol)
         return d, reset_region_radius(d, self.thresholds, s.ratio_r, s.k_samples, s.search_tol)
 
+    def _punishment(self, real, virt, cands, target, reset_point, ref):
+        """PN of every candidate (DESIGN §6), and the gains and reset need of its redirection from
+        the hand. Reset-aware (``settings.reset_aware``, beyond the paper; DESIGN §4): a candidate
+        that needs a reset is judged by the redirection it will really be, from the reset point:
+        PN = 1 (the reset) + G from the reset point + 1 more if that is still over the thresholds,
+        so that among candidates that need a reset one that is below the thresholds from the reset
+        point wins, whatever the gain from the hand would have been."""
+        pn, theta, g, needs = punishment(real, virt, cands, target, self.thresholds)
+        if self.settings.reset_aware and reset_point is not None and needs.any():
+            home = np.asarray(reset_point, dtype=float) - ref
+            pn_home = punishment(home, home, cands, target, self.thresholds)[0]
+            pn = np.where(needs, 2.0 + pn_home, pn)
+        return pn, theta, g, needs
+
+    def _ready_after_reset(self, props, target, mask, hand_real, hand_virtual, reset_point, ref) -> np.ndarray:
+        """Reset-aware selection: the free props that need a reset from the hand but none from the
+        reset point. Once a reset is made the redirection starts there, so such a prop is as good
+        a candidate as one within D, and better than one still over the thresholds from there."""
+        real, virt = np.asarray(hand_real, dtype=float) - ref, np.asarray(hand_virtual, dtype=float) - ref
+        home = np.asarray(reset_point, dtype=float) - ref
+        rule = self.thresholds.translation_rule
+        from_hand = needs_reset(*gains(real, virt, props, target, rule), self.thresholds)
+        from_home = needs_reset(*gains(home, home, props, target, rule), self.thresholds)
+        return np.flatnonzero(mask & from_hand & ~from_home)
+
     def _weights(self, scene: Scene, weights, d_valid: float, r_region: float) -> np.ndarray:
         """Object weights: none (all 1), an array, or a callable ``(D, R) -> array`` for strategies
         that need this interaction's scene parameters (the weighted strategy)."""
@@ -230,7 +258,7 @@ class PIHR(_Base):
             raise ValueError(f"weights must be {scene.n_objects} finite non-negative numbers")
         return w
 
-    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None):
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None):
         s = self.settings
         mask = _available(scene, available)
         ref = scene.objects[obj].copy()
@@ -242,6 +270,9 @@ class PIHR(_Base):
         if idx.size == 0:
             idx = np.array([_nearest_prop(scene, obj, mask)])
             fallback = "nearest_free_prop"
+        if s.reset_aware and reset_point is not None:
+            idx = np.union1d(idx, self._ready_after_reset(props, objects[obj], mask, hand_real, hand_virtual,
+                                                          reset_point, ref))
         w = self._weights(scene, weights, d_valid, r_region)
         rest = np.arange(scene.n_objects) != obj
         cands = props[idx]
@@ -249,7 +280,7 @@ class PIHR(_Base):
         pr = np.zeros(idx.size)
         h_real = np.asarray(hand_real, dtype=float) - ref
         h_virt = np.asarray(hand_virtual, dtype=float) - ref
-        pn, theta, g, needs = punishment(h_real, h_virt, cands, objects[obj], self.thresholds)
+        pn, theta, g, needs = self._punishment(h_real, h_virt, cands, objects[obj], reset_point, ref)
         imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, +s.weight_pn)
         best = int(np.argmin(imp))
         return Decision(self.name, "select", int(idx[best]), obj, cands[best] + ref, ref,
@@ -258,7 +289,7 @@ class PIHR(_Base):
                         pc=pc, pr=pr, pn=pn, importance=imp, chosen=best, fallback=fallback)
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None):
+              next_from_virtual=None, reset_point=None):
         s = self.settings
         ref = np.asarray(target, dtype=float).copy()
         real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
@@ -288,7 +319,7 @@ class PIHR(_Base):
             from_virtual = np.asarray(next_from_virtual, dtype=float) - ref
             shift = from_virtual - tgt
         pr = reset_avoidance(cands, shift, from_virtual, others, objs, w_rest, r_region, self.thresholds)
-        pn, theta, g, needs = punishment(real, virt, cands, tgt, self.thresholds)
+        pn, theta, g, needs = self._punishment(real, virt, cands, tgt, reset_point, ref)
         imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, -s.weight_pn)
         best = int(np.argmax(imp))
         return Decision(self.name, "place", prop, obj, cands[best] + ref, ref, real + ref, virt + ref,

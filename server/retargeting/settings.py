@@ -41,6 +41,9 @@ class EngineSettings:
     """Expected-reset and look-ahead planners: grid cell (m) of the placements that need a reset
     (the reset-free ones are on ``cell``'s grid); a subset of the engine's grid, as after a reset
     only the placement's future counts. Where nothing fits on it, ``cell``'s grid is used."""
+    reset_aware: bool = False
+    """PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the
+    reset point (DESIGN §4; docs/ahead.md)."""
     horizon: int = 3
     """Look-ahead planner: known next tasks it looks at (k), when the method name gives none."""
 

@@ -291,7 +291,8 @@ class Session:
         t0 = self.timer()  # the look-ahead's context is part of its decision's time
         ahead = self._upcoming(user, kept, target)
         decision = self.planner.select(view, int(np.searchsorted(kept, obj)), user.hand_real, user.hand_virtual,
-                                       available=available, weights=self._weights(user, kept), **ahead)
+                                       available=available, weights=self._weights(user, kept),
+                                       reset_point=user.reset_point, **ahead)
         user.plan_ms = (self.timer() - t0) * 1e3
         decision.obj = obj
         user.obj, user.prop, user.plan, user.target = obj, decision.prop, decision, target
@@ -309,7 +310,7 @@ class Session:
                                       origin_real=self.scene.props[user.prop],
                                       origin_virtual=self.scene.objects[user.obj],
                                       weights=self._weights(user, kept), next_from_virtual=user.rest_point,
-                                      **ahead)
+                                      reset_point=user.reset_point, **ahead)
         user.plan_ms = (self.timer() - t0) * 1e3
         decision.obj = user.obj
         user.plan, user.target = decision, target

@@ -77,7 +77,7 @@ class Replay(_Base):
         self.picks = 0
         self.places = 0
 
-    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None):
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None):
         choice = self.choices[self.picks]
         self.picks += 1
         if available is not None and not np.asarray(available, dtype=bool)[choice.prop]:
@@ -85,7 +85,7 @@ class Replay(_Base):
         return self._selected(scene, obj, choice.prop, hand_real, hand_virtual)
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None):
+              next_from_virtual=None, reset_point=None):
         choice = self.choices[self.places]
         self.places += 1
         real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)

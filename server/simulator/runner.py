@@ -47,9 +47,10 @@ class RunConfig:
     def condition(self) -> str:
         """Name of the condition in summaries: ``pihr``, or ``pihr/weighted`` etc. with a strategy
         other than the single-user default (or always, with ``named_strategy``)."""
-        if self.method != "pihr" or (self.strategy == "equivalent" and not self.named_strategy):
-            return self.method
-        return f"{self.method}/{self.strategy}"
+        name = self.method
+        if self.method == "pihr" and (self.strategy != "equivalent" or self.named_strategy):
+            name = f"{self.method}/{self.strategy}"
+        return name + ("+reset-aware" if self.method == "pihr" and self.settings.reset_aware else "")
 
 
 class SimulationError(RuntimeError):

@@ -417,6 +417,9 @@ namespace Pihr.Client.Cli
                 new ByeMessage(),
                 new WelcomeMessage { Protocol = "1.0", User = "u1", Scene = scene,
                                      Thresholds = new Thresholds { AngularDeg = 10.0, Translation = 0.2, Name = "T2" } },
+                new WelcomeMessage { Protocol = "1.0", User = "u1", Scene = scene,
+                                     Thresholds = new Thresholds { AngularDeg = 15.0, Translation = 1.2, Name = "T2",
+                                                                   TranslationRule = Thresholds.TwoSided } },
                 new TaskMessage { Object = "V1", Target = new Vec3(1.2, 0.8, 0.0), Move = 3 },
                 new PlanMessage { Phase = "pick", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(0.5, 0.25, 0),
                                   VirtualTarget = new Vec3(0.75, 0.3, 0), OriginReal = new Vec3(1.9, 0.1, 0),
@@ -511,6 +514,45 @@ namespace Pihr.Client.Cli
             held.Users["u1"].Phase = "carrying";
             warp.ApplyState(held, "u1");
             if (warp.Stage != WarpStage.ToTarget) failures.Add("a carrying state leaves the warp to the plan");
+            // the thresholds: the welcome's translation rule (one-sided when it says none), and the reset test under it
+            const string welcome = "{\"type\":\"welcome\",\"protocol\":\"1.0\",\"user\":\"u1\",\"scene\":{}," +
+                                   "\"thresholds\":{\"angular_deg\":15.0,\"translation\":1.2,\"name\":\"T2\"";
+            var oneSided = ((WelcomeMessage)Protocol.Parse(welcome + "}}")).Thresholds;
+            if (oneSided.TranslationRule != Thresholds.OneSided) failures.Add("a welcome without translation_rule: one-sided");
+            var twoSided = ((WelcomeMessage)Protocol.Parse(welcome + ",\"translation_rule\":\"two-sided\"}}")).Thresholds;
+            if (twoSided.TranslationRule != Thresholds.TwoSided) failures.Add("translation_rule two-sided read");
+            try { Protocol.Parse(welcome + ",\"translation_rule\":\"sideways\"}}"); failures.Add("an unknown translation_rule must throw"); }
+            catch (ProtocolException) { }
+            try { Protocol.Parse(welcome + ",\"translation_rule\":2}}"); failures.Add("a translation_rule not a string must throw"); }
+            catch (ProtocolException) { }
+            var x1 = new Vec3(1, 0, 0);
+            double c20 = Math.Cos(20 * Math.PI / 180), s20 = Math.Sin(20 * Math.PI / 180);
+            double c10 = Math.Cos(10 * Math.PI / 180), s10 = Math.Sin(10 * Math.PI / 180);
+            // real move, virtual move, θ, g one-sided, g two-sided, reset one-sided, reset two-sided (T2: 15°, 1.2)
+            var cases = new[]
+            {
+                Tuple.Create(x1, new Vec3(0.7, 0, 0), 0.0, 0.7, 1 / 0.7, false, true),  // shorter: only two-sided limits it
+                Tuple.Create(x1, new Vec3(1.3, 0, 0), 0.0, 1.3, 1.3, true, true),
+                Tuple.Create(x1, new Vec3(1.2, 0, 0), 0.0, 1.2, 1.2, false, false),   // on the threshold: no reset
+                Tuple.Create(x1, new Vec3(c20, s20, 0), 20.0, 1.0, 1.0, true, true),
+                Tuple.Create(x1, new Vec3(c10, -s10, 0), 10.0, 1.0, 1.0, false, false),
+                Tuple.Create(new Vec3(1, 0, 5), new Vec3(0.5, 0, -2), 0.0, 0.5, 2.0, false, true),  // x, y only
+                Tuple.Create(new Vec3(0.0005, 0, 0), new Vec3(0, 0.0009, 0), 0.0, 1.0, 1.0, false, false),  // both < 1 mm
+                Tuple.Create(new Vec3(0.0005, 0, 0), new Vec3(0.5, 0, 0), 0.0, double.PositiveInfinity, double.PositiveInfinity, true, true),
+                Tuple.Create(new Vec3(0.5, 0, 0), new Vec3(0, 0.0009, 0), 0.0, double.PositiveInfinity, double.PositiveInfinity, true, true),
+            };
+            foreach (var c in cases)
+            {
+                string what = "gains of p " + c.Item1 + ", v " + c.Item2;
+                double theta1, g1, theta2, g2;
+                oneSided.Gains(c.Item1, c.Item2, out theta1, out g1);
+                twoSided.Gains(c.Item1, c.Item2, out theta2, out g2);
+                if (!Near(theta1, c.Item3) || !Near(theta2, c.Item3)) failures.Add(what + ": θ " + theta1 + ", " + theta2 + " != " + c.Item3);
+                if (!Near(g1, c.Item4)) failures.Add(what + ": one-sided g " + g1 + " != " + c.Item4);
+                if (!Near(g2, c.Item5)) failures.Add(what + ": two-sided g " + g2 + " != " + c.Item5);
+                if (oneSided.NeedsReset(c.Item1, c.Item2) != c.Item6) failures.Add(what + ": one-sided reset should be " + c.Item6);
+                if (twoSided.NeedsReset(c.Item1, c.Item2) != c.Item7) failures.Add(what + ": two-sided reset should be " + c.Item7);
+            }
             // the table frame
             Vec3 tp = TableFrame.FromUnityLocal(1, 2, 3);
             double ux, uy, uz;
@@ -520,6 +562,11 @@ namespace Pihr.Client.Cli
                                        { "failures", new JArray(failures.ToArray()) } };
             Console.WriteLine(result.ToString(Newtonsoft.Json.Formatting.None));
             return failures.Count == 0 ? 0 : 1;
+        }
+
+        private static bool Near(double got, double want)
+        {
+            return double.IsInfinity(want) ? got == want : Math.Abs(got - want) <= 1e-9;
         }
 
         private static void Check(List<string> failures, string what, Vec3 got, Vec3 want)

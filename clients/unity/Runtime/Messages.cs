@@ -190,11 +190,59 @@ namespace Pihr.Client
 
     // --- server → client ------------------------------------------------------------------------
 
+    /// <summary>
+    /// The largest unnoticeable redirection (DESIGN §2). A redirection whose real hand moves by p
+    /// while the virtual hand moves by v (x, y: the table plane) needs a reset when its angle θ is
+    /// over <see cref="AngularDeg"/> or its translation gain g is over <see cref="Translation"/>.
+    /// </summary>
     public sealed class Thresholds
     {
+        /// <summary>g = |v|/|p|: only a virtual path longer than the real one is limited (the default).</summary>
+        public const string OneSided = "one-sided";
+        /// <summary>g = max(|v|/|p|, |p|/|v|): shrinking is limited as much as stretching.</summary>
+        public const string TwoSided = "two-sided";
+        /// <summary>Moves shorter than this (m) count as no move (DESIGN §2: 1 mm).</summary>
+        public const double MinMove = 1e-3;
+
         public double AngularDeg;
         public double Translation;
         public string Name;
+        /// <summary>How g is read: <see cref="OneSided"/> (when the welcome says none) or <see cref="TwoSided"/>.</summary>
+        public string TranslationRule = OneSided;
+
+        /// <summary>
+        /// The angle θ (degrees, [0, 180]) and the translation gain g under <see cref="TranslationRule"/>
+        /// of the real move <paramref name="p"/> and the virtual move <paramref name="v"/> (x, y). Both
+        /// shorter than <see cref="MinMove"/>: θ = 0, g = 1; only one: θ = 0, g = ∞.
+        /// </summary>
+        public void Gains(Vec3 p, Vec3 v, out double theta, out double g)
+        {
+            if (TranslationRule != OneSided && TranslationRule != TwoSided)
+                throw new InvalidOperationException("unknown translation rule \"" + TranslationRule +
+                                                    "\"; expected \"one-sided\" or \"two-sided\"");
+            double lp = Math.Sqrt(p.X * p.X + p.Y * p.Y), lv = Math.Sqrt(v.X * v.X + v.Y * v.Y);
+            bool smallP = lp < MinMove, smallV = lv < MinMove;
+            if (smallP || smallV)
+            {
+                theta = 0.0;
+                g = smallP && smallV ? 1.0 : double.PositiveInfinity;
+                return;
+            }
+            double cos = (p.X * v.X + p.Y * v.Y) / (lp * lv);
+            theta = Math.Acos(cos < -1.0 ? -1.0 : (cos > 1.0 ? 1.0 : cos)) * 180.0 / Math.PI;
+            g = lv / lp;
+            if (TranslationRule == TwoSided)
+                g = Math.Max(g, lp / lv);
+        }
+
+        /// <summary>True when the redirection (real move <paramref name="p"/>, virtual move
+        /// <paramref name="v"/>) needs a reset: θ &gt; <see cref="AngularDeg"/> or g &gt; <see cref="Translation"/>.</summary>
+        public bool NeedsReset(Vec3 p, Vec3 v)
+        {
+            double theta, g;
+            Gains(p, v, out theta, out g);
+            return theta > AngularDeg || g > Translation;
+        }
     }
 
     /// <summary>A user of the scene, as <c>welcome.scene.users</c> lists it.</summary>
@@ -249,13 +297,17 @@ namespace Pihr.Client
             o["user"] = User;
             o["scene"] = Scene ?? new JObject();
             o["thresholds"] = new JObject { { "angular_deg", Thresholds.AngularDeg },
-                                            { "translation", Thresholds.Translation }, { "name", Thresholds.Name } };
+                                            { "translation", Thresholds.Translation }, { "name", Thresholds.Name },
+                                            { "translation_rule", Thresholds.TranslationRule } };
             return o;
         }
 
         internal static WelcomeMessage Parse(JObject o)
         {
             JObject th = Json.Object(o, "thresholds");
+            string rule = Json.String(th, "translation_rule", false) ?? Thresholds.OneSided;
+            if (rule != Thresholds.OneSided && rule != Thresholds.TwoSided)
+                throw new ProtocolException("thresholds.translation_rule: expected \"one-sided\" or \"two-sided\"");
             return new WelcomeMessage
             {
                 Protocol = Json.String(o, "protocol"), User = Json.String(o, "user"), Scene = Json.Object(o, "scene"),
@@ -263,7 +315,7 @@ namespace Pihr.Client
                 {
                     AngularDeg = Json.Number(Json.Field(th, "angular_deg", true), "thresholds.angular_deg"),
                     Translation = Json.Number(Json.Field(th, "translation", true), "thresholds.translation"),
-                    Name = Json.String(th, "name")
+                    Name = Json.String(th, "name"), TranslationRule = rule
                 }
             };
         }
