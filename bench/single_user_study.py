@@ -1,5 +1,6 @@
-"""The single-user study tables of docs/simulator.md: scenes U and C at T2, scene U at T1 and T3,
-PIHR against CC1 and CC2, 50 seeds of 50 moves each.
+"""The single-user study of docs/single-user-results.md, beside the paper's Tables 1–6: scenes U
+and C at T2, scene U at T1–T3; PIHR against CC1 and CC2; 50 seeds of 50 moves each; under both
+readings of the translation gain (DESIGN §2), the default one-sided first.
 
     python bench/single_user_study.py [--seeds 50] [--out runs/study] [--markdown docs/single-user-results.md]
 """
@@ -11,12 +12,46 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+from scipy import stats
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.cli import main as pihr  # noqa: E402
 
 CONDITIONS = (("U", "T2"), ("C", "T2"), ("U", "T1"), ("U", "T3"))
-PAPER = {("U", "T2"): "0.29 / 0.39 / 0.98", ("C", "T2"): "0.33 / 0.40 / 0.98"}
+RULES = ("one-sided", "two-sided")
+METHODS = ("pihr", "cc1", "cc2")
+# The paper's figures (PIHR / CC1 / CC2): Table 1 (reset rate, T2), Tables 3–4 (hand distance),
+# Tables 5–6 (completion time). Its Table 2 (reset rate at T1 and T3) gives no numbers in the text,
+# only that PIHR is significantly better at every threshold; Table 6 has no T3 row.
+PAPER = {
+    "reset_rate": {("U", "T2"): "0.29 / 0.39 / 0.98", ("C", "T2"): "0.33 / 0.40 / 0.98",
+                   ("U", "T1"): "EC better", ("U", "T3"): "EC better"},
+    "hand_distance_per_move_m": {("U", "T2"): "2.12 / 2.41 / 3.34", ("C", "T2"): "2.22 / 2.49 / 3.47",
+                                 ("U", "T1"): "2.28 / 2.36 / 3.71", ("U", "T3"): "1.92 / 2.02 / 3.68"},
+    "completion_time_s": {("U", "T2"): "196.3 / 240.4 / 407.4", ("C", "T2"): "197.0 / 228.0 / 408.3",
+                          ("U", "T1"): "188.7 / 198.2 / 382.6"},
+}
+TITLES = {"reset_rate": ("Reset rate (Tables 1 and 2)", 3),
+          "hand_distance_per_move_m": ("Hand distance per move, m (Tables 3 and 4)", 2),
+          "completion_time_s": ("Task completion time, s (Tables 5 and 6)", 1),
+          "post_reset_over_threshold_rate": ("Post-reset over-threshold rate (of resets; not in the paper)", 3)}
+
+
+def by_seed(doc: dict, method: str, metric: str) -> np.ndarray:
+    rs = sorted((r for r in doc["runs"] if r["method"] == method), key=lambda r: r["seed"])
+    return np.array([r[metric] for r in rs], dtype=float)
+
+
+def cell(doc: dict, metric: str, digits: int) -> str:
+    """PIHR / CC1 / CC2 means, PIHR's reduction against CC1 and its paired p."""
+    vals = {m: by_seed(doc, m, metric) for m in METHODS}
+    means = " / ".join(f"{vals[m].mean():.{digits}f}" for m in METHODS)
+    cc1, ec = vals["cc1"].mean(), vals["pihr"].mean()
+    red = (cc1 - ec) / cc1 if cc1 else 0.0
+    p = stats.ttest_rel(vals["pihr"], vals["cc1"]).pvalue if np.any(vals["pihr"] != vals["cc1"]) else 1.0
+    return f"{means} | {red * 100:+.1f}% | {'< 0.001' if p < 0.001 else f'{p:.3f}'}"
 
 
 def main() -> int:
@@ -27,43 +62,36 @@ def main() -> int:
     args = ap.parse_args()
     docs = {}
     for scene, t in CONDITIONS:
-        path = args.out / f"{scene}-{t}.json"
-        pihr(["simulate", "--generate", scene, "--threshold", t, "--methods", "pihr,cc1,cc2",
-              "--seeds", str(args.seeds), "--no-progress", "--json", str(path)])
-        docs[(scene, t)] = json.loads(path.read_text())
-    out = [f"Made by `python bench/single_user_study.py --seeds {args.seeds}` (each condition also by "
-           f"`pihr simulate --generate SCENE --threshold T --methods pihr,cc1,cc2 --seeds {args.seeds}`).", "",
-           "Reset rate, mean ± sd over seeds (the paper's Table 1 beside it: PIHR / CC1 / CC2):", "",
-           "| scene | T | PIHR | CC1 | CC2 | PIHR vs CC1 | paper |", "|---|---|---|---|---|---|---|"]
-
-    def ms(s, m, k, n):
-        return f"{s[m][k]['mean']:.{n}f} ± {s[m][k]['std']:.{n}f}"
-
-    for key, d in docs.items():
-        s = d["summary"]
-        red = (s["cc1"]["reset_rate"]["mean"] - s["pihr"]["reset_rate"]["mean"]) / s["cc1"]["reset_rate"]["mean"]
-        out.append(f"| {key[0]} | {key[1]} | {ms(s, 'pihr', 'reset_rate', 3)} | {ms(s, 'cc1', 'reset_rate', 3)} | "
-                   f"{ms(s, 'cc2', 'reset_rate', 3)} | {red * 100:+.1f}% | {PAPER.get(key, '')} |")
-    out += ["", "Hand distance per move (m) and completion time (s) (paper, scene U at T2: 2.12 / 2.41 / 3.34 m "
-            "and 196.3 / 240.4 / 407.4 s):", "",
-            "| scene | T | PIHR dist | CC1 dist | CC2 dist | PIHR time | CC1 time | CC2 time |",
-            "|---|---|---|---|---|---|---|---|"]
-    for key, d in docs.items():
-        s = d["summary"]
-        out.append(f"| {key[0]} | {key[1]} | " + " | ".join(
-            [ms(s, m, "hand_distance_per_move_m", 2) for m in ("pihr", "cc1", "cc2")]
-            + [ms(s, m, "completion_time_s", 1) for m in ("pihr", "cc1", "cc2")]) + " |")
-    out += ["", "Where the resets fall (fraction of picks / of placements that needed a reset, over all seeds):", "",
+        for rule in RULES:
+            path = args.out / f"{scene}-{t}-{rule}.json"
+            pihr(["simulate", "--generate", scene, "--threshold", t, "--methods", ",".join(METHODS),
+                  "--translation-rule", rule, "--seeds", str(args.seeds), "--no-progress", "--json", str(path)])
+            docs[(scene, t, rule)] = json.loads(path.read_text())
+    out = [f"Made by `python bench/single_user_study.py --seeds {args.seeds}`; each row also by "
+           f"`pihr simulate --generate SCENE --threshold T --methods pihr,cc1,cc2 --translation-rule RULE "
+           f"--seeds {args.seeds}`. Means over seeds of PIHR / CC1 / CC2, PIHR's reduction against CC1 "
+           "((CC1 − PIHR) / CC1) and the paired t-test's p over seeds.", ""]
+    for metric, (title, digits) in TITLES.items():
+        out += [f"## {title}", "",
+                "| scene | T | one-sided PIHR / CC1 / CC2 | vs CC1 | p | two-sided PIHR / CC1 / CC2 | vs CC1 | p | paper |",
+                "|---|---|---|---:|---:|---|---:|---:|---|"]
+        for scene, t in CONDITIONS:
+            out.append(f"| {scene} | {t} | {cell(docs[(scene, t, 'one-sided')], metric, digits)} | "
+                       f"{cell(docs[(scene, t, 'two-sided')], metric, digits)} | "
+                       f"{PAPER.get(metric, {}).get((scene, t), '')} |")
+        out.append("")
+    out += ["## Where the resets fall (one-sided; fraction of picks / of placements that needed a reset)", "",
             "| scene | T | PIHR pick | PIHR place | CC1 pick | CC1 place | CC2 pick | CC2 place |",
-            "|---|---|---|---|---|---|---|---|"]
-    for key, d in docs.items():
+            "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for scene, t in CONDITIONS:
         cells = []
-        for m in ("pihr", "cc1", "cc2"):
-            rs = [r for r in d["runs"] if r["method"] == m]
+        for m in METHODS:
+            rs = [r for r in docs[(scene, t, "one-sided")]["runs"] if r["method"] == m]
             for phase in ("pick", "place"):
                 xs = [x[3] for r in rs for x in r["decisions"] if x[0] == phase]
                 cells.append(f"{sum(xs) / len(xs):.2f}")
-        out.append(f"| {key[0]} | {key[1]} | " + " | ".join(cells) + " |")
+        out.append(f"| {scene} | {t} | " + " | ".join(cells) + " |")
+    args.markdown.parent.mkdir(parents=True, exist_ok=True)
     args.markdown.write_text("\n".join(out) + "\n")
     print("\n".join(out))
     return 0

@@ -215,7 +215,7 @@ def test_selection_properties(case, t, method, shift, weighted):
         assert dist[dec.prop] == np.min(np.where(mask, dist, np.inf))  # the nearest free prop
     if method in ("expected",) or method.startswith("lookahead"):
         # no target known (free mode): a reset-free pick whenever a free prop allows one
-        theta, g = gains(hand_r, hand_v, scene.props, scene.objects[obj])
+        theta, g = gains(hand_r, hand_v, scene.props, scene.objects[obj], t.translation_rule)
         free_ok = mask & ~needs_reset(theta, g, t)
         assert dec.needs_reset == (not free_ok.any())
     assert_identical(dec, planner.select(scene, obj, hand_r, hand_v, available=mask, weights=w))

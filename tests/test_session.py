@@ -292,7 +292,8 @@ def test_reset_gains_from_the_reset_point_are_logged():
     for i in s.interactions:
         assert i.needs_reset
         assert i.theta_from_reset is not None and i.gain_from_reset is not None
-        assert np.isfinite(i.theta_from_reset) and i.gain_from_reset >= 1.0
+        assert np.isfinite(i.theta_from_reset) and i.gain_from_reset > 0.0  # one-sided: below 1 when shorter
+        assert i.over_from_reset == bool(needs_reset(i.theta_from_reset, i.gain_from_reset, T2))
 
 
 # --- offsets and the warp ---------------------------------------------------------------------

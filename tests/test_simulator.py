@@ -254,10 +254,11 @@ def test_cli_json_records_the_command(cli_run):
 def test_cli_table_has_every_condition_and_the_reduction(cli_run):
     _, out, doc = cli_run
     assert "scene U, thresholds T2" in out
-    for title in ("Reset rate", "Hand distance per move (m)", "Task completion time (s)"):
+    for title in ("Reset rate", "Hand distance per move (m)", "Task completion time (s)",
+                  "Post-reset over-threshold rate"):
         assert title in out
     sections = out.split("reduction = ")[1:]
-    assert len(sections) == 3
+    assert len(sections) == 4
     sections[-1], times = sections[-1].split("Decision time", 1)
     time_rows = {ln.split()[0]: ln.split()[1:] for ln in times.splitlines()[2:] if ln.startswith("  ") and ln.split()}
     assert set(time_rows) == set(METHODS)

@@ -15,7 +15,10 @@ import pytest
 from server.retargeting import PIHR, PRESETS, Scene, Table, gains, needs_reset, object_weights
 from server.retargeting.strategies import STRATEGIES, WeightedParams, user_closeness
 
-T2 = PRESETS["T2"]
+T2 = PRESETS["T2"].with_rule("two-sided")
+"""The hand-made layouts here (the paper's Fig. 7 below) were laid out on the two-sided reading
+of the translation gain: their resets include virtual paths shorter than the real one (g = 1.31
+for V4 under Equivalent), which one-sided does not limit (DESIGN §2)."""
 P = WeightedParams(w1=0.6, w2=0.25, w3=2.0)
 
 
@@ -301,7 +304,7 @@ def fig7_place(layout, strategy, params):
                               objects=after.objects, d_valid=d_valid, r_region=r_region, params=params)
 
     pick = planner.select(after, 3, hand2, hand2, weights=weights2)
-    theta, g = gains(hand2, hand2, place.location, layout["V4"])
+    theta, g = gains(hand2, hand2, place.location, layout["V4"], T2.translation_rule)
     return place, pick, bool(needs_reset(theta, g, T2)), used["w"]
 
 
@@ -313,7 +316,7 @@ def test_fig7_weighted_leaves_r1_for_user2s_next_object(params):
         place, pick, reset, w = fig7_place(FIG7, strategy, params)
         reset_for_v4[strategy] = reset
         # R1 from each placement candidate to V4: does user2's pick need a reset?
-        theta, g = gains(hand2, hand2, place.candidates, FIG7["V4"])
+        theta, g = gains(hand2, hand2, place.candidates, FIG7["V4"], T2.translation_rule)
         usable = ~needs_reset(theta, g, T2)
         assert usable.any() and (~usable).any()
         best_usable = place.importance[usable].max()

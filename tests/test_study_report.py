@@ -47,7 +47,9 @@ def test_export_writes_every_record_with_its_documented_columns(demo_log, tmp_pa
     col = {c: i for i, c in enumerate(header)}
     got = [[r[col["phase"]], r[col["object"]], r[col["prop"]], r[col["needs_reset"]] == "True"] for r in rows]
     assert got == live["decisions"]
-    assert all(float(r[col["theta_deg"]]) >= 0 and float(r[col["gain"]]) >= 1 for r in rows)
+    assert all(float(r[col["theta_deg"]]) >= 0 and float(r[col["gain"]]) > 0 for r in rows)
+    # a reset redirection says whether it was still over the thresholds from the reset point
+    assert all((r[col["over_from_reset"]] in ("True", "False")) == (r[col["needs_reset"]] == "True") for r in rows)
     header, rows = _csv(tmp_path / "users.csv")
     assert tuple(header) == USER_COLUMNS
     assert sum(int(r[3]) for r in rows) == live["resets"] and sum(int(r[2]) for r in rows) == live["redirections"]
@@ -132,9 +134,11 @@ def test_report_writes_markdown_csv_and_box_plots(sim_json, demo_log, tmp_path, 
     for title in ("Reset rate", "Hand distance per move (m)", "Task completion time (s)"):
         assert f"## {title}" in md
     header, rows = _csv(tmp_path / "pairs.csv")
-    assert header[:3] == ["metric", "condition", "against"] and len(rows) == 3 * 6
+    # reset rate, distance, time and the post-reset rate; no gap for single-user runs
+    assert header[:3] == ["metric", "condition", "against"] and len(rows) == 4 * 6
+    assert "reset_rate_gap" not in {r[0] for r in rows}
     header, rows = _csv(tmp_path / "anova.csv")
-    assert len(rows) == 3 and "eps" in header
+    assert len(rows) == 4 and "eps" in header
     assert (tmp_path / "boxplots.png").stat().st_size > 10_000
     # a session log is a run too: the demo's log beside the demo's simulated runs
     out2 = tmp_path / "logs"

@@ -37,8 +37,18 @@ class WeightedParams:
     """Weight of another user's other objects."""
     w3: float = 1.25
     """Balance factor (> 1) for the users with the lowest and highest proxy closeness."""
+    near: str = "R"
+    """What "near another user" means: within ``R`` of that user's hands (the paper's reading),
+    or within ``D`` (a variant: R ≈ 3.4–3.8·D covers most of the table, so w2 hardly applies)."""
+    balance: str = "step"
+    """``step``: the lowest-closeness user's objects ×w3, the highest's ÷w3 (the paper's);
+    ``continuous`` (a variant): every user's objects × w3^s, s = (mean − own closeness) / spread
+    clipped to [−1, 1], with spread = D·√|props| per object, so that a small imbalance moves the
+    weights a little and a large one fully."""
 
     def __post_init__(self) -> None:
+        if self.near not in ("R", "D") or self.balance not in ("step", "continuous"):
+            raise ValueError(f"weighted strategy: near is R or D, balance step or continuous, got {self}")
         # The paper's strategy has 0 < w2 < w1 < 1 < w3; the closed bounds are allowed for
         # experiments (w3 = 1 turns the balance off, w2 = w1 the near/far distinction).
         if not (0.0 <= self.w2 <= self.w1 <= 1.0 and self.w3 >= 1.0):
@@ -80,12 +90,20 @@ def object_weights(strategy: str, owners: Sequence[str | None], user: str, *,
             if other == user:
                 continue
             mid = (np.asarray(real, dtype=float) + np.asarray(virtual, dtype=float)) / 2.0
-            near = np.linalg.norm(objects - mid, axis=1) <= r_region
+            near = np.linalg.norm(objects - mid, axis=1) <= (r_region if params.near == "R" else d_valid)
             theirs = np.array([o == other for o in owners])
             w = np.where(theirs & near, params.w1, w)
         users = list(dict.fromkeys([u for u in owners if u is not None] + [user]))
         closeness = user_closeness(props, objects, owners, users, d_valid, active)
-        if len(users) > 1:
+        if len(users) > 1 and params.balance == "continuous":
+            owner_arr = np.array(owners, dtype=object)
+            counts = {u: max(int(np.count_nonzero(owner_arr == u)), 1) for u in users}
+            per_object = {u: c / counts[u] for u, c in closeness.items()}
+            mean = sum(per_object.values()) / len(per_object)
+            spread = max(float(d_valid) * np.sqrt(props.shape[0]), 1e-12)
+            for u, c in per_object.items():
+                w = np.where(owner_arr == u, w * params.w3 ** float(np.clip((mean - c) / spread, -1.0, 1.0)), w)
+        elif len(users) > 1:
             lo = min(closeness.values())
             hi = max(closeness.values())
             # Closeness values equal but for rounding (mirror-image layouts) are ties: no balance.

@@ -72,7 +72,7 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
     out = []
     if title:
         out.append(title)
-    for metric in metrics:
+    for metric in (m for m in metrics if all(m in r for r in runs)):  # older runs lack newer figures
         digits = 1 if metric == "completion_time_s" else (3 if metric in RATES else 2)
         out.append(f"\n{TITLES.get(metric, metric)}  (reduction = (CC − {reference}) / CC; paired t-test over seeds)")
         header = f"  {'condition':<22} {'mean ± sd':>18} {'reduction':>10} {'p':>9} {'Cohen d':>8}  effect"
