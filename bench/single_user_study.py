@@ -22,6 +22,8 @@ from server.cli import main as pihr  # noqa: E402
 CONDITIONS = (("U", "T2"), ("C", "T2"), ("U", "T1"), ("U", "T3"))
 RULES = ("one-sided", "two-sided")
 METHODS = ("pihr", "cc1", "cc2")
+AWARE = "pihr+reset-aware"
+"""The commands' default PIHR (beyond the paper; docs/ahead.md), run beside the paper's."""
 # The paper's figures (PIHR / CC1 / CC2): Table 1 (reset rate, T2), Tables 3–4 (hand distance),
 # Tables 5–6 (completion time). Its Table 2 (reset rate at T1 and T3) gives no numbers in the text,
 # only that PIHR is significantly better at every threshold; Table 6 has no T3 row.
@@ -44,14 +46,21 @@ def by_seed(doc: dict, method: str, metric: str) -> np.ndarray:
     return np.array([r[metric] for r in rs], dtype=float)
 
 
-def cell(doc: dict, metric: str, digits: int) -> str:
-    """PIHR / CC1 / CC2 means, PIHR's reduction against CC1 and its paired p."""
-    vals = {m: by_seed(doc, m, metric) for m in METHODS}
-    means = " / ".join(f"{vals[m].mean():.{digits}f}" for m in METHODS)
-    cc1, ec = vals["cc1"].mean(), vals["pihr"].mean()
+def against_cc1(vals: dict, method: str) -> str:
+    """``method``'s reduction against CC1 ((CC1 − it) / CC1) and the paired t-test's p."""
+    cc1, ec = vals["cc1"].mean(), vals[method].mean()
     red = (cc1 - ec) / cc1 if cc1 else 0.0
-    p = stats.ttest_rel(vals["pihr"], vals["cc1"]).pvalue if np.any(vals["pihr"] != vals["cc1"]) else 1.0
-    return f"{means} | {red * 100:+.1f}% | {'< 0.001' if p < 0.001 else f'{p:.3f}'}"
+    p = stats.ttest_rel(vals[method], vals["cc1"]).pvalue if np.any(vals[method] != vals["cc1"]) else 1.0
+    return f"{red * 100:+.1f}% ({'< 0.001' if p < 0.001 else f'{p:.3f}'})"
+
+
+def cell(doc: dict, metric: str, digits: int) -> str:
+    """PIHR / CC1 / CC2 means and PIHR's reduction against CC1; the reset-aware PIHR's mean and
+    its reduction against CC1."""
+    vals = {m: by_seed(doc, m, metric) for m in (*METHODS, AWARE)}
+    means = " / ".join(f"{vals[m].mean():.{digits}f}" for m in METHODS)
+    return (f"{means} | {against_cc1(vals, 'pihr')} | {vals[AWARE].mean():.{digits}f} | "
+            f"{against_cc1(vals, AWARE)}")
 
 
 def main() -> int:
@@ -65,20 +74,21 @@ def main() -> int:
         for rule in RULES:
             path = args.out / f"{scene}-{t}-{rule}.json"
             pihr(["simulate", "--generate", scene, "--threshold", t, "--methods", ",".join(METHODS),
-                  "--translation-rule", rule, "--seeds", str(args.seeds), "--no-progress", "--json", str(path)])
+                  "--translation-rule", rule, "--reset-aware", "both", "--seeds", str(args.seeds), "--no-progress", "--json", str(path)])
             docs[(scene, t, rule)] = json.loads(path.read_text())
     out = [f"Made by `python bench/single_user_study.py --seeds {args.seeds}`; each row also by "
            f"`pihr simulate --generate SCENE --threshold T --methods pihr,cc1,cc2 --translation-rule RULE "
-           f"--seeds {args.seeds}`. Means over seeds of PIHR / CC1 / CC2, PIHR's reduction against CC1 "
-           "((CC1 − PIHR) / CC1) and the paired t-test's p over seeds.", ""]
+           f"--reset-aware both --seeds {args.seeds}`. Means over seeds of the paper's PIHR / CC1 / CC2, "
+           "PIHR's reduction against CC1 ((CC1 − PIHR) / CC1) with the paired t-test's p over seeds in "
+           "brackets; then the same for reset-aware PIHR (RA, the commands' default, beyond the paper).", ""]
     for metric, (title, digits) in TITLES.items():
         out += [f"## {title}", "",
-                "| scene | T | one-sided PIHR / CC1 / CC2 | vs CC1 | p | two-sided PIHR / CC1 / CC2 | vs CC1 | p | paper |",
-                "|---|---|---|---:|---:|---|---:|---:|---|"]
+                "| scene | T | rule | PIHR / CC1 / CC2 | PIHR vs CC1 (p) | RA | RA vs CC1 (p) | paper PIHR / CC1 / CC2 |",
+                "|---|---|---|---|---:|---:|---:|---|"]
         for scene, t in CONDITIONS:
-            out.append(f"| {scene} | {t} | {cell(docs[(scene, t, 'one-sided')], metric, digits)} | "
-                       f"{cell(docs[(scene, t, 'two-sided')], metric, digits)} | "
-                       f"{PAPER.get(metric, {}).get((scene, t), '')} |")
+            for rule in RULES:
+                paper = PAPER.get(metric, {}).get((scene, t), "") if rule == "one-sided" else ""
+                out.append(f"| {scene} | {t} | {rule} | {cell(docs[(scene, t, rule)], metric, digits)} | {paper} |")
         out.append("")
     out += ["## Where the resets fall (one-sided; fraction of picks / of placements that needed a reset)", "",
             "| scene | T | PIHR pick | PIHR place | CC1 pick | CC1 place | CC2 pick | CC2 place |",

@@ -39,9 +39,9 @@ def _add_translation_rule(p) -> None:
 
 
 def _add_reset_aware(p) -> None:
-    p.add_argument("--reset-aware", action="store_true",
+    p.add_argument("--reset-aware", choices=["on", "off"], default="on",
                    help="PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the "
-                        "reset point (docs/ahead.md)")
+                        "reset point (default on; off: the paper's PIHR; docs/ahead.md)")
 
 
 def _with_rule(spec, args):
@@ -68,9 +68,10 @@ def _add_simulate(sub) -> None:
                    help="comma list of " + ",".join(SIM_METHODS) + " (oracle: the bound of a beam search over "
                         "the whole known script; docs/ahead.md)")
     p.add_argument("--beam", type=int, default=64, help="oracle: beam width of its search (default 64)")
-    p.add_argument("--reset-aware", choices=["off", "on", "both"], default="off",
+    p.add_argument("--reset-aware", choices=["on", "off", "both"], default="on",
                    help="PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the "
-                        "reset point (docs/ahead.md); both: each PIHR condition both ways, side by side")
+                        "reset point (default on; off: the paper's PIHR; both: each PIHR condition both ways, side "
+                        "by side; docs/ahead.md)")
     p.add_argument("--strategies", type=_csv, default=["equivalent"], help="comma list of " + ",".join(STRATEGIES))
     p.add_argument("--seeds", type=int, default=10, help="number of seeds (default 10)")
     p.add_argument("--seed-start", type=int, default=0)
@@ -133,7 +134,7 @@ def cmd_simulate(args) -> int:
             f"{thresholds.translation_rule}), " \
             f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves" + ("" if args.scene else " per user")
     conditions = [c.condition for c in configs]
-    reference = next((c for c in ("pihr/weighted", "pihr/weighted+reset-aware") if c in conditions), None)
+    reference = next((c for c in ("pihr/weighted+reset-aware", "pihr/weighted") if c in conditions), None)
     print(format_table(runs, title=title, reference=reference))
     if len(runs[0]["users"]) > 1:
         print("\n" + format_per_user(runs))
@@ -221,7 +222,7 @@ def cmd_serve(args) -> int:
     try:
         limits = limits_from(args)
         sync, tokens = build_sync(spec, args.method, args.strategy, args.mode, known_tokens=stored_tokens(log),
-                                  settings=EngineSettings(reset_aware=args.reset_aware),
+                                  settings=EngineSettings(reset_aware=args.reset_aware == "on"),
                                   limits=limits)
     except ValueError as e:
         log.close()
@@ -311,7 +312,7 @@ async def _demo(spec, args) -> int:
     from .simulator.report import format_per_user, format_table
     from .simulator.runner import run_record
 
-    settings = EngineSettings(reset_aware=args.reset_aware)
+    settings = EngineSettings(reset_aware=args.reset_aware == "on")
     sync, tokens = build_sync(spec, args.method, args.strategy, "script", settings=settings)
     log = EventLog(args.db)
     open_log(log, sync, identity(sync, args.method, args.strategy, "script"))

@@ -9,6 +9,7 @@ from server.cli import main
 from server.simulator import RunConfig, run_one
 from server.scene_file import load_scene
 from server.cli import DEMO_SCENE
+from server.retargeting import EngineSettings
 
 
 def test_the_demo_plays_the_chess_game_over_the_wire_as_the_simulator(tmp_path, capsys):
@@ -23,7 +24,7 @@ def test_the_demo_plays_the_chess_game_over_the_wire_as_the_simulator(tmp_path, 
     assert "Reset rate" in out and "Per user" in out
     doc = json.loads(out_json.read_text())
     wire, sim = doc["runs"][0], doc["runs"][1]
-    direct = run_one(spec, RunConfig("pihr", "weighted"), 0)
+    direct = run_one(spec, RunConfig("pihr", "weighted", settings=EngineSettings(reset_aware=True)), 0)  # the default
     assert wire["decisions"] == direct["decisions"] == sim["decisions"]
     assert wire["resets"] == direct["resets"]
     assert (tmp_path / "demo.db").exists()

@@ -458,7 +458,7 @@ def cli_doc(tmp_path_factory):
     buf = io.StringIO()
     with redirect_stdout(buf):
         rc = main(["simulate", "--generate", "two-user", "--seeds", "2", "--moves", "3", "--strategies",
-                   "equivalent,ownership,weighted", "--json", str(path), "--no-progress"])
+                   "equivalent,ownership,weighted", "--json", str(path), "--no-progress", "--reset-aware", "off"])
     return rc, buf.getvalue(), json.loads(path.read_text())
 
 

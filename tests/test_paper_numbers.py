@@ -233,3 +233,46 @@ def test_weighted_params_refuse_unknown_variants():
         WeightedParams(near="X")
     with pytest.raises(ValueError):
         WeightedParams(balance="smooth")
+
+
+def test_reset_aware_placement_adds_its_readiness_to_importance():
+    """I(aware) = I(plain) − (its PN − plain PN) + weight_ready × readiness; readiness counted here
+    one object and one prop at a time: the share of objects (after the move) that some prop, the
+    placed one at the candidate, could proxy from the reset point with no reset."""
+    scene = _corner_scene()
+    home = np.array([1.95, 0.05])
+    target = scene.objects[1] + np.array([0.1, -0.1])  # R2 carries V2 onto the corner's diagonal
+    settings = EngineSettings(reset_aware=True)
+    plain = PIHR(T2).place(scene, 1, 1, target, reset_point=home)
+    aware = PIHR(T2, settings).place(scene, 1, 1, target, reset_point=home)
+    assert np.array_equal(plain.candidates, aware.candidates)
+    needs = needs_reset(*gains(scene.props[1], scene.objects[1], plain.candidates, target), T2)
+    assert needs.any() and not needs.all()
+    pn_home = punishment(home, home, plain.candidates, target, T2)[0]
+    assert np.allclose(aware.pn, np.where(needs, 2.0 + pn_home, plain.pn))
+    after = scene.objects.copy()
+    after[1] = target
+    others = scene.props[[0, 2]]
+    ready = []
+    for c in plain.candidates:
+        props = [c, *others]
+        ok = [any(not needs_reset(*gains(home, home, p, v), T2) for p in props) for v in after]
+        ready.append(sum(ok) / len(after))
+    assert np.allclose(aware.importance - plain.importance,
+                       -(aware.pn - plain.pn) + settings.weight_ready * np.array(ready))
+    assert 0 < min(ready) < max(ready)  # the candidates differ in it: the test could fail
+
+
+def test_the_commands_run_reset_aware_pihr_unless_told_off(tmp_path):
+    out = tmp_path / "d.json"
+    assert pihr(["simulate", "--generate", "U", "--methods", "pihr,cc1", "--seeds", "2", "--moves", "6",
+                 "--no-progress", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    spec = generate("U", 1, 6, T2)
+    run = next(r for r in doc["runs"] if r["method"] == "pihr+reset-aware" and r["seed"] == 1)
+    direct = run_one(spec, RunConfig("pihr", settings=EngineSettings(reset_aware=True)), 1)
+    assert run["decisions"] == direct["decisions"] and run["resets"] == direct["resets"]
+    assert {r["method"] for r in doc["runs"]} == {"pihr+reset-aware", "cc1"}
+    assert pihr(["simulate", "--generate", "U", "--methods", "pihr", "--seeds", "1", "--moves", "6",
+                 "--no-progress", "--reset-aware", "both", "--json", str(out)]) == 0
+    assert [r["method"] for r in json.loads(out.read_text())["runs"]] == ["pihr", "pihr+reset-aware"]

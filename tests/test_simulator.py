@@ -204,7 +204,7 @@ def cli_run(tmp_path_factory):
     buf = io.StringIO()
     with redirect_stdout(buf):
         rc = main(["simulate", "--generate", "U", "--seeds", "2", "--moves", "5", "--json", str(path),
-                   "--no-progress"])
+                   "--no-progress", "--reset-aware", "off"])  # the paper's PIHR; the default is tested elsewhere
     return rc, buf.getvalue(), json.loads(path.read_text())
 
 

@@ -13,7 +13,7 @@ from typing import Literal, Protocol
 import numpy as np
 from scipy.optimize import minimize
 
-from .gains import Thresholds, gains, needs_reset
+from .gains import Thresholds, gains, needs_reset, passes
 from .geometry import footprint_fits, grid_candidates, nearest_free_location
 from .importance import combine, proxy_closeness, punishment, reset_avoidance
 from .scene import Scene
@@ -225,9 +225,10 @@ class PIHR(_Base):
         """PN of every candidate (DESIGN §6), and the gains and reset need of its redirection from
         the hand. Reset-aware (``settings.reset_aware``, beyond the paper; DESIGN §4): a candidate
         that needs a reset is judged by the redirection it will really be, from the reset point:
-        PN = 1 (the reset) + G from the reset point + 1 more if that is still over the thresholds,
-        so that among candidates that need a reset one that is below the thresholds from the reset
-        point wins, whatever the gain from the hand would have been."""
+        PN = 2 + G from the reset point + 1 more if that is still over the thresholds. The 2 keeps
+        a reset at least as costly as plain PIHR makes it (1 + G with G > 1), so that among
+        candidates that need a reset one below the thresholds from the reset point wins, whatever
+        the gain from the hand would have been."""
         pn, theta, g, needs = punishment(real, virt, cands, target, self.thresholds)
         if self.settings.reset_aware and reset_point is not None and needs.any():
             home = np.asarray(reset_point, dtype=float) - ref
@@ -235,16 +236,33 @@ class PIHR(_Base):
             pn = np.where(needs, 2.0 + pn_home, pn)
         return pn, theta, g, needs
 
-    def _ready_after_reset(self, props, target, mask, hand_real, hand_virtual, reset_point, ref) -> np.ndarray:
-        """Reset-aware selection: the free props that need a reset from the hand but none from the
-        reset point. Once a reset is made the redirection starts there, so such a prop is as good
-        a candidate as one within D, and better than one still over the thresholds from there."""
+    def _ready_after_reset(self, props, target, mask, idx, hand_real, hand_virtual, reset_point, ref) -> np.ndarray:
+        """Reset-aware selection: when every candidate ``idx`` needs a reset, the free props that
+        need none from the reset point. The reset is made anyway and the redirection then starts
+        there, so such a prop is as good a candidate as one within D, and better than one still
+        over the thresholds from there. (While a candidate needs no reset, nothing is added: a
+        far prop taken then would only move props away from the objects they serve.)"""
         real, virt = np.asarray(hand_real, dtype=float) - ref, np.asarray(hand_virtual, dtype=float) - ref
-        home = np.asarray(reset_point, dtype=float) - ref
         rule = self.thresholds.translation_rule
         from_hand = needs_reset(*gains(real, virt, props, target, rule), self.thresholds)
+        if not from_hand[idx].all():
+            return np.zeros(0, dtype=int)
+        home = np.asarray(reset_point, dtype=float) - ref
         from_home = needs_reset(*gains(home, home, props, target, rule), self.thresholds)
-        return np.flatnonzero(mask & from_hand & ~from_home)
+        return np.flatnonzero(mask & ~from_home)
+
+    def _readiness(self, cands, others, objects, weights, home) -> np.ndarray:
+        """Reset-aware placement: for each candidate, the weighted share of objects that some prop
+        (the other props, and the placed one at the candidate) could proxy right after a reset,
+        with no warp over the thresholds from the reset point ``home``: the chance that a later
+        pick which needs a reset is not still noticeable after it."""
+        vx, vy = (objects - home).T  # (M,)
+        ox, oy = (others - home).T  # (K',)
+        covered = passes(ox[:, None], oy[:, None], vx[None], vy[None], self.thresholds).any(axis=0)  # (M,)
+        cx, cy = (cands - home).T  # (N,)
+        ready = covered[None, :] | passes(cx[:, None], cy[:, None], vx[None], vy[None], self.thresholds)
+        total = float(weights.sum())
+        return (ready @ weights) / total if total > 0 else np.zeros(len(cands))
 
     def _weights(self, scene: Scene, weights, d_valid: float, r_region: float) -> np.ndarray:
         """Object weights: none (all 1), an array, or a callable ``(D, R) -> array`` for strategies
@@ -271,7 +289,7 @@ class PIHR(_Base):
             idx = np.array([_nearest_prop(scene, obj, mask)])
             fallback = "nearest_free_prop"
         if s.reset_aware and reset_point is not None:
-            idx = np.union1d(idx, self._ready_after_reset(props, objects[obj], mask, hand_real, hand_virtual,
+            idx = np.union1d(idx, self._ready_after_reset(props, objects[obj], mask, idx, hand_real, hand_virtual,
                                                           reset_point, ref))
         w = self._weights(scene, weights, d_valid, r_region)
         rest = np.arange(scene.n_objects) != obj
@@ -321,6 +339,10 @@ class PIHR(_Base):
         pr = reset_avoidance(cands, shift, from_virtual, others, objs, w_rest, r_region, self.thresholds)
         pn, theta, g, needs = self._punishment(real, virt, cands, tgt, reset_point, ref)
         imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, -s.weight_pn)
+        if s.reset_aware and reset_point is not None and s.weight_ready > 0:
+            after = objects.copy()
+            after[obj] = tgt
+            imp = imp + s.weight_ready * self._readiness(cands, others, after, w, np.asarray(reset_point) - ref)
         best = int(np.argmax(imp))
         return Decision(self.name, "place", prop, obj, cands[best] + ref, ref, real + ref, virt + ref,
                         float(theta[best]), float(g[best]), bool(needs[best]), d_valid=d_valid,

@@ -43,7 +43,12 @@ class EngineSettings:
     only the placement's future counts. Where nothing fits on it, ``cell``'s grid is used."""
     reset_aware: bool = False
     """PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the
-    reset point (DESIGN §4; docs/ahead.md)."""
+    reset point (DESIGN §4; docs/ahead.md). Off here, so that the engine's PIHR is the paper's;
+    the commands (``pihr simulate``, ``serve``, ``demo``) turn it on unless told ``off``, as it
+    halves the post-reset over-threshold rate with no reset rate worse beyond noise."""
+    weight_ready: float = 3.0
+    """Reset-aware PIHR: weight in a placement's I of its readiness, the share of objects a prop
+    could proxy right after a reset with no warp over the thresholds (docs/ahead.md)."""
     horizon: int = 3
     """Look-ahead planner: known next tasks it looks at (k), when the method name gives none."""
 
@@ -62,6 +67,7 @@ class EngineSettings:
             "beam_per_prop": self.beam_per_prop >= 1,
             "horizon": self.horizon >= 0,
             "future_cell": self.future_cell > 0,
+            "weight_ready": self.weight_ready >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
