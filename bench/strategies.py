@@ -2,8 +2,9 @@
 and variants of Weighted, on the two-user study (the same seeds for all) and the chess scene,
 with per-user reset rates and the fairness figure ``reset_rate_gap``.
 
-Variants of Weighted (``WeightedParams``): "near another user" within D instead of R, and a
-continuous balance term instead of the ×w3/÷w3 step; both together.
+Variants of Weighted (``WeightedParams``): "near another user" within D instead of R, a
+continuous balance term instead of the ×w3/÷w3 step, both together, and the step on the users'
+reset rates so far instead of their proxy closeness.
 
     python bench/strategies.py [--seeds 100] [--seed-start 0] [--out runs/strategies] [--markdown docs/results/strategies.md]
 """
@@ -34,6 +35,7 @@ CONDITIONS = {
                                      weighted=WeightedParams(balance="continuous")),
     "weighted near=D continuous": RunConfig("pihr", "weighted", named_strategy=True,
                                             weighted=WeightedParams(near="D", balance="continuous")),
+    "weighted resets": RunConfig("pihr", "weighted", named_strategy=True, weighted=WeightedParams(balance="resets")),
     "cc1": RunConfig("cc1"),
 }
 METRICS = ("reset_rate", "hand_distance_per_move_m", "completion_time_s", "reset_rate_gap")

@@ -276,3 +276,34 @@ def test_the_commands_run_reset_aware_pihr_unless_told_off(tmp_path):
     assert pihr(["simulate", "--generate", "U", "--methods", "pihr", "--seeds", "1", "--moves", "6",
                  "--no-progress", "--reset-aware", "both", "--json", str(out)]) == 0
     assert [r["method"] for r in json.loads(out.read_text())["runs"]] == ["pihr", "pihr+reset-aware"]
+
+
+def test_resets_balance_raises_the_user_with_more_resets():
+    owners, props, objects, hands = _two_users()
+    kw = dict(hands=hands, props=props, objects=objects, d_valid=0.3, r_region=1.5)
+    params = WeightedParams(w1=0.5, w2=0.2, w3=1.5, balance="resets")
+    # u1 has had more resets: its objects ×w3 though its proxy closeness is the better one
+    w = object_weights("weighted", owners, "u1", reset_rates={"u1": 0.5, "u2": 0.2}, params=params, **kw)
+    assert list(w[:2]) == [1.5, 1.5] and w[2] == pytest.approx(0.5 / 1.5)
+    even = object_weights("weighted", owners, "u1", reset_rates={"u1": 0.3, "u2": 0.3}, params=params, **kw)
+    assert list(even) == [1.0, 1.0, 0.5, 0.5]  # a tie: no balance
+
+
+def test_report_has_the_fairness_and_post_reset_figures_for_shared_sessions(tmp_path):
+    pytest.importorskip("pingouin")
+    from server.study_report import report
+    path = tmp_path / "two.json"
+    assert pihr(["simulate", "--generate", "two-user", "--seeds", "3", "--moves", "6", "--strategies",
+                 "equivalent,weighted", "--no-progress", "--json", str(path)]) == 0
+    result = report([path], tmp_path / "r")
+    assert {"reset_rate_gap", "post_reset_over_threshold_rate"} <= set(result["metrics"])
+    runs = json.loads(path.read_text())["runs"]
+    gap = next(s for s in result["metrics"]["reset_rate_gap"]["summary"] if s["condition"] == "pihr/weighted+reset-aware")
+    mine = [r["reset_rate_gap"] for r in runs if r["method"] == "pihr/weighted+reset-aware"]
+    assert gap["mean"] == pytest.approx(sum(mine) / len(mine))
+    per = [u for u in result["per_user"] if u["condition"] == "cc1"]
+    assert {u["user"] for u in per} == {"u1", "u2"}
+    u1 = [r["users"]["u1"]["reset_rate"] for r in runs if r["method"] == "cc1"]
+    assert next(u for u in per if u["user"] == "u1")["reset_rate"] == pytest.approx(sum(u1) / len(u1))
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert "## Reset-rate gap between users" in md and "## Per user" in md

@@ -44,11 +44,13 @@ class WeightedParams:
     """``step``: the lowest-closeness user's objects ×w3, the highest's ÷w3 (the paper's);
     ``continuous`` (a variant): every user's objects × w3^s, s = (mean − own closeness) / spread
     clipped to [−1, 1], with spread = D·√|props| per object, so that a small imbalance moves the
-    weights a little and a large one fully."""
+    weights a little and a large one fully; ``resets`` (a variant): the step, but on the users'
+    reset rates so far instead of their proximity (the user with the most resets ×w3, the fewest
+    ÷w3), aiming at the fairness figure itself."""
 
     def __post_init__(self) -> None:
-        if self.near not in ("R", "D") or self.balance not in ("step", "continuous"):
-            raise ValueError(f"weighted strategy: near is R or D, balance step or continuous, got {self}")
+        if self.near not in ("R", "D") or self.balance not in ("step", "continuous", "resets"):
+            raise ValueError(f"weighted strategy: near is R or D, balance step, continuous or resets, got {self}")
         # The paper's strategy has 0 < w2 < w1 < 1 < w3; the closed bounds are allowed for
         # experiments (w3 = 1 turns the balance off, w2 = w1 the near/far distinction).
         if not (0.0 <= self.w2 <= self.w1 <= 1.0 and self.w3 >= 1.0):
@@ -74,7 +76,8 @@ def object_weights(strategy: str, owners: Sequence[str | None], user: str, *,
                    hands: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
                    props: np.ndarray | None = None, objects: np.ndarray | None = None,
                    d_valid: float | None = None, r_region: float | None = None,
-                   params: WeightedParams = WeightedParams(), active: np.ndarray | None = None) -> np.ndarray:
+                   params: WeightedParams = WeightedParams(), active: np.ndarray | None = None,
+                   reset_rates: Mapping[str, float] | None = None) -> np.ndarray:
     """Weights (M,) of the objects for ``user``'s decision. ``weighted`` needs the users' hands
     (real, virtual) by user, the layout and the scene parameters D and R."""
     own = np.array([o in (None, user) for o in owners])
@@ -95,6 +98,8 @@ def object_weights(strategy: str, owners: Sequence[str | None], user: str, *,
             w = np.where(theirs & near, params.w1, w)
         users = list(dict.fromkeys([u for u in owners if u is not None] + [user]))
         closeness = user_closeness(props, objects, owners, users, d_valid, active)
+        if params.balance == "resets":  # the most resets so far is the worst served: the lowest "closeness"
+            closeness = {u: -float((reset_rates or {}).get(u, 0.0)) for u in users}
         if len(users) > 1 and params.balance == "continuous":
             owner_arr = np.array(owners, dtype=object)
             counts = {u: max(int(np.count_nonzero(owner_arr == u)), 1) for u in users}

@@ -199,9 +199,13 @@ class Session:
         view, _ = self._view(user)
         props, objects = view.props.copy(), self.scene.objects[kept]
 
+        rates = {u.id: u.stats["resets"] / u.stats["redirections"] if u.stats["redirections"] else 0.0
+                 for u in self.users.values()}
+
         def weights(d_valid: float, r_region: float) -> np.ndarray:
             return object_weights("weighted", owners, user.id, hands=hands, props=props, objects=objects,
-                                  d_valid=d_valid, r_region=r_region, params=self.config.weighted)
+                                  d_valid=d_valid, r_region=r_region, params=self.config.weighted,
+                                  reset_rates=rates)
         return weights
 
     def _upcoming(self, user: UserState, kept: np.ndarray, target) -> dict:
