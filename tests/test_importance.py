@@ -197,6 +197,7 @@ scene_params = st.fixed_dictionaries({
     "n_props": st.integers(1, 8),
     "n_objects": st.integers(1, 15),
     "threshold": st.sampled_from(["T1", "T2", "T3"]),
+    "rule": st.sampled_from(["one-sided", "two-sided"]),  # the engine and the reference read g alike
     "weights": st.sampled_from(["uniform", "ownership", "weighted", "random"]),
 })
 
@@ -216,7 +217,7 @@ def _random_scene(p, max_size=2.0):
 def test_selection_matches_reference(p, restrict, hand_at_object):
     rng, table, props, objects = _random_scene(p)
     scene = Scene(table, props, objects)
-    t = PRESETS[p["threshold"]]
+    t = PRESETS[p["threshold"]].with_rule(p["rule"])
     obj = int(rng.integers(scene.n_objects))
     available = None
     if restrict:
@@ -256,7 +257,8 @@ def test_placement_matches_reference(p, cell, variant, sized):
 def test_placement_matches_reference_fixed_seeds(seed):
     """Hypothesis favours small scenes; these are full-size ones (3 cm cells, hundreds of candidates)."""
     p = {"seed": 1000 + seed, "n_props": 3 + seed % 6, "n_objects": 6 + seed, "threshold": f"T{1 + seed % 3}",
-         "weights": ["uniform", "ownership", "weighted", "random"][seed % 4]}
+         "weights": ["uniform", "ownership", "weighted", "random"][seed % 4],
+         "rule": ["one-sided", "two-sided"][(seed // 2) % 2]}
     _check_placement(p, 0.03, ["none", "origin", "rest"][seed % 3], seed % 2 == 1, max_size=2.5)
 
 
@@ -264,7 +266,7 @@ def _check_placement(p, cell, variant, sized, max_size=2.0):
     rng, table, props, objects = _random_scene(p, max_size)
     prop_sizes = rng.uniform(0.05, 0.15, p["n_props"]) if sized else None
     scene = Scene(table, props, objects, prop_sizes=prop_sizes)
-    t = PRESETS[p["threshold"]]
+    t = PRESETS[p["threshold"]].with_rule(p["rule"])
     prop, obj = int(rng.integers(scene.n_props)), int(rng.integers(scene.n_objects))
     target = table.lo + rng.uniform(0, 1, 2) * np.asarray(table.size)
     kw = {}
