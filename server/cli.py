@@ -359,7 +359,8 @@ async def _demo(spec, args) -> int:
         await serving
         log.close()
     ms = [i.decision_ms for i in sync.session.interactions]
-    live_run = run_record(sync.session, f"{args.method}/{args.strategy} (wire)", args.seed, ms)
+    live_run = run_record(sync.session, RunConfig(args.method, args.strategy, named_strategy=True,
+                                                  settings=settings).condition + " (wire)", args.seed, ms)
     sim = run_one(spec, RunConfig(args.method, args.strategy, named_strategy=True, settings=settings), args.seed)
     sim["method"] += " (sim)"
     base = run_one(spec, RunConfig("cc1"), args.seed)
@@ -367,7 +368,8 @@ async def _demo(spec, args) -> int:
     same = live_run["decisions"] == sim["decisions"]
     print()
     print(format_table([live_run, sim, base], reference=live_run["method"],
-                       title=f"scene {spec.name}, thresholds {spec.thresholds.name}, {n} moves, one session "
+                       title=f"scene {spec.name}, thresholds {spec.thresholds.name} ({spec.thresholds.translation_rule}), "
+                             f"{n} moves, one session "
                              f"(completion time: live at {args.speed:g}× speed; simulated at a person's speed)"))
     print("\n" + format_per_user([live_run, sim, base]))
     offsets = sum(len(b.offsets) for b in nets)

@@ -20,6 +20,11 @@ TITLES = {"reset_rate": "Reset rate", "hand_distance_per_move_m": "Hand distance
 RATES = {"reset_rate", "post_reset_over_threshold_rate", "reset_rate_gap"}
 
 
+def _width(conditions) -> int:
+    """The condition column's width: 22, or the longest name."""
+    return max(22, *(len(c) for c in conditions))
+
+
 def effect_label(d: float) -> str:
     for bound, name in LABELS:
         if abs(d) > bound:
@@ -69,13 +74,14 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
                  reference: str | None = None, title: str = "") -> str:
     methods = list(dict.fromkeys(r["method"] for r in runs))
     reference = reference or next((m for m in methods if m.startswith("pihr")), methods[0])
+    w = _width(methods)
     out = []
     if title:
         out.append(title)
     for metric in (m for m in metrics if all(m in r for r in runs)):  # older runs lack newer figures
         digits = 1 if metric == "completion_time_s" else (3 if metric in RATES else 2)
         out.append(f"\n{TITLES.get(metric, metric)}  (reduction = (CC − {reference}) / CC; paired t-test over seeds)")
-        header = f"  {'condition':<22} {'mean ± sd':>18} {'reduction':>10} {'p':>9} {'Cohen d':>8}  effect"
+        header = f"  {'condition':<{w}} {'mean ± sd':>18} {'reduction':>10} {'p':>9} {'Cohen d':>8}  effect"
         out.append(header)
         out.append("  " + "-" * (len(header) - 2))
         for row in comparison_rows(runs, metric, reference):
@@ -83,10 +89,10 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
             if "p" in row and row["n"] > 1:
                 p = "< 0.001" if row["p"] < 0.001 else f"{row['p']:.3f}"
                 star = "*" if row["p"] < 0.05 else " "
-                out.append(f"  {row['condition']:<22} {ms:>18} {row['reduction']*100:>9.1f}% {p:>8}{star} "
+                out.append(f"  {row['condition']:<{w}} {ms:>18} {row['reduction']*100:>9.1f}% {p:>8}{star} "
                            f"{row['d']:>8.2f}  {row['effect']}")
             else:
-                out.append(f"  {row['condition']:<22} {ms:>18} {'':>10} {'':>9} {'':>8}")
+                out.append(f"  {row['condition']:<{w}} {ms:>18} {'':>10} {'':>9} {'':>8}")
     if all("decision_ms" in r or "oracle" in r for r in runs):
         out.append("\n" + format_decision_times(runs))
     return "\n".join(out)
@@ -96,19 +102,20 @@ def format_decision_times(runs: list[dict]) -> str:
     """Per condition: the decision time (median over runs of each run's p50 and p99, and the
     largest); the oracle, which plans the whole script before the first move, its search time."""
     methods = list(dict.fromkeys(r["method"] for r in runs))
+    w = _width(methods)
     out = ["Decision time (ms; median over runs of each run's p50 and p99, largest of all)",
-           f"  {'condition':<22} {'p50':>8} {'p99':>8} {'max':>8}"]
+           f"  {'condition':<{w}} {'p50':>8} {'p99':>8} {'max':>8}"]
     for m in methods:
         rs = [r for r in runs if r["method"] == m]
         if "oracle" in rs[0]:
             search = np.array([r["oracle"]["search_s"] for r in rs])
-            out.append(f"  {m:<22} {'':>8} {'':>8} {'':>8}  (plans the whole script: {np.median(search):.1f} s "
+            out.append(f"  {m:<{w}} {'':>8} {'':>8} {'':>8}  (plans the whole script: {np.median(search):.1f} s "
                        f"per run, beam {rs[0]['oracle']['beam']})")
             continue
         p50 = np.median([r["decision_ms"]["p50"] for r in rs])
         p99 = np.median([r["decision_ms"]["p99"] for r in rs])
         mx = max(r["decision_ms"]["max"] for r in rs)
-        out.append(f"  {m:<22} {p50:>8.2f} {p99:>8.2f} {mx:>8.2f}")
+        out.append(f"  {m:<{w}} {p50:>8.2f} {p99:>8.2f} {mx:>8.2f}")
     return "\n".join(out)
 
 
@@ -116,9 +123,10 @@ def format_per_user(runs: list[dict]) -> str:
     """Per condition and user: reset rate and hand distance per move, mean ± sd over seeds; and
     the fairness figure, the gap between the users' reset rates (max − min), mean ± sd."""
     methods = list(dict.fromkeys(r["method"] for r in runs))
+    w = _width(methods)
     users = list(runs[0]["users"])
     out = ["Per user  (reset rate; hand distance per move, m; reset-rate gap between users)",
-           f"  {'condition':<22} " + " ".join(f"{u + ' reset':>16} {u + ' dist':>13}" for u in users)
+           f"  {'condition':<{w}} " + " ".join(f"{u + ' reset':>16} {u + ' dist':>13}" for u in users)
            + f" {'gap':>16}"]
     for m in methods:
         rs = [r for r in runs if r["method"] == m]
@@ -130,5 +138,5 @@ def format_per_user(runs: list[dict]) -> str:
             cells.append(f"{rr.mean():>8.3f} ± {sd(rr):.3f} {hd.mean():>6.2f} ± {sd(hd):.2f}")
         gap = np.array([r["reset_rate_gap"] for r in rs])
         cells.append(f"{gap.mean():>8.3f} ± {sd(gap):.3f}")
-        out.append(f"  {m:<22} " + " ".join(cells))
+        out.append(f"  {m:<{w}} " + " ".join(cells))
     return "\n".join(out)
