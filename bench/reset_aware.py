@@ -16,9 +16,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from tables import paired_p, publish  # noqa: E402
 
 from server.cli import main as pihr  # noqa: E402
 
@@ -29,11 +31,6 @@ THRESHOLDS = ("T1", "T2", "T3")
 def _series(doc: dict, method: str, metric: str) -> np.ndarray:
     rs = sorted((r for r in doc["runs"] if r["method"] == method), key=lambda r: r["seed"])
     return np.array([r[metric] for r in rs], dtype=float)
-
-
-def _p(a: np.ndarray, b: np.ndarray) -> str:
-    p = stats.ttest_rel(a, b).pvalue if np.any(a != b) else 1.0
-    return "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
 def sweep(args, weights: list[float]) -> int:
@@ -57,17 +54,14 @@ def sweep(args, weights: list[float]) -> int:
             rr = np.array([r["reset_rate"] for r in rs])
             po = np.mean([r["post_reset_over_threshold_rate"] for r in rs])
             hd = np.mean([r["hand_distance_per_move_m"] for r in rs])
-            p = _p(rr, base) if i else ""
+            p = paired_p(rr, base) if i else ""
             lines.append(f"| {kind} | {label} | {rr.mean():.3f} | {p} | {po:.3f} | {hd:.2f} |")
             out.append({"scene": kind, "weight_ready": None if i == 0 else weights[i - 1],
                         "reset_rate": float(rr.mean()), "post_reset_over_threshold_rate": float(po),
                         "hand_distance_per_move_m": float(hd)})
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "sweep.json").write_text(json.dumps(out, indent=1))
-    args.markdown.parent.mkdir(parents=True, exist_ok=True)
-    args.markdown.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0
+    return publish(lines, args.markdown)
 
 
 def main(argv=None) -> int:
@@ -93,7 +87,7 @@ def main(argv=None) -> int:
             row = {"scene": scene, "threshold": t, "plain": plain, "aware": aware}
             for metric in ("reset_rate", "post_reset_over_threshold_rate"):
                 a, b = _series(doc, plain, metric), _series(doc, aware, metric)
-                row[metric] = {"plain": float(a.mean()), "aware": float(b.mean()), "p": _p(a, b)}
+                row[metric] = {"plain": float(a.mean()), "aware": float(b.mean()), "p": paired_p(a, b)}
             rows.append(row)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.json").write_text(json.dumps(rows, indent=1))
@@ -107,10 +101,7 @@ def main(argv=None) -> int:
         rr, po = r["reset_rate"], r["post_reset_over_threshold_rate"]
         lines.append(f"| {r['scene']} | {r['threshold']} | {rr['plain']:.3f} | {rr['aware']:.3f} | {rr['p']} | "
                      f"{po['plain']:.3f} | {po['aware']:.3f} | {po['p']} |")
-    args.markdown.parent.mkdir(parents=True, exist_ok=True)
-    args.markdown.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0
+    return publish(lines, args.markdown)
 
 
 if __name__ == "__main__":

@@ -13,9 +13,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from tables import paired_p, publish  # noqa: E402
 
 from server.cli import main as pihr  # noqa: E402
 
@@ -50,8 +52,7 @@ def against_cc1(vals: dict, method: str) -> str:
     """``method``'s reduction against CC1 ((CC1 − it) / CC1) and the paired t-test's p."""
     cc1, ec = vals["cc1"].mean(), vals[method].mean()
     red = (cc1 - ec) / cc1 if cc1 else 0.0
-    p = stats.ttest_rel(vals[method], vals["cc1"]).pvalue if np.any(vals[method] != vals["cc1"]) else 1.0
-    return f"{red * 100:+.1f}% ({'< 0.001' if p < 0.001 else f'{p:.3f}'})"
+    return f"{red * 100:+.1f}% ({paired_p(vals[method], vals['cc1'])})"
 
 
 def cell(doc: dict, metric: str, digits: int) -> str:
@@ -101,10 +102,7 @@ def main() -> int:
                 xs = [x[3] for r in rs for x in r["decisions"] if x[0] == phase]
                 cells.append(f"{sum(xs) / len(xs):.2f}")
         out.append(f"| {scene} | {t} | " + " | ".join(cells) + " |")
-    args.markdown.parent.mkdir(parents=True, exist_ok=True)
-    args.markdown.write_text("\n".join(out) + "\n")
-    print("\n".join(out))
-    return 0
+    return publish(out, args.markdown)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,9 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from tables import publish  # noqa: E402
 
 from server.retargeting import Thresholds  # noqa: E402
 from server.retargeting.strategies import WeightedParams  # noqa: E402
@@ -51,7 +54,7 @@ def study(factory, seeds) -> list[dict]:
 
 
 def table(runs: list[dict], reference: str) -> tuple[list[str], dict]:
-    lines = [f"| condition | " + " | ".join(f"{m} (p vs {reference})" for m in METRICS) + " | u1 reset | u2 reset |",
+    lines = ["| condition | " + " | ".join(f"{m} (p vs {reference})" for m in METRICS) + " | u1 reset | u2 reset |",
              "|---|" + "---:|" * (len(METRICS) + 2)]
     data: dict = {}
     rows = {m: {r["condition"]: r for r in comparison_rows(runs, m, reference)} for m in METRICS}
@@ -93,10 +96,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"strategies-{args.seed_start}.json").write_text(json.dumps(
         {"seeds": seeds, "two_user": two_data, "chess": chess_data}, indent=1))
-    args.markdown.parent.mkdir(parents=True, exist_ok=True)
-    args.markdown.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0
+    return publish(lines, args.markdown)
 
 
 if __name__ == "__main__":

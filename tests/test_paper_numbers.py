@@ -106,7 +106,6 @@ def test_post_reset_over_threshold_counted_by_its_rule(rule):
     record, session = _session_of(spec, RunConfig("pihr", "weighted"), 1)
     counted = {u.id: 0 for u in spec.users}
     resets = {u.id: 0 for u in spec.users}
-    reset_point = {u.id: np.asarray(u.reset_point, dtype=float) for u in spec.users}
     for i in session.interactions:
         if not i.needs_reset:
             assert i.over_from_reset is None
