@@ -70,7 +70,8 @@ def view_state(session: Session, connected: set[str] | None = None) -> dict:
                       "chosen": _xy(last.location)}
     return {
         "type": "view",
-        "scene": spec.name, "method": getattr(session.planner, "name", "?"),
+        "scene": spec.name, "method": getattr(session.planner, "name", "?") + (
+            " (reset-aware)" if getattr(getattr(session.planner, "settings", None), "reset_aware", False) else ""),
         "table": {"origin": _xy(scene.table.lo), "size": [float(scene.table.size[0]), float(scene.table.size[1])]},
         "props": [{"id": p.id, "position": _xy(scene.props[i]), "size": float(sizes[i]),
                    "held_by": session.held.get(i)} for i, p in enumerate(spec.props)],
