@@ -29,7 +29,7 @@ from clients.netbot import NetBot
 from protocol import ErrorMsg, PlanMsg, ResetPromptMsg, TaskMsg, parse_server
 from server.eventlog import EventLog
 from server.journal import Journal, LogMismatch, identity, open_log
-from server.retargeting import make_planner
+from server.retargeting import EngineSettings, make_planner
 from server.scenario import generate
 from server.scene_file import dump_scene
 from server.session import Session, SessionConfig
@@ -259,6 +259,6 @@ def test_sigkill_mid_session_resumes_from_the_log_and_loses_no_acknowledged_even
     finally:
         server.kill()
     log, decisions = check_log_after_kills(db, heard)
-    sim = run_one(spec, RunConfig("pihr", "weighted"), 3)
+    sim = run_one(spec, RunConfig("pihr", "weighted", settings=EngineSettings(reset_aware=True)), 3)  # serve's default
     assert decisions == sim["decisions"]
     assert sum(1 for _ in log.execute("SELECT 1 FROM events WHERE kind = 'join'")) >= 8  # 2 users × 4 lives

@@ -21,7 +21,7 @@ from server.app import Outbox
 from server.eventlog import EventLog
 from server.journal import Journal, identity, open_log
 from server.limits import Limits
-from server.retargeting import make_planner
+from server.retargeting import EngineSettings, make_planner
 from server.scenario import generate
 from server.session import Session, SessionConfig
 from server.simulator import RunConfig, run_one
@@ -268,7 +268,9 @@ def test_twenty_sigkills_mid_move_each_resumed_from_the_log(tmp_path, report_fig
         server.kill()
     log, decisions = tr.check_log_after_kills(db, heard)
     received = [f for life in heard for f in life if f["type"] in tr.ACKNOWLEDGED]
-    assert decisions == run_one(spec, RunConfig("pihr", "weighted"), 3)["decisions"]
+    # `pihr serve` runs reset-aware PIHR unless told otherwise
+    assert decisions == run_one(spec, RunConfig("pihr", "weighted", settings=EngineSettings(reset_aware=True)),
+                                3)["decisions"]
     lives = log.execute("SELECT COUNT(*) FROM events WHERE kind = 'join'").fetchone()[0]
     assert lives >= 2 * 21
     report_figures("faults", [f"20 SIGKILLs mid-move, {lives} joins over 21 lives: {len(received)} acknowledged "
