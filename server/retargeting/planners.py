@@ -61,6 +61,9 @@ class Decision:
 
 
 class Planner(Protocol):
+    """What the session calls. ``reset_point``: the user's, where a redirection that needs a reset
+    starts from (a reset-aware planner judges such a candidate from there; others ignore it)."""
+
     name: str
 
     def select(self, scene: Scene, obj: int, hand_real, hand_virtual, *,
@@ -70,8 +73,6 @@ class Planner(Protocol):
     def place(self, scene: Scene, prop: int, obj: int, target, *, origin_real=None,
               origin_virtual=None, weights: np.ndarray | None = None,
               next_from_virtual=None, reset_point=None) -> Decision: ...
-    """``reset_point``: the user's, where a redirection that needs a reset starts from (a
-    reset-aware planner judges such a candidate from there; others ignore it)."""
 
 
 def _available(scene: Scene, available) -> np.ndarray:

@@ -26,7 +26,7 @@ from ..retargeting import Decision, Planner, Redirection, Scene, gains, needs_re
 from ..retargeting.ahead import Task as NextTask, Upcoming
 from ..retargeting.strategies import WeightedParams, object_weights
 from ..scenario import SceneSpec
-from .figures import new_stats, stats_metrics
+from .figures import new_stats, stats_metrics, user_figures
 from .events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Pose, ResetClear,
                      ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
 
@@ -95,7 +95,7 @@ class UserState:
     late_event_ok: str | None = None
     """``grabbed``/``placed`` when the pose already detected it: the client's late event is ignored."""
     last_pose_t: float | None = None
-    stats: dict = field(default_factory=lambda: new_stats())
+    stats: dict = field(default_factory=new_stats)
 
     @property
     def offset(self) -> np.ndarray:
@@ -199,8 +199,8 @@ class Session:
         view, _ = self._view(user)
         props, objects = view.props.copy(), self.scene.objects[kept]
 
-        rates = {u.id: u.stats["resets"] / u.stats["redirections"] if u.stats["redirections"] else 0.0
-                 for u in self.users.values()}
+        rates = ({u.id: user_figures(u.stats)["reset_rate"] for u in self.users.values()}
+                 if self.config.weighted.balance == "resets" else None)
 
         def weights(d_valid: float, r_region: float) -> np.ndarray:
             return object_weights("weighted", owners, user.id, hands=hands, props=props, objects=objects,
