@@ -1,4 +1,4 @@
-"""Calibrate the simulated user's Fitts intercept once (DESIGN §9), then freeze it in
+"""Calibrate the simulated user's Fitts intercept once (docs/design.md §9), then freeze it in
 server/simulator/user_model.py.
 
 Completion time is linear in the intercept ``a`` (the number of aimed movements does not depend

@@ -1,7 +1,7 @@
 """Time one PIHR placement and one PIHR selection on the paper's scene, engine vs. plain-loop
 reference, and check that both choose the same.
 
-The scene is the paper's study layout (§4, DESIGN §9): a 2 m × 2 m table, 10 virtual objects
+The scene is the paper's study layout (§4, docs/design.md §9): a 2 m × 2 m table, 10 virtual objects
 uniform at random, 5 props uniform at random without overlap (scene U), thresholds T2, laid out
 from a fixed seed. The selection picks a prop for the object with the most prop candidates
 (props within D), with the hand at the reset point (bottom-right corner); the placement moves

@@ -2,7 +2,7 @@
 
 Scene U at T2, the same seeds for every point (each run rebuilds its scene and script from the
 seed). x is the p99 of every decision's time pooled over the seeds, y the mean reset rate. The
-settings varied, one at a time around DESIGN's defaults: PIHR's placement cell (1, 2, 3, 5, 10
+settings varied, one at a time around the design's defaults: PIHR's placement cell (1, 2, 3, 5, 10
 cm), RATIO_D (0.5–1.0), RATIO_R (0.3–0.8) and K (8–64); CC1 and CC2 as they are; the
 expected-reset planner, the look-ahead k = 1..3, and the look-ahead k = 3 with beams 2, 4, 10.
 

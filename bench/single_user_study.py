@@ -1,6 +1,6 @@
 """The single-user study of docs/single-user-results.md, beside the paper's Tables 1–6: scenes U
 and C at T2, scene U at T1–T3; PIHR against CC1 and CC2; 50 seeds of 50 moves each; under both
-readings of the translation gain (DESIGN §2), the default one-sided first.
+readings of the translation gain (docs/design.md §2), the default one-sided first.
 
     python bench/single_user_study.py [--seeds 50] [--out runs/study] [--markdown docs/single-user-results.md]
 """

@@ -1,4 +1,4 @@
-"""Sweep the weighted strategy's w1, w2, w3 on the two-user study (DESIGN §8: the paper gives no
+"""Sweep the weighted strategy's w1, w2, w3 on the two-user study (docs/design.md §8: the paper gives no
 values: sweep them, keep the best, publish the sweep).
 
     python bench/sweep_weights.py [--seeds 30] [--threshold T2] [--json runs/bench/sweep_weights.json]
@@ -43,7 +43,7 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=Path("runs/bench/sweep_weights.json"))
     ap.add_argument("--markdown", type=Path, default=None)
     ap.add_argument("--confirm-seeds", type=int, default=100,
-                    help="re-run the best cells and DESIGN's defaults on this many fresh seeds")
+                    help="re-run the best cells and the design's defaults on this many fresh seeds")
     args = ap.parse_args()
     tune_allocator()
     factory = GeneratedScene("TWO-USER", args.moves, Thresholds.preset(args.threshold))
@@ -67,7 +67,7 @@ def main() -> int:
             row.update(w1=cfg.weighted.w1, w2=cfg.weighted.w2, w3=cfg.weighted.w3)
         rows.append(row)
     weighted = sorted([r for r in rows if "w1" in r], key=lambda r: (r["reset_rate"], r["hand_distance_per_move_m"]))
-    # Confirmation on fresh seeds: the top cells, DESIGN's defaults, and the best without balance.
+    # Confirmation on fresh seeds: the top cells, the design's defaults, and the best without balance.
     fresh = range(args.seeds, args.seeds + args.confirm_seeds)
     picks = [WeightedParams(r["w1"], r["w2"], r["w3"]) for r in weighted[:CONFIRM_TOP]]
     top = weighted[0]
@@ -114,7 +114,7 @@ def main() -> int:
         lines.append(f"| {r['condition']} | | | {r['reset_rate']:.4f} | {r['reset_rate_std']:.3f} | "
                      f"{r['hand_distance_per_move_m']:.3f} | {r['completion_time_s']:.1f} |")
     lines += ["", f"Confirmation on {len(fresh)} fresh seeds ({fresh.start}–{fresh.stop - 1}): the top "
-              f"{CONFIRM_TOP} cells, DESIGN.md's defaults, and the best cell without balancing (w3 = 1).", "",
+              f"{CONFIRM_TOP} cells, the design's defaults, and the best cell without balancing (w3 = 1).", "",
               "| condition | w1 | w2 | w3 | role | reset rate ± sem | all seeds | hand distance / move (m) | time (s) |",
               "|---|---|---|---|---|---|---|---|---|"]
     for r in confirm:

@@ -2,7 +2,7 @@
 
 It follows every plan exactly: to the reset point when told (and says ``reset_done``), to the
 planned prop (``grabbed``), to the planned location (``placed``), then back to its rest point
-with the carried offset, so that its virtual hand lands on the rest point (DESIGN §8). Server
+with the carried offset, so that its virtual hand lands on the rest point (docs/design.md §8). Server
 messages go in (:meth:`ScriptedUser.receive`); the client messages to send come out as
 :class:`Step` s, each after a delay of the bot's own time. Any transport runs it: the
 WebSocket runner in :mod:`clients.netbot`, or a test feeding a SyncManager directly.

@@ -1,4 +1,4 @@
-"""The body warp computed on the client from ``plan`` (DESIGN §3), so that the rendered hand
+"""The body warp computed on the client from ``plan`` (docs/design.md §3), so that the rendered hand
 never waits for the network: what a Unity/HaRT client does every frame, in Python.
 
 It follows the server's own warp exactly: each plan's warp runs from

@@ -1,6 +1,6 @@
 """The pihr wire protocol: JSON text frames, each an object with a ``type``.
 
-Positions are ``[x, y, z]`` in metres in the table frame (DESIGN §1: x right, y away from the
+Positions are ``[x, y, z]`` in metres in the table frame (docs/design.md §1: x right, y away from the
 user, z up); the engine decides on x, y and a warp offset has z = 0.
 
 Unknown fields: a message **from a client** with a field this version does not know is refused

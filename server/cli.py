@@ -34,7 +34,7 @@ def _thresholds(args, rule: str = ONE_SIDED) -> Thresholds:
 
 def _add_translation_rule(p) -> None:
     p.add_argument("--translation-rule", choices=TRANSLATION_RULES, default=None,
-                   help="how the translation gain is read (DESIGN §2): one-sided |v|/|p| or two-sided "
+                   help="how the translation gain is read (docs/design.md §2): one-sided |v|/|p| or two-sided "
                         "max(|v|/|p|, |p|/|v|) (default: the scene file's, one-sided when it says nothing)")
 
 

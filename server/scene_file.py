@@ -45,7 +45,7 @@ class ThresholdsModel(_Strict):
     angular_deg: Annotated[float, Field(gt=0, le=180, allow_inf_nan=False)] | None = None
     translation: Annotated[float, Field(gt=1, allow_inf_nan=False)] | None = None
     translation_rule: Literal["one-sided", "two-sided"] = ONE_SIDED
-    """How the translation gain is read (DESIGN §2): one-sided |v|/|p|, or two-sided."""
+    """How the translation gain is read (docs/design.md §2): one-sided |v|/|p|, or two-sided."""
 
     @model_validator(mode="after")
     def _one_way(self):

@@ -28,7 +28,7 @@ def _num(x) -> float | None:
 
 def view_state(session: Session, connected: set[str] | None = None) -> dict:
     """The table, props, objects (by owner), each user's hands, plan, reset prompt and figures
-    (with the resets still over the thresholds from the reset point, DESIGN §4), the session's
+    (with the resets still over the thresholds from the reset point, docs/design.md §4), the session's
     thresholds and translation rule, and the last placement's candidates with the planner's
     scores (its "why")."""
     spec, scene = session.spec, session.scene

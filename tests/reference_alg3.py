@@ -1,4 +1,4 @@
-"""A plain-Python reference of the engine's decisions, written from DESIGN.md §2, §5 and §6.
+"""A plain-Python reference of the engine's decisions, written from docs/design.md §2, §5 and §6.
 
 Everything here loops over candidates, props and objects with ``math`` and plain floats: no
 numpy vectorisation and no call into ``server.retargeting``. It is slow on purpose and only
@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-# ---- DESIGN.md defaults -------------------------------------------------------------------------
+# ---- docs/design.md defaults -------------------------------------------------------------------------
 EPS = 1e-3                 # §2: moves shorter than 1 mm are no move
 RATIO_D = 0.8              # §5
 RATIO_R = 0.5              # §5
@@ -305,7 +305,7 @@ def reference_select(scene_props, objects, obj_index: int, hand_real, hand_virtu
                      ratio_d: float = RATIO_D, ratio_r: float = RATIO_R, k_samples: int = K_SAMPLES,
                      search_tol: float = SEARCH_TOL, a: float = WEIGHT_PC, b: float = WEIGHT_PR,
                      c: float = WEIGHT_PN, eps: float = EPS) -> RefDecision:
-    """Prop selection (DESIGN §6): free props within D of the object (else the nearest free prop),
+    """Prop selection (docs/design.md §6): free props within D of the object (else the nearest free prop),
     PR = 0, I = a·PC + c·PN with c = +|c|, the lowest I wins. ``d_valid``/``r_region`` override
     the reference's own Algorithms 1/2 (to compare against an engine's D and R exactly)."""
     props, objs = _pts(scene_props), _pts(objects)
@@ -355,7 +355,7 @@ def reference_place(scene_props, objects, prop_index: int, obj_index: int, targe
                     k_samples: int = K_SAMPLES, search_tol: float = SEARCH_TOL, a: float = WEIGHT_PC,
                     b: float = WEIGHT_PR, c: float = WEIGHT_PN, cell: float = CELL,
                     footprint: float = FOOTPRINT, eps: float = EPS, touch_tol: float = TOUCH_TOL) -> RefDecision:
-    """Placement (DESIGN §6): centres of a ``cell`` grid laid on the virtual target, kept within
+    """Placement (docs/design.md §6): centres of a ``cell`` grid laid on the virtual target, kept within
     D of it, dropped where the moving prop's footprint overlaps another prop or leaves the table;
     I = a·PC + b·PR − |c|·PN, the highest I wins. ``origin_real``/``origin_virtual`` default to the
     held prop's and the held object's positions. With ``next_from_virtual`` (a rest point), PR is

@@ -30,7 +30,7 @@ T2 = PRESETS["T2"]
 
 # ---- the search against a brute force ------------------------------------------------------------
 def _candidates(table, props, objects, prop, target, settings):
-    """The engine's placement grid for ``prop`` (DESIGN §6), with the state's own D."""
+    """The engine's placement grid for ``prop`` (docs/design.md §6), with the state's own D."""
     d = valid_proxy_distance(props, objects, settings.ratio_d, settings.search_tol)
     keep = np.arange(len(props)) != prop
     return grid_candidates(target, d, settings.cell, settings.footprint, table, props[keep],

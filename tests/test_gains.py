@@ -1,4 +1,4 @@
-"""Redirection gains and thresholds (DESIGN §2)."""
+"""Redirection gains and thresholds (docs/design.md §2)."""
 
 from __future__ import annotations
 
@@ -220,7 +220,7 @@ def test_passes_equals_not_needs_reset(name, rule):
     assert got[:4].tolist() == [True, False, False, True]
 
 
-# ---- the paper's random-plane averages (DESIGN §2) ----------------------------------------------
+# ---- the paper's random-plane averages (docs/design.md §2) ----------------------------------------------
 N_PLANE = 1_000_000
 
 
@@ -234,7 +234,7 @@ def plane_moves():
 
 
 def test_random_plane_averages(plane_moves):
-    """DESIGN §2: mean θ = 90°, mean two-sided g = max(|v|/|p|, |p|/|v|) ≈ 2.52 (exact 2.5155), mean
+    """docs/design.md §2: mean θ = 90°, mean two-sided g = max(|v|/|p|, |p|/|v|) ≈ 2.52 (exact 2.5155), mean
     one-sided g = |v|/|p| ≈ 1.55: the engine's g under each reading.
 
     Exact values, for comparison (|p|, |v| are iid distances between two uniform points of a
@@ -247,7 +247,7 @@ def test_random_plane_averages(plane_moves):
     standard deviation of 0.0036 (|v|/|p|) and 0.0048 (max). No trimming is needed at this size
     with a fixed seed; the tolerances below are about 5 such deviations.
 
-    DESIGN's two-decimal figures, 2.50 and 1.54, sit 0.015 and 0.010 below the exact means (the
+    the design's two-decimal figures, 2.50 and 1.54, sit 0.015 and 0.010 below the exact means (the
     paper itself says 2.5): the test holds them with a tolerance that allows for that, and the
     exact means with the tight one.
 
@@ -273,7 +273,7 @@ def test_random_plane_averages(plane_moves):
     assert g_one[proper].mean() == pytest.approx(mean_ratio, rel=1e-12)  # and its one-sided g
     assert mean_g == pytest.approx(2.5155, abs=0.025)
     assert mean_ratio == pytest.approx(1.5502, abs=0.02)
-    # DESIGN §2's figures
+    # docs/design.md §2's figures
     assert mean_g == pytest.approx(2.50, abs=0.04)
     assert round(mean_g, 1) == 2.5
     assert mean_ratio == pytest.approx(1.54, abs=0.03)

@@ -1,4 +1,4 @@
-"""Proxy importance I = a·PC + b·PR + c·PN (Algorithm 3, DESIGN §6): the direction of each
+"""Proxy importance I = a·PC + b·PR + c·PN (Algorithm 3, docs/design.md §6): the direction of each
 factor as the paper's figures describe it, the VNUM = 0 rule, and the vectorised engine against
 the plain-loop reference (``tests/reference_alg3.py``) on random scenes."""
 
@@ -131,7 +131,7 @@ def test_vnum_zero_rule():
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2 ** 32 - 1), st.integers(1, 8), st.integers(1, 15), st.booleans())
 def test_vnum_zero_is_the_lowest_pc_with_unit_weights(seed, n_props, n_objects, ownership):
-    """DESIGN §6: −D·√|props| is the lowest value PC can take. True whenever each covered object
+    """docs/design.md §6: −D·√|props| is the lowest value PC can take. True whenever each covered object
     weighs 1 (Equivalent strategy) or 0 (Ownership strategy): Σ w·d·√r < D·√K·VNUM ≤ D·√K·VNUM^1.5."""
     rng = np.random.default_rng(seed)
     props = rng.uniform(0, 2, (n_props, 2))
@@ -147,7 +147,7 @@ def test_vnum_zero_is_the_lowest_pc_with_unit_weights(seed, n_props, n_objects, 
     assert np.all(pc[~covered] == lowest)
 
 
-@pytest.mark.xfail(strict=True, reason="DESIGN §6 says −D·√|props| is the lowest PC, but with "
+@pytest.mark.xfail(strict=True, reason="docs/design.md §6 says −D·√|props| is the lowest PC, but with "
                    "weights below 1 (the §8 Weighted strategy: w1 = 0.5, w2 = 0.2) PC /= VNUM^1.5 "
                    "can go lower: one covered object of weight w gives −d·√r/√w")
 def test_vnum_zero_is_the_lowest_pc_with_fractional_weights():

@@ -1,4 +1,4 @@
-"""Several users sharing the props (DESIGN §8, §9; the paper's §3.4 and §5): three users, props
+"""Several users sharing the props (docs/design.md §8, §9; the paper's §3.4 and §5): three users, props
 held by another user, ownership, determinism, the chess scene, the generated two-user study and
 its CLI.
 """
@@ -421,7 +421,7 @@ def test_next_task_waits_for_the_user_back_at_rest(strategy):
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_placement_pr_starts_from_the_rest_point(strategy):
-    """With a rest point, the placement's PR is computed from it (DESIGN §8): the session's plan is
+    """With a rest point, the placement's PR is computed from it (docs/design.md §8): the session's plan is
     the planner's placement with ``next_from_virtual`` = the user's rest point."""
     spec = generate("two-user", 4, 1)
     planner = make_planner("pihr", spec.thresholds)

@@ -1,6 +1,6 @@
 """Issue "the paper's numbers": the translation rule through every layer, post-reset
 over-threshold redirections, reset-aware PIHR, the per-user fairness figure and the weighted
-strategy's variants. DESIGN §2, §4, §8."""
+strategy's variants. docs/design.md §2, §4, §8."""
 
 from __future__ import annotations
 

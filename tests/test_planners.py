@@ -1,4 +1,4 @@
-"""Planner properties on random scenes (DESIGN §6, §7): PIHR and the baselines CC1 and CC2.
+"""Planner properties on random scenes (docs/design.md §6, §7): PIHR and the baselines CC1 and CC2.
 
 Scenes here have every coordinate a multiple of 1/64 m and are translated by multiples of
 1/4 m, so that differences of positions are exact in floating point. PIHR decides in a frame

@@ -1,5 +1,5 @@
 """Scene parameters D (valid proxy distance, Algorithm 1) and R (reset region radius,
-Algorithm 2), DESIGN §5."""
+Algorithm 2), docs/design.md §5."""
 
 from __future__ import annotations
 
@@ -86,7 +86,7 @@ def test_d_within_a_millimetre_of_brute_force(params, ratio):
         # No probe satisfies it when the critical distance is the largest pair distance, or lies
         # within the last ½–1 mm below it, which the probes never reach: then D = 2 × the final
         # midpoint (Algorithm 1, lines 20-23), about twice the largest pair distance. (A quirk of
-        # the paper's algorithm, kept by DESIGN §5: it only shows with one or two props.)
+        # the paper's algorithm, kept by docs/design.md §5: it only shows with one or two props.)
         lo = dist.min()
         fallback = (2 * hi - 2 * TOL <= d < 2 * hi) or (hi - lo < TOL and d == pytest.approx(hi + lo))
         assert fallback or (not at_max and best < d <= best + TOL)
@@ -165,7 +165,7 @@ def test_r_within_a_millimetre_of_brute_force(name, d, rule):
     ("T1", "two-sided", 10.24), ("T2", "two-sided", 3.80), ("T3", "two-sided", 2.32),
     ("T1", "one-sided", 9.46), ("T2", "one-sided", 3.44), ("T3", "one-sided", 1.83)])
 def test_r_over_d_as_design_says(name, rule, factor):
-    """DESIGN §5: R/D is a constant of the thresholds, near 10 at T1, 3.8 at T2 and 2.3 at
+    """docs/design.md §5: R/D is a constant of the thresholds, near 10 at T1, 3.8 at T2 and 2.3 at
     T3 two-sided; one-sided a little less (9.5, 3.4, 1.8), as more of the circle passes."""
     t = Thresholds.preset(name, rule)
     for d in (0.1, 0.43, 1.0, 2.0):

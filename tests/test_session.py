@@ -1,7 +1,7 @@
 """The pure session state machine, driven by hand on small hand-made scenes with the real planners.
 
 Events in (Pose, Pick, Place, Grabbed, Placed, ResetDone), messages out (Task, Plan, ResetPrompt,
-ResetClear, Offset, MoveDone, StateChanged, SessionDone, Error). DESIGN §3, §4, §8.
+ResetClear, Offset, MoveDone, StateChanged, SessionDone, Error). docs/design.md §3, §4, §8.
 """
 
 from __future__ import annotations

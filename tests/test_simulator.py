@@ -1,5 +1,5 @@
 """The offline study simulator: generated scenes, reproducible runs, the JSON and the table of
-``pihr simulate`` (DESIGN §4, §9; the issue's point 4)."""
+``pihr simulate`` (docs/design.md §4, §9; the issue's point 4)."""
 
 from __future__ import annotations
 
@@ -371,7 +371,7 @@ def test_runs_with_noise_keep_props_legal(sessions, method):
 
 
 def test_single_user_with_rest_point_picks_from_the_rest_point(sessions):
-    """DESIGN §8: after a move the user goes back to the rest point (virtual hand on it, the real
+    """docs/design.md §8: after a move the user goes back to the rest point (virtual hand on it, the real
     hand keeping its offset), and the next redirection starts there."""
     base = generate("U", 1, 4)
     spec = replace(base, users=(UserSpec("u1", (1.95, 0.05), rest_point=(1.0, 0.3)),))

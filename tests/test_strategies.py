@@ -1,4 +1,4 @@
-"""Object weights of the multi-user strategies (DESIGN §8, the paper's §3.4) on hand-made scenes,
+"""Object weights of the multi-user strategies (docs/design.md §8, the paper's §3.4) on hand-made scenes,
 and the paper's Fig. 7 situation on the real planner.
 
 Every expected number is worked out by hand in the test, with non-default w1, w2, w3 so that a
@@ -18,7 +18,7 @@ from server.retargeting.strategies import STRATEGIES, WeightedParams, user_close
 T2 = PRESETS["T2"].with_rule("two-sided")
 """The hand-made layouts here (the paper's Fig. 7 below) were laid out on the two-sided reading
 of the translation gain: their resets include virtual paths shorter than the real one (g = 1.31
-for V4 under Equivalent), which one-sided does not limit (DESIGN §2)."""
+for V4 under Equivalent), which one-sided does not limit (docs/design.md §2)."""
 P = WeightedParams(w1=0.6, w2=0.25, w3=2.0)
 
 

@@ -1,4 +1,4 @@
-"""Body warping with a carried-over offset (DESIGN §3)."""
+"""Body warping with a carried-over offset (docs/design.md §3)."""
 
 from __future__ import annotations
 

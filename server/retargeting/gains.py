@@ -1,4 +1,4 @@
-"""Redirection gains and thresholds (DESIGN §2).
+"""Redirection gains and thresholds (docs/design.md §2).
 
 A redirection takes the real hand P0→P1 while the virtual hand goes V0→V1. All functions take
 arrays of any matching (broadcastable) shape ``(..., 2)`` so that the planners can score every
@@ -12,12 +12,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 EPS = 1e-3
-"""Moves shorter than this (metres) count as no move (DESIGN §2: 1 mm)."""
+"""Moves shorter than this (metres) count as no move (docs/design.md §2: 1 mm)."""
 
 ONE_SIDED = "one-sided"
-"""g = |v|/|p|: only a virtual path longer than the real one is limited (the default; DESIGN §2)."""
+"""g = |v|/|p|: only a virtual path longer than the real one is limited (the default; docs/design.md §2)."""
 TWO_SIDED = "two-sided"
-"""g = max(|v|/|p|, |p|/|v|): shrinking is limited as much as stretching (DESIGN §2)."""
+"""g = max(|v|/|p|, |p|/|v|): shrinking is limited as much as stretching (docs/design.md §2)."""
 TRANSLATION_RULES = (ONE_SIDED, TWO_SIDED)
 
 
@@ -100,13 +100,13 @@ def gains_of_moves(p: np.ndarray, v: np.ndarray, rule: str = ONE_SIDED, eps: flo
 
 
 def needs_reset(theta, g, thresholds: Thresholds) -> np.ndarray:
-    """A redirection needs a reset iff θ > θ_T or g > g_T (DESIGN §2)."""
+    """A redirection needs a reset iff θ > θ_T or g > g_T (docs/design.md §2)."""
     return (np.asarray(theta) > thresholds.angular_deg) | (np.asarray(g) > thresholds.translation)
 
 
 def normalised_gain(theta, g, thresholds: Thresholds) -> np.ndarray:
     """G = max(θ/θ_T, ln g / ln g_T): 1 exactly on the threshold, ∞ for an impossible move; a
-    one-sided g below 1 (the virtual path shorter) counts as ln g = 0 (DESIGN §2)."""
+    one-sided g below 1 (the virtual path shorter) counts as ln g = 0 (docs/design.md §2)."""
     with np.errstate(divide="ignore"):
         return np.maximum(np.asarray(theta) / thresholds.angular_deg,
                           np.maximum(np.log(np.asarray(g, dtype=float)), 0.0) / np.log(thresholds.translation))

@@ -1,4 +1,4 @@
-"""Footprints on the table: where a prop may stand, and the nearest such place (DESIGN §6, §7)."""
+"""Footprints on the table: where a prop may stand, and the nearest such place (docs/design.md §6, §7)."""
 
 from __future__ import annotations
 

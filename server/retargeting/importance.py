@@ -1,4 +1,4 @@
-"""Proxy importance I = a·PC + b·PR + c·PN (Algorithm 3, DESIGN §6), for many candidates at once.
+"""Proxy importance I = a·PC + b·PR + c·PN (Algorithm 3, docs/design.md §6), for many candidates at once.
 
 A candidate is a position P where a prop stands (prop selection) or could stand (placement)
 to proxy the selected object at V. Every function scores all N candidates in one pass.
@@ -25,7 +25,7 @@ def proxy_closeness(candidates, objects, weights, others, d_valid: float, n_prop
     ``objects`` (M, 2) and ``weights`` (M,) are the objects V' ≠ V; ``others`` (K', 2) the props
     a candidate competes with for rank (for an existing prop: all props, its own equal distance
     never counting as closer; for a placement candidate: all props but the one being moved).
-    When nothing is covered, PC = −D·√|props|, the lowest value PC can take (DESIGN §6)."""
+    When nothing is covered, PC = −D·√|props|, the lowest value PC can take (docs/design.md §6)."""
     cand = np.asarray(candidates, dtype=float).reshape(-1, 2)
     # Candidates on the last axis throughout: numpy's inner loops then run over the long axis.
     d = _dist(objects, cand)  # (M, N)
@@ -43,7 +43,7 @@ def proxy_closeness(candidates, objects, weights, others, d_valid: float, n_prop
 
 def reset_avoidance(candidates, shift_real, from_virtual, props, objects, weights,
                     r_region: float, thresholds: Thresholds, eps: float = EPS) -> np.ndarray:
-    """PR per candidate (N,) for a placement (DESIGN §6).
+    """PR per candidate (N,) for a placement (docs/design.md §6).
 
     The next redirection starts from the pair (candidate + ``shift_real``, ``from_virtual``):
     shift 0 and the virtual target for the placed pair itself, or the offset to a rest point.

@@ -1,7 +1,7 @@
 """Planners: which prop proxies a picked object, and where it is put down.
 
-``PIHR`` is the paper's proxy-importance method (DESIGN §6); ``CC1`` and ``CC2`` its baselines
-(DESIGN §7). Every planner returns a :class:`Decision` carrying what it chose and why, so that a
+``PIHR`` is the paper's proxy-importance method (docs/design.md §6); ``CC1`` and ``CC2`` its baselines
+(docs/design.md §7). Every planner returns a :class:`Decision` carrying what it chose and why, so that a
 caller can log or draw it. Planners hold no scene state: scene in, decision out.
 """
 
@@ -148,7 +148,7 @@ class _NearestProp(_Base):
 
 
 class CC1(_NearestProp):
-    """Nearest prop; placement keeps the prop's offset to its object (DESIGN §7)."""
+    """Nearest prop; placement keeps the prop's offset to its object (docs/design.md §7)."""
 
     name = "cc1"
 
@@ -191,7 +191,7 @@ def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-
 
 
 class CC2(_NearestProp):
-    """Nearest prop; placement at the geometric median of all objects after the move (DESIGN §7)."""
+    """Nearest prop; placement at the geometric median of all objects after the move (docs/design.md §7)."""
 
     name = "cc2"
 
@@ -208,7 +208,7 @@ class CC2(_NearestProp):
 
 
 class PIHR(_Base):
-    """Proxy-importance haptic retargeting (the paper's Algorithm 3 and §3.3; DESIGN §5–§6).
+    """Proxy-importance haptic retargeting (the paper's Algorithm 3 and §3.3; docs/design.md §5–§6).
 
     Both decisions are computed in a frame centred on the selected object (selection) or the
     virtual target (placement), so that translating the whole scene translates the decision
@@ -217,14 +217,14 @@ class PIHR(_Base):
     name = "pihr"
 
     def scene_parameters(self, props, objects) -> tuple[float, float]:
-        """(D, R) of the layout, recomputed at every interaction (DESIGN §5)."""
+        """(D, R) of the layout, recomputed at every interaction (docs/design.md §5)."""
         s = self.settings
         d = valid_proxy_distance(props, objects, s.ratio_d, s.search_tol)
         return d, reset_region_radius(d, self.thresholds, s.ratio_r, s.k_samples, s.search_tol)
 
     def _punishment(self, real, virt, cands, target, reset_point, ref):
-        """PN of every candidate (DESIGN §6), and the gains and reset need of its redirection from
-        the hand. Reset-aware (``settings.reset_aware``, beyond the paper; DESIGN §4): a candidate
+        """PN of every candidate (docs/design.md §6), and the gains and reset need of its redirection from
+        the hand. Reset-aware (``settings.reset_aware``, beyond the paper; docs/design.md §4): a candidate
         that needs a reset is judged by the redirection it will really be, from the reset point:
         PN = 2 + G from the reset point + 1 more if that is still over the thresholds. The 2 keeps
         a reset at least as costly as plain PIHR makes it (1 + G with G > 1), so that among

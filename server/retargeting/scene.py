@@ -1,6 +1,6 @@
 """The engine's view of a scene: the table, the props and the virtual objects on the table plane.
 
-Planar positions in metres (DESIGN §1). Ids ride along only so that a decision can be reported;
+Planar positions in metres (docs/design.md §1). Ids ride along only so that a decision can be reported;
 the engine works on indices.
 """
 

@@ -1,4 +1,4 @@
-"""Scene parameters D (valid proxy distance) and R (reset region radius), DESIGN §5.
+"""Scene parameters D (valid proxy distance) and R (reset region radius), docs/design.md §5.
 
 Recomputed at every interaction by the planners.
 """

@@ -11,7 +11,7 @@ real hand's travel, and a heuristic for the pick after the step:
 - the next pick known (its user and object): 1 if no prop then allows it without a reset, else 0;
 - the next pick unknown: the expected value of the same, its user drawn from ``user_probs`` and
   its object uniformly from the objects that user may move (ownership; under every strategy a
-  user's own objects weigh 1, DESIGN §8);
+  user's own objects weigh 1, docs/design.md §8);
 - nothing after: 0.
 
 Children are ranked by resets so far + heuristic, ties broken by the hand's travel (a lexicographic
@@ -19,7 +19,7 @@ tie-break: ``tie_travel`` per metre is far below the smallest step of the expect
 ``per_prop`` best placements of each (state, prop) survive, and of those the ``width`` best. The
 candidate sets are the engine's: any free prop for a pick (the redirection test, not a distance,
 decides), and for a placement the centres of the ``cell`` grid within the state's own valid proxy
-distance D of the target (DESIGN §5–§6) where the prop fits, else the nearest free location.
+distance D of the target (docs/design.md §5–§6) where the prop fits, else the nearest free location.
 """
 
 from __future__ import annotations
@@ -118,7 +118,7 @@ class Level:
     pick_reset: np.ndarray
     place_reset: np.ndarray
     fallback: np.ndarray
-    """0: a grid point; 1: the nearest free location; 2: none, the table is full (DESIGN §6)."""
+    """0: a grid point; 1: the nearest free location; 2: none, the table is full (docs/design.md §6)."""
     candidates: np.ndarray | None = None
     """The placement candidates of the first state's chosen prop (first level only, for display)."""
 
@@ -189,7 +189,7 @@ def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target
     g, half_angle = th.translation, np.radians(th.angular_deg)
     if length < EPS:
         # The object goes nowhere: the one reset-free placement is the prop put back where it
-        # stands (no real move either, DESIGN §2), on the grid or not.
+        # stands (no real move either, docs/design.md §2), on the grid or not.
         pb, pk = np.nonzero(allowed)
         return pb, pk, props[pb, pk].copy()
     # Bounding box of {w: angle(w, v) ≤ θ_T, |v|/g_T ≤ |w| ≤ g_T|v|} (two-sided; one-sided the
@@ -382,7 +382,7 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
     threshold = cut(parts[0][0], parts[0][1], scored[0][2])
     # Stage 2: a placement that needs a reset ranks at best at resets + pick + 1, so a pair's are
     # looked at only where that could still enter the width best; where nothing fits, the
-    # nearest free location (DESIGN §6), which ranks at best at resets + pick.
+    # nearest free location (docs/design.md §6), which ranks at best at resets + pick.
     has_cone = np.zeros((b, k), dtype=bool)
     has_cone[parts[0][0], parts[0][1]] = True
     base = beam.resets[:, None] + pick

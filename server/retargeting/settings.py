@@ -1,4 +1,4 @@
-"""Every number the engine uses, named, with the defaults DESIGN.md fixes."""
+"""Every number the engine uses, named, with the defaults docs/design.md fixes."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from dataclasses import dataclass, replace
 @dataclass(frozen=True)
 class EngineSettings:
     ratio_d: float = 0.8
-    """RATIO_D: wanted (prop, object) pairs within D per object (DESIGN §5)."""
+    """RATIO_D: wanted (prop, object) pairs within D per object (docs/design.md §5)."""
     ratio_r: float = 0.5
-    """RATIO_R: wanted fraction of no-reset points on the reset-region circle (DESIGN §5)."""
+    """RATIO_R: wanted fraction of no-reset points on the reset-region circle (docs/design.md §5)."""
     k_samples: int = 28
     """K: points sampled on the reset-region circle."""
     search_tol: float = 1e-3
@@ -43,7 +43,7 @@ class EngineSettings:
     only the placement's future counts. Where nothing fits on it, ``cell``'s grid is used."""
     reset_aware: bool = False
     """PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the
-    reset point (DESIGN §4; docs/ahead.md). Off here, so that the engine's PIHR is the paper's;
+    reset point (docs/design.md §4; docs/ahead.md). Off here, so that the engine's PIHR is the paper's;
     the commands (``pihr simulate``, ``serve``, ``demo``) turn it on unless told ``off``, as it
     halves the post-reset over-threshold rate with no reset rate worse beyond noise."""
     weight_ready: float = 3.0

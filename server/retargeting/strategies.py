@@ -1,4 +1,4 @@
-"""Object weights for the current user's proxy importance when users share the props (DESIGN §8,
+"""Object weights for the current user's proxy importance when users share the props (docs/design.md §8,
 the paper's §3.4).
 
 - ``equivalent``: every object 1 (no ownership: e.g. two users building one house).
@@ -9,7 +9,7 @@ the paper's §3.4).
 
 A user's proxy closeness is the sum over that user's objects of the PC terms −d·√rank of the
 props within D of the object; an object that no prop covers counts −D·√|props|, the lowest a
-term can be (the same rule as DESIGN §6 for PC, so that a user with uncovered objects is not
+term can be (the same rule as docs/design.md §6 for PC, so that a user with uncovered objects is not
 taken for the best-served one).
 """
 
@@ -28,7 +28,7 @@ CLOSENESS_TIE = 1e-9
 @dataclass(frozen=True)
 class WeightedParams:
     """Defaults from the sweep on the two-user study (``bench/sweep_weights.py``,
-    ``docs/weights-sweep.md``); DESIGN.md's starting values were w1 = 0.5, w2 = 0.2, w3 = 1.5,
+    ``docs/weights-sweep.md``); the design's starting values were w1 = 0.5, w2 = 0.2, w3 = 1.5,
     which the sweep cannot tell apart from these (within one standard error)."""
 
     w1: float = 0.3

@@ -29,9 +29,9 @@ def user_figures(s: dict) -> dict:
 
 def stats_metrics(stats: dict[str, dict]) -> dict:
     """The session's figures: per user, the totals, and the fairness figure ``reset_rate_gap``
-    (the largest user's reset rate minus the smallest; 0 with one user; DESIGN §8).
+    (the largest user's reset rate minus the smallest; 0 with one user; docs/design.md §8).
     ``post_reset_over_threshold_rate`` is over resets: the share of resets after which the warp
-    from the reset point is still over the thresholds (DESIGN §4)."""
+    from the reset point is still over the thresholds (docs/design.md §4)."""
     per_user = {uid: user_figures(s) for uid, s in stats.items()}
     total = {k: sum(u[k] for u in per_user.values())
              for k in ("moves", "redirections", "resets", "hand_distance_m", "post_reset_over_threshold")}

@@ -1,13 +1,13 @@
 """The session: the one global scene state and each user's interaction state machine.
 
 Per user: idle → (pick planned) → [reset_pick] → reaching → holding → (place planned) →
-[reset_place] → carrying → idle. A pick or place plan that needs a reset (DESIGN §2, §4) first
+[reset_place] → carrying → idle. A pick or place plan that needs a reset (docs/design.md §2, §4) first
 sends the hand to the user's reset point, the offset unwinding on the way; the redirection then
 starts from (reset, reset). Grab, place and reset are detected from the hand's pose (within the
 configured radii) or from the client's event, whichever comes first; the late duplicate of a
 detection is ignored. A user with a rest point goes back to it after each move (its virtual hand
 within ``reset_radius`` of it, seen from the pose): only then does the script go on, so that the
-next plan of every user starts from a known place (DESIGN §8).
+next plan of every user starts from a known place (docs/design.md §8).
 
 Pure: no clock, no I/O. Times come in with the events; the only side channel is ``timer``, used
 to measure how long each decision took, which never changes a decision.
@@ -40,7 +40,7 @@ class SessionConfig:
     """``script``: the session hands out the scene's script, turn by turn; ``free``: users say
     what to pick and where to place it."""
     reset_radius: float = 0.05
-    """A reset is done when the real hand comes this close to the reset point (DESIGN §4)."""
+    """A reset is done when the real hand comes this close to the reset point (docs/design.md §4)."""
     grab_radius: float = 0.02
     """A grab (or a placement) is detected when the real hand comes this close to the planned
     prop (or location); clients may also say so."""
@@ -68,7 +68,7 @@ class Interaction:
     gain_from_reset: float | None
     decision_ms: float
     over_from_reset: bool | None = None
-    """A reset redirection still over the thresholds from the reset point (DESIGN §4):
+    """A reset redirection still over the thresholds from the reset point (docs/design.md §4):
     a warp the user can notice although a reset was made. None when no reset was needed."""
 
 
@@ -190,7 +190,7 @@ class Session:
         return scene.only_objects(keep), np.flatnonzero(keep)
 
     def _weights(self, user: UserState, kept: np.ndarray):
-        """This user's object weights for the objects in the engine's view (DESIGN §8): an
+        """This user's object weights for the objects in the engine's view (docs/design.md §8): an
         array, or for the weighted strategy a function of this interaction's D and R."""
         owners = [self.owners[i] for i in kept]
         if self.config.strategy != "weighted":
@@ -397,7 +397,7 @@ class Session:
     def _finish_reset(self, user: UserState, t: float) -> list[Out]:
         phase = user.phase.removeprefix("reset_")
         user.phase = "reaching" if phase == "pick" else "carrying"
-        # From the reset point the offset is zero (DESIGN §4): the redirection starts at (reset, reset).
+        # From the reset point the offset is zero (docs/design.md §4): the redirection starts at (reset, reset).
         user.redirection = Redirection.between(user.reset_point, user.reset_point,
                                                user.plan.location, user.plan.virtual_target)
         user.hand_virtual = user.hand_real + user.redirection.offset(user.hand_real)

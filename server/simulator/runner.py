@@ -104,7 +104,7 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
             events.append(Grabbed(out.user, clock) if out.phase == "pick" else Placed(out.user, clock, tuple(dest)))
         elif isinstance(out, MoveDone):
             user = session.users[out.user]
-            if user.rest_point is not None:  # back to the rest point, keeping the offset (DESIGN §8)
+            if user.rest_point is not None:  # back to the rest point, keeping the offset (docs/design.md §8)
                 rest_real = user.rest_point - user.idle_offset
                 clock += model.movement_time(float(np.linalg.norm(rest_real - user.hand_real)))
                 events.append(Pose(out.user, clock, tuple(rest_real)))

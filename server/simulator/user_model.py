@@ -1,4 +1,4 @@
-"""How a simulated user's hand moves (DESIGN §9).
+"""How a simulated user's hand moves (docs/design.md §9).
 
 Straight lines at a speed given by Fitts' law for a target of the prop's width, plus a fixed
 pause for every reset prompt. The constants were calibrated once, so that the single-user task

@@ -1,4 +1,4 @@
-// The local body warp (DESIGN §3, Azmandian et al. 2016, with the offset carried over from one
+// The local body warp (docs/design.md §3, Azmandian et al. 2016, with the offset carried over from one
 // redirection to the next), computed from `plan` so that the rendered hand never waits for the
 // network: the C# twin of clients/local_warp.py. It follows the server's own warp for this user
 // (server/session/machine.py: _start_redirection, _finish_reset, _grab, _put), so that its offset

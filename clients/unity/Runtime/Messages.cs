@@ -191,7 +191,7 @@ namespace Pihr.Client
     // --- server → client ------------------------------------------------------------------------
 
     /// <summary>
-    /// The largest unnoticeable redirection (DESIGN §2). A redirection whose real hand moves by p
+    /// The largest unnoticeable redirection (docs/design.md §2). A redirection whose real hand moves by p
     /// while the virtual hand moves by v (x, y: the table plane) needs a reset when its angle θ is
     /// over <see cref="AngularDeg"/> or its translation gain g is over <see cref="Translation"/>.
     /// </summary>
@@ -201,7 +201,7 @@ namespace Pihr.Client
         public const string OneSided = "one-sided";
         /// <summary>g = max(|v|/|p|, |p|/|v|): shrinking is limited as much as stretching.</summary>
         public const string TwoSided = "two-sided";
-        /// <summary>Moves shorter than this (m) count as no move (DESIGN §2: 1 mm).</summary>
+        /// <summary>Moves shorter than this (m) count as no move (docs/design.md §2: 1 mm).</summary>
         public const double MinMove = 1e-3;
 
         public double AngularDeg;
