@@ -3,12 +3,18 @@ PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+CORE   := $(VENV)/.installed-core
 
 .PHONY: demo test bench venv clean
 
-$(STAMP): pyproject.toml
+# The demo needs the core install only; the tests need every extra ('.[dev]').
+$(CORE): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e .
+	@touch $(CORE)
+
+$(STAMP): $(CORE)
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
 
@@ -16,7 +22,7 @@ venv: $(STAMP)
 
 # The main job on embedded defaults: the server and two bot users playing the chess scene over
 # real WebSockets on loopback, one line per move, then the summary table.
-demo: $(STAMP)
+demo: $(CORE)
 	$(BIN)/pihr demo --json runs/demo.json
 
 test: $(STAMP)

@@ -498,6 +498,9 @@ def _add_bench(sub) -> None:
 def cmd_bench(args) -> int:
     import subprocess
 
+    from .extras import require
+    require("study", "bench")  # the charts
+
     out = str(args.out)
     q = args.quick
     seeds = [] if args.seeds is None else ["--seeds", str(args.seeds)]
@@ -565,6 +568,8 @@ def _add_report(sub) -> None:
 
 
 def cmd_report(args) -> int:
+    from .extras import require
+    require("study", "report")
     from .export import ExportError
     from .study_report import ReportError, report
     try:

@@ -29,7 +29,7 @@ def _import_openvr() -> ModuleType:
     try:
         import openvr
     except ImportError as e:  # pragma: no cover - openvr is a dependency
-        raise TrackerError(f"pyopenvr is not installed ({e}); pip install openvr") from None
+        raise TrackerError(f"pyopenvr is not installed ({e}): pip install 'pihr[tracker]'") from None
     return openvr
 
 
