@@ -38,10 +38,15 @@ def _add_translation_rule(p) -> None:
                         "max(|v|/|p|, |p|/|v|) (default: the scene file's, one-sided when it says nothing)")
 
 
-def _add_reset_aware(p) -> None:
-    p.add_argument("--reset-aware", choices=["on", "off"], default="on",
+def _add_reset_aware(p, both: bool = False) -> None:
+    p.add_argument("--reset-aware", choices=["on", "off", "both"] if both else ["on", "off"], default="on",
                    help="PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the "
-                        "reset point (default on; off: the paper's PIHR; docs/ahead.md)")
+                        "reset point (default on; off: the paper's PIHR" + ("; both: each PIHR condition both "
+                        "ways, side by side" if both else "") + "; docs/ahead.md)")
+
+
+def _settings(args) -> EngineSettings:
+    return EngineSettings(reset_aware=args.reset_aware == "on")
 
 
 def _with_rule(spec, args):
@@ -68,10 +73,7 @@ def _add_simulate(sub) -> None:
                    help="comma list of " + ",".join(SIM_METHODS) + " (oracle: the bound of a beam search over "
                         "the whole known script; docs/ahead.md)")
     p.add_argument("--beam", type=int, default=64, help="oracle: beam width of its search (default 64)")
-    p.add_argument("--reset-aware", choices=["on", "off", "both"], default="on",
-                   help="PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the "
-                        "reset point (default on; off: the paper's PIHR; both: each PIHR condition both ways, side "
-                        "by side; docs/ahead.md)")
+    _add_reset_aware(p, both=True)
     p.add_argument("--strategies", type=_csv, default=["equivalent"], help="comma list of " + ",".join(STRATEGIES))
     p.add_argument("--seeds", type=int, default=10, help="number of seeds (default 10)")
     p.add_argument("--seed-start", type=int, default=0)
@@ -222,7 +224,7 @@ def cmd_serve(args) -> int:
     try:
         limits = limits_from(args)
         sync, tokens = build_sync(spec, args.method, args.strategy, args.mode, known_tokens=stored_tokens(log),
-                                  settings=EngineSettings(reset_aware=args.reset_aware == "on"),
+                                  settings=_settings(args),
                                   limits=limits)
     except ValueError as e:
         log.close()
@@ -312,7 +314,7 @@ async def _demo(spec, args) -> int:
     from .simulator.report import format_per_user, format_table
     from .simulator.runner import run_record
 
-    settings = EngineSettings(reset_aware=args.reset_aware == "on")
+    settings = _settings(args)
     sync, tokens = build_sync(spec, args.method, args.strategy, "script", settings=settings)
     log = EventLog(args.db)
     open_log(log, sync, identity(sync, args.method, args.strategy, "script"))

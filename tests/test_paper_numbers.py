@@ -181,7 +181,7 @@ def test_reset_aware_placement_from_the_reset_point():
     assert not needs_reset(*gains(home, home, aware.location, target), T2)
 
 
-def test_reset_aware_in_the_runs_name_and_the_same_decisions_without_reset():
+def test_reset_aware_runs_are_named_so():
     spec = generate("U", 0, 10, T2)
     aware = run_one(spec, RunConfig("pihr", settings=EngineSettings(reset_aware=True)), 0)
     assert aware["method"] == "pihr+reset-aware"

@@ -97,9 +97,10 @@ def object_weights(strategy: str, owners: Sequence[str | None], user: str, *,
             theirs = np.array([o == other for o in owners])
             w = np.where(theirs & near, params.w1, w)
         users = list(dict.fromkeys([u for u in owners if u is not None] + [user]))
-        closeness = user_closeness(props, objects, owners, users, d_valid, active)
         if params.balance == "resets":  # the most resets so far is the worst served: the lowest "closeness"
             closeness = {u: -float((reset_rates or {}).get(u, 0.0)) for u in users}
+        else:
+            closeness = user_closeness(props, objects, owners, users, d_valid, active)
         if len(users) > 1 and params.balance == "continuous":
             owner_arr = np.array(owners, dtype=object)
             counts = {u: max(int(np.count_nonzero(owner_arr == u)), 1) for u in users}

@@ -263,8 +263,6 @@ def summarise(runs: list[dict]) -> dict:
         rs = [r for r in runs if r["method"] == method]
         entry = {"runs": len(rs)}
         for k in METRICS:
-            if any(k not in r for r in rs):  # a run recorded before the figure existed
-                continue
             vals = np.array([r[k] for r in rs], dtype=float)
             entry[k] = {"mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if len(vals) > 1 else 0.0}
         p99 = np.array([r["decision_ms"]["p99"] for r in rs])
