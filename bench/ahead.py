@@ -29,11 +29,10 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from charts import write_doc  # noqa: E402
-
-from server.retargeting import Thresholds  # noqa: E402
-from server.runtime import limit_threads, tune_allocator  # noqa: E402
-from server.simulator.runner import GeneratedScene, RunConfig, run_many  # noqa: E402
+from pihr.bench.charts import write_doc  # noqa: E402
+from pihr.server.engine import Thresholds  # noqa: E402
+from pihr.server.runtime import limit_threads, tune_allocator  # noqa: E402
+from pihr.server.study.simulator.runner import GeneratedScene, RunConfig, run_many  # noqa: E402
 
 METHODS = ("cc1", "pihr", "expected", "lookahead1", "lookahead2", "lookahead3", "oracle")
 SCENES = (("U", 50), ("C", 50), ("TWO-USER", 25))
@@ -138,8 +137,8 @@ def timing(seeds: int, methods=METHODS[:-1], scenes=SCENES, thresholds=THRESHOLD
     """Decision times measured quietly: the decisions of ``seeds`` runs recorded, then each one
     timed ``repeats`` times in this process alone and its fastest kept (a shared machine's other
     work only ever adds time). p50, p99 and max of those per method and (scene, threshold)."""
-    import server.simulator.runner as runner
-    from server.retargeting import make_planner
+    import pihr.server.study.simulator.runner as runner
+    from pihr.server.engine import make_planner
     out = []
     real = runner.make_planner
     for kind, moves in scenes:
@@ -198,7 +197,7 @@ def verdicts(rows: list[dict], quiet: list[dict] | None = None) -> dict:
 
 
 def chart(doc: dict, path: Path) -> None:
-    from charts import pyplot, save
+    from pihr.bench.charts import pyplot, save
     plt = pyplot()
     rows = doc["rows"]
     colors = {"cc1": "tab:gray", "pihr": "tab:blue", "expected": "tab:orange", "lookahead1": "#9ad09a",

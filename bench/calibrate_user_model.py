@@ -19,9 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.retargeting import PRESETS  # noqa: E402
-from server.simulator import RunConfig, UserModel, run_many  # noqa: E402
-from server.simulator.runner import GeneratedScene  # noqa: E402
+from pihr.server.engine import PRESETS  # noqa: E402
+from pihr.server.study.simulator import RunConfig, UserModel, run_many  # noqa: E402
+from pihr.server.study.simulator.runner import GeneratedScene  # noqa: E402
 
 
 def main() -> int:

@@ -36,7 +36,7 @@ for _p in (ROOT, ROOT / "tests"):
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
-from server import runtime  # noqa: E402  (before numpy allocates anything large)
+from pihr.server import runtime  # noqa: E402  (before numpy allocates anything large)
 
 SEED = 2024
 TABLE = (2.0, 2.0)
@@ -51,7 +51,8 @@ def build_scene(seed: int = SEED):
     """Scene U: objects uniform on the table; props uniform with their footprint on the table and
     no two overlapping (rejection sampling)."""
     import numpy as np
-    from server.retargeting import Scene, Table
+
+    from pihr.server.engine import Scene, Table
 
     rng = np.random.default_rng(seed)
     objects = rng.uniform(0.0, 1.0, (N_OBJECTS, 2)) * TABLE
@@ -134,8 +135,9 @@ def main(argv=None) -> int:
     tuned = False if args.no_tune else runtime.tune_allocator()
 
     import numpy as np
-    import reference_alg3 as ref
-    from server.retargeting import PIHR, Thresholds
+
+    import pihr.bench.reference_alg3 as ref
+    from pihr.server.engine import PIHR, Thresholds
 
     thresholds = Thresholds.preset("T2", args.translation_rule)
     planner = PIHR(thresholds)

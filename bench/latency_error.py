@@ -33,10 +33,10 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from clients.track import MockRoles, Streamer  # noqa: E402
-from clients.trackers.mock import MockConfig, MockTracker  # noqa: E402
-from server.scenario import generate  # noqa: E402
-from server.scene_file import dump_scene  # noqa: E402
+from pihr.clients.track import MockRoles, Streamer  # noqa: E402
+from pihr.clients.trackers.mock import MockConfig, MockTracker  # noqa: E402
+from pihr.server.scenes.scenario import generate  # noqa: E402
+from pihr.server.scenes.scene_file import dump_scene  # noqa: E402
 
 
 def _free_port() -> int:
@@ -52,7 +52,7 @@ def _session(port: int) -> dict:
 async def one_run(scene: Path, latency: float, speed: float, moves: int, rate: float, timeout: float) -> dict:
     port = _free_port()
     with tempfile.TemporaryDirectory() as tmp:
-        proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--scene", str(scene), "--port",
+        proc = subprocess.Popen([sys.executable, "-m", "pihr.server.cli", "serve", "--scene", str(scene), "--port",
                                  str(port), "--db", str(Path(tmp) / "s.db"), "--strategy", "equivalent"],
                                 cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
@@ -112,7 +112,7 @@ def _errors(streamer: Streamer, latency: float, speed: float) -> dict:
 
 
 def chart(results: list[dict], path: Path, speed: float) -> None:
-    from charts import pyplot, save
+    from pihr.bench.charts import pyplot, save
     plt = pyplot()
 
     lat = [r["latency_ms"] for r in results]

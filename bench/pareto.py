@@ -22,11 +22,10 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from charts import write_doc  # noqa: E402
-
-from server.retargeting import EngineSettings, Thresholds  # noqa: E402
-from server.runtime import limit_threads, tune_allocator  # noqa: E402
-from server.simulator.runner import GeneratedScene, RunConfig, run_many  # noqa: E402
+from pihr.bench.charts import write_doc  # noqa: E402
+from pihr.server.engine import EngineSettings, Thresholds  # noqa: E402
+from pihr.server.runtime import limit_threads, tune_allocator  # noqa: E402
+from pihr.server.study.simulator.runner import GeneratedScene, RunConfig, run_many  # noqa: E402
 
 DEFAULTS = EngineSettings()
 
@@ -93,7 +92,7 @@ def run(seeds: int, moves: int, workers: int | None, scene: str = "U", threshold
 def chart(doc: dict, path: Path) -> None:
     import matplotlib.ticker
 
-    from charts import pyplot, save
+    from pihr.bench.charts import pyplot, save
     plt = pyplot()
 
     colors = {"CC1": "tab:gray", "CC2": "black", "cell": "tab:blue", "RATIO_D": "tab:orange",

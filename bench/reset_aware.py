@@ -20,9 +20,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from tables import paired_p, publish  # noqa: E402
-
-from server.cli import main as pihr  # noqa: E402
+from pihr.bench.tables import paired_p, publish  # noqa: E402
+from pihr.server.cli import main as pihr  # noqa: E402
 
 SCENES = ("U", "C", "two-user")
 THRESHOLDS = ("T1", "T2", "T3")
@@ -34,8 +33,8 @@ def _series(doc: dict, method: str, metric: str) -> np.ndarray:
 
 
 def sweep(args, weights: list[float]) -> int:
-    from server.retargeting import EngineSettings, Thresholds
-    from server.simulator.runner import GeneratedScene, RunConfig, run_many
+    from pihr.server.engine import EngineSettings, Thresholds
+    from pihr.server.study.simulator.runner import GeneratedScene, RunConfig, run_many
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
     lines = [f"Made by `python bench/reset_aware.py --sweep {args.sweep} --seeds {args.seeds} --seed-start "
              f"{args.seed_start}`: reset-aware PIHR by its readiness weight against the paper's PIHR (first row), "

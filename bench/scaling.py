@@ -22,12 +22,11 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from charts import write_doc  # noqa: E402
-
-from server.retargeting import Thresholds, make_planner  # noqa: E402
-from server.retargeting.strategies import object_weights  # noqa: E402
-from server.runtime import limit_threads, tune_allocator  # noqa: E402
-from server.scenario import generate  # noqa: E402
+from pihr.bench.charts import write_doc  # noqa: E402
+from pihr.server.engine import Thresholds, make_planner  # noqa: E402
+from pihr.server.engine.strategies import object_weights  # noqa: E402
+from pihr.server.runtime import limit_threads, tune_allocator  # noqa: E402
+from pihr.server.scenes.scenario import generate  # noqa: E402
 
 FRAME_MS = 1000.0 / 90.0
 OBJECTS = (10, 20, 50, 100, 200)
@@ -86,7 +85,7 @@ def run(decisions: int, seed: int, methods=("pihr", "cc1", "cc2")) -> dict:
 def chart(doc: dict, path: Path) -> None:
     import matplotlib.ticker
 
-    from charts import pyplot, save
+    from pihr.bench.charts import pyplot, save
     plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)

@@ -35,8 +35,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from server.scenario import ObjectSpec, UserSpec, generate  # noqa: E402
-from server.scene_file import dump_scene  # noqa: E402
+from pihr.server.scenes.scenario import ObjectSpec, UserSpec, generate  # noqa: E402
+from pihr.server.scenes.scene_file import dump_scene  # noqa: E402
 
 
 def scene_for(n_users: int) -> str:
@@ -59,7 +59,7 @@ def _free_port() -> int:
 
 
 def start_server(scene: Path, db: Path, port: int) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--scene", str(scene), "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "pihr.server.cli", "serve", "--scene", str(scene), "--port", str(port),
                              "--db", str(db), "--mode", "free", "--echo"], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 30
@@ -162,7 +162,7 @@ async def start_users(scene: Path, db: Path) -> tuple[subprocess.Popen, list[Use
     """``pihr serve --echo`` on ``scene`` in free mode, every user connected to /ws and /echo, and
     the first users that find a free prop picking an object (their poses are answered
     mid-redirection). Returns the server process, the users and how many are redirecting."""
-    from server.scene_file import load_scene
+    from pihr.server.scenes.scene_file import load_scene
 
     proc = start_server(scene, db, port := _free_port())
     spec = load_scene(scene)
@@ -211,7 +211,7 @@ async def measure(n_users: int, duration: float, rate: float, block: float, seed
 
 
 def chart(results: list[dict], path: Path) -> None:
-    from charts import pyplot, save
+    from pihr.bench.charts import pyplot, save
     plt = pyplot()
 
     users = [r["users"] for r in results]

@@ -17,9 +17,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from tables import paired_p, publish  # noqa: E402
-
-from server.cli import main as pihr  # noqa: E402
+from pihr.bench.tables import paired_p, publish  # noqa: E402
+from pihr.server.cli import main as pihr  # noqa: E402
 
 CONDITIONS = (("U", "T2"), ("C", "T2"), ("U", "T1"), ("U", "T3"))
 RULES = ("one-sided", "two-sided")

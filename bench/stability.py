@@ -23,7 +23,8 @@ import math
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, TimeoutError as FutureTimeout
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,12 +34,11 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from charts import write_doc  # noqa: E402
-
-from server.retargeting import Thresholds  # noqa: E402
-from server.scenario import generate  # noqa: E402
-from server.simulator.runner import RunConfig, _worker_setup, run_one  # noqa: E402
-from server.simulator.user_model import UserModel  # noqa: E402
+from pihr.bench.charts import write_doc  # noqa: E402
+from pihr.server.engine import Thresholds  # noqa: E402
+from pihr.server.scenes.scenario import generate  # noqa: E402
+from pihr.server.study.simulator.runner import RunConfig, _worker_setup, run_one  # noqa: E402
+from pihr.server.study.simulator.user_model import UserModel  # noqa: E402
 
 METHODS = ("pihr", "cc1", "cc2")
 THRESHOLDS = ((2, 1.05), (5, 1.1), (10, 1.15), (15, 1.2), (20, 1.3), (30, 1.4), (40, 1.5))
@@ -141,7 +141,7 @@ def run(seeds: int, moves: int, workers: int | None, job_timeout: float, decisio
 
 
 def chart(doc: dict, path: Path) -> None:
-    from charts import pyplot, save
+    from pihr.bench.charts import pyplot, save
     plt = pyplot()
 
     grid = [r for r in doc["cells"] if r["sweep"] == "grid"]

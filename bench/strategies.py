@@ -19,14 +19,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from tables import publish  # noqa: E402
-
-from server.retargeting import Thresholds  # noqa: E402
-from server.retargeting.strategies import WeightedParams  # noqa: E402
-from server.scene_file import load_scene  # noqa: E402
-from server.simulator import RunConfig, run_many  # noqa: E402
-from server.simulator.report import comparison_rows  # noqa: E402
-from server.simulator.runner import FixedScene, GeneratedScene  # noqa: E402
+from pihr.bench.tables import publish  # noqa: E402
+from pihr.server.engine import Thresholds  # noqa: E402
+from pihr.server.engine.strategies import WeightedParams  # noqa: E402
+from pihr.server.scenes.scene_file import load_scene  # noqa: E402
+from pihr.server.study.simulator import RunConfig, run_many  # noqa: E402
+from pihr.server.study.simulator.runner import FixedScene, GeneratedScene  # noqa: E402
+from pihr.server.study.simulator.table import comparison_rows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CONDITIONS = {

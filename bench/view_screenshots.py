@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     from playwright.sync_api import sync_playwright
 
     port, token = free_port(), "screenshots"
-    demo = subprocess.Popen([sys.executable, "-m", "server.cli", "demo", "--speed", str(args.speed), "--port", str(port),
+    demo = subprocess.Popen([sys.executable, "-m", "pihr.server.cli", "demo", "--speed", str(args.speed), "--port", str(port),
                              "--viewer-token", token, "--method", args.method, "--db", "/tmp/pihr-screenshots.db"],
                             cwd=REPO, stdout=subprocess.PIPE, text=True)
     shots = []

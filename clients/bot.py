@@ -21,8 +21,8 @@ from typing import Callable
 
 from pydantic import BaseModel
 
-from protocol import (PROTOCOL_VERSION, GrabbedMsg, Hello, PickMsg, PlacedMsg, PlaceMsg, PlanMsg, PoseMsg, ResetDoneMsg,
-                      StateMsg, TaskMsg, Welcome)
+from pihr.protocol import (PROTOCOL_VERSION, GrabbedMsg, Hello, PickMsg, PlacedMsg, PlaceMsg, PlanMsg, PoseMsg,
+                           ResetDoneMsg, StateMsg, TaskMsg, Welcome)
 
 
 @dataclass(frozen=True)

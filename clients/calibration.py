@@ -44,7 +44,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .trackers.transform import Rigid, fit_rigid
+from pihr.clients.trackers.transform import Rigid, fit_rigid
 
 __all__ = [
     "CalibrationError",
@@ -620,9 +620,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _record(args: argparse.Namespace) -> int:
     """``--record``: ask for each table point in turn, average the tracker there, write --points."""
-    from .record_points import load_table_points, record, write_points
-    from .trackers.base import TrackerError
-    from .trackers.openvr_backend import OpenVRBackend
+    from pihr.clients.record_points import load_table_points, record, write_points
+    from pihr.clients.trackers.base import TrackerError
+    from pihr.clients.trackers.openvr_backend import OpenVRBackend
 
     if args.table_points is None:
         return _err("--record needs --table-points CSV (the known table points, x, y, z per row)")

@@ -16,7 +16,7 @@ import math
 
 from pydantic import BaseModel
 
-from protocol import PlanMsg, ResetClearMsg, StateMsg, Welcome
+from pihr.protocol import PlanMsg, ResetClearMsg, StateMsg, Welcome
 
 CARRYING_PHASES = ("idle", "returning", "holding")
 """Phases with no warp under way: the offset is carried as it is."""

@@ -13,9 +13,8 @@ from typing import Callable
 import websockets
 from pydantic import BaseModel
 
-from protocol import ErrorMsg, OffsetMsg, parse_server
-
-from .bot import ScriptedUser
+from pihr.clients.bot import ScriptedUser
+from pihr.protocol import ErrorMsg, OffsetMsg, parse_server
 
 
 class ServerError(RuntimeError):

@@ -15,7 +15,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .trackers.base import TrackerBackend, TrackerError
+from pihr.clients.trackers.base import TrackerBackend, TrackerError
 
 
 def record(backend: TrackerBackend, serial: str, table_points: Sequence[Sequence[float]], samples: int = 60,

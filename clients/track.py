@@ -24,11 +24,10 @@ from typing import Callable, Protocol
 
 import websockets
 
-from protocol import (PROTOCOL_VERSION, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg, PlanMsg,
-                      PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, Welcome, parse_server)
-
-from .local_warp import LocalWarp
-from .trackers.base import TrackerBackend
+from pihr.clients.local_warp import LocalWarp
+from pihr.clients.trackers.base import TrackerBackend
+from pihr.protocol import (PROTOCOL_VERSION, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg,
+                           PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, Welcome, parse_server)
 
 FATAL = {"auth", "protocol", "unknown_session"}
 """Errors after which reconnecting cannot help."""
@@ -46,11 +45,11 @@ class MockRoles:
     """Roles of the mock backend: its own serials; its tracking space is the table frame."""
 
     def hand_serial(self, user: str) -> str:
-        from .trackers.mock import hand_serial
+        from pihr.clients.trackers.mock import hand_serial
         return hand_serial(user)
 
     def prop_of(self, serial: str) -> str | None:
-        from .trackers.mock import PROP_PREFIX
+        from pihr.clients.trackers.mock import PROP_PREFIX
         return serial[len(PROP_PREFIX):] if serial.startswith(PROP_PREFIX) else None
 
     def to_table(self, serial: str, position) -> tuple[float, float, float]:

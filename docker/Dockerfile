@@ -9,15 +9,16 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /app
 
-# The project metadata (pyproject's readme is read at build time), then the packages.
+# The project metadata (pyproject's readme is read at build time), then the folders that pyproject
+# maps onto the `pihr` namespace; the shipped scenes (config/) are package data.
 COPY pyproject.toml README.md ./
 COPY server/ ./server/
 COPY clients/ ./clients/
 COPY protocol/ ./protocol/
-RUN pip install --no-cache-dir .
-
-# Scene files, read at run time from /app/config/scenes/.
 COPY config/ ./config/
+COPY bench/ ./bench/
+COPY demo/ ./demo/
+RUN pip install --no-cache-dir .
 
 # Non-root user; /data holds the SQLite session log (a named volume in compose.yaml takes
 # the directory's owner from the image when it is first created).
@@ -33,4 +34,4 @@ HEALTHCHECK --interval=30s --timeout=5s --start-period=15s --retries=3 \
 
 # Inside the container the server must listen on 0.0.0.0; compose publishes it on the
 # host's loopback only.
-CMD ["pihr", "serve", "--scene", "config/scenes/chess.toml", "--host", "0.0.0.0", "--port", "8765", "--db", "/data/session.db"]
+CMD ["pihr", "serve", "--scene", "chess", "--host", "0.0.0.0", "--port", "8765", "--db", "/data/session.db"]

@@ -9,7 +9,7 @@ import json
 import sys
 from pathlib import Path
 
-from .messages import CLIENT_MESSAGES, PROTOCOL_VERSION, SERVER_MESSAGES
+from pihr.protocol.messages import CLIENT_MESSAGES, PROTOCOL_VERSION, SERVER_MESSAGES
 
 SCHEMA_DIR = Path(__file__).resolve().parent / "schema"
 

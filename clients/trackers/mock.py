@@ -26,10 +26,9 @@ from typing import Callable
 import numpy as np
 from pydantic import BaseModel
 
-from protocol import GrabbedMsg, PickMsg, PlacedMsg, PlaceMsg, PlanMsg, PoseMsg, ResetDoneMsg, Welcome
-
-from ..bot import ScriptedUser
-from .base import DevicePose, TrackerFrame
+from pihr.clients.bot import ScriptedUser
+from pihr.clients.trackers.base import DevicePose, TrackerFrame
+from pihr.protocol import GrabbedMsg, PickMsg, PlacedMsg, PlaceMsg, PlanMsg, PoseMsg, ResetDoneMsg, Welcome
 
 IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])
 

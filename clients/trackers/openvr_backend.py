@@ -18,8 +18,8 @@ from types import ModuleType
 
 import numpy as np
 
-from .base import DevicePose, TrackerError, TrackerFrame
-from .transform import pose_from_matrix34
+from pihr.clients.trackers.base import DevicePose, TrackerError, TrackerFrame
+from pihr.clients.trackers.transform import pose_from_matrix34
 
 TRACKED_CLASSES = ("TrackedDeviceClass_GenericTracker", "TrackedDeviceClass_Controller")
 """Device classes streamed (hands and props wear trackers or hold controllers)."""

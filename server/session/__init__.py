@@ -4,10 +4,10 @@ The simulator drives it with scripted users; the server wraps it with sockets an
 make the same decisions because both call the same :class:`Session`.
 """
 
-from .events import (Error, Grabbed, Offset, Pick, Place, Placed, Plan, Pose, ResetClear, ResetDone,
-                     ResetPrompt, SessionDone, StateChanged, Task, MoveDone)
-from .machine import Session, SessionConfig
-from ..retargeting.strategies import STRATEGIES, object_weights
+from pihr.server.engine.strategies import STRATEGIES, object_weights
+from pihr.server.session.events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Pose, ResetClear,
+                                        ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
+from pihr.server.session.machine import Session, SessionConfig
 
 __all__ = ["Error", "Grabbed", "Offset", "Pick", "Place", "Placed", "Plan", "Pose", "ResetClear",
            "ResetDone", "ResetPrompt", "SessionDone", "StateChanged", "Task", "MoveDone", "Session",

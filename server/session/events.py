@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-
 # --- in ---------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)

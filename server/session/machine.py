@@ -22,13 +22,14 @@ from typing import Callable
 
 import numpy as np
 
-from ..retargeting import Decision, Planner, Redirection, Scene, gains, needs_reset
-from ..retargeting.ahead import Task as NextTask, Upcoming
-from ..retargeting.strategies import WeightedParams, object_weights
-from ..scenario import SceneSpec
-from .figures import new_stats, stats_metrics, user_figures
-from .events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Pose, ResetClear,
-                     ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
+from pihr.server.engine import Decision, Planner, Redirection, Scene, gains, needs_reset
+from pihr.server.engine.ahead import Task as NextTask
+from pihr.server.engine.ahead import Upcoming
+from pihr.server.engine.strategies import WeightedParams, object_weights
+from pihr.server.scenes.scenario import SceneSpec
+from pihr.server.session.events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Pose, ResetClear,
+                                        ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
+from pihr.server.session.figures import new_stats, stats_metrics, user_figures
 
 Out = Task | Plan | ResetPrompt | ResetClear | Offset | StateChanged | MoveDone | SessionDone | Error
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..retargeting import Decision, Redirection
-from .figures import new_stats
-from .machine import Session
+from pihr.server.engine import Decision, Redirection
+from pihr.server.session.figures import new_stats
+from pihr.server.session.machine import Session
 
 SNAPSHOT_VERSION = 1
 

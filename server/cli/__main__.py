@@ -1,0 +1,7 @@
+"""``python -m pihr.server.cli``: the ``pihr`` command."""
+
+import sys
+
+from pihr.server.cli import main
+
+sys.exit(main())

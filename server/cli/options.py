@@ -1,0 +1,66 @@
+"""Flags more than one command takes, and what they turn into."""
+
+from __future__ import annotations
+
+import argparse
+
+from pihr.server.engine import EngineSettings, Thresholds
+from pihr.server.engine.gains import ONE_SIDED, TRANSLATION_RULES
+from pihr.server.scenes.scenario import SceneSpec
+from pihr.server.sync.limits import Limits
+
+
+def csv_list(value: str) -> list[str]:
+    return [v.strip() for v in value.split(",") if v.strip()]
+
+
+def thresholds_from(args: argparse.Namespace, rule: str = ONE_SIDED) -> Thresholds:
+    """The thresholds the flags give; the translation rule is ``rule`` unless --translation-rule says."""
+    rule = args.translation_rule or rule
+    if args.angular is not None or args.translation is not None:
+        if args.angular is None or args.translation is None:
+            raise SystemExit("pihr: --angular and --translation go together")
+        return Thresholds(args.angular, args.translation, f"{args.angular:g}°/{args.translation:g}", rule)
+    return Thresholds.preset(args.threshold, rule)
+
+
+def add_translation_rule(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--translation-rule", choices=TRANSLATION_RULES, default=None,
+                   help="how the translation gain is read (docs/design.md §2): one-sided |v|/|p| or two-sided "
+                        "max(|v|/|p|, |p|/|v|) (default: the scene file's, one-sided when it says nothing)")
+
+
+def add_reset_aware(p: argparse.ArgumentParser, both: bool = False) -> None:
+    p.add_argument("--reset-aware", choices=["on", "off", "both"] if both else ["on", "off"], default="on",
+                   help="PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the "
+                        "reset point (default on; off: the paper's PIHR" + ("; both: each PIHR condition both "
+                        "ways, side by side" if both else "") + "; docs/ahead.md)")
+
+
+def settings_from(args: argparse.Namespace) -> EngineSettings:
+    return EngineSettings(reset_aware=args.reset_aware == "on")
+
+
+def with_rule(spec: SceneSpec, args: argparse.Namespace) -> SceneSpec:
+    """``spec`` with the --translation-rule given, if any."""
+    if args.translation_rule is None:
+        return spec
+    return spec.with_thresholds(spec.thresholds.with_rule(args.translation_rule))
+
+
+def add_limits(p: argparse.ArgumentParser) -> None:
+    lim = p.add_argument_group("limits (docs/reliability.md)")
+    d = Limits()
+    lim.add_argument("--max-connections", type=int, default=d.max_connections)
+    lim.add_argument("--rate-limit", type=float, default=d.messages_per_second, help="messages per second per connection")
+    lim.add_argument("--burst", type=float, default=d.burst, help="messages a connection may send at once")
+    lim.add_argument("--hello-timeout", type=float, default=d.hello_timeout_s, help="s to join before being closed")
+    lim.add_argument("--idle-timeout", type=float, default=d.idle_timeout_s, help="s of silence before being closed")
+    lim.add_argument("--ping-interval", type=float, default=d.ping_interval_s, help="s between WebSocket pings")
+    lim.add_argument("--ping-timeout", type=float, default=d.ping_timeout_s, help="s to answer a ping")
+
+
+def limits_from(args: argparse.Namespace) -> Limits:
+    return Limits(messages_per_second=args.rate_limit, burst=args.burst, max_connections=args.max_connections,
+                  hello_timeout_s=args.hello_timeout, idle_timeout_s=args.idle_timeout,
+                  ping_interval_s=args.ping_interval, ping_timeout_s=args.ping_timeout)

@@ -1,0 +1,113 @@
+"""``pihr simulate``: replay a scripted study offline with simulated users on the session state
+machine the server runs, and print the paper's kind of table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from pihr.server.cli.options import add_reset_aware, add_translation_rule, csv_list, thresholds_from, with_rule
+from pihr.server.engine import EngineSettings
+from pihr.server.engine.gains import PRESETS
+from pihr.server.engine.methods import METHODS
+from pihr.server.engine.strategies import STRATEGIES
+from pihr.server.scenes.shipped import scene_path
+
+SIM_METHODS = (*METHODS, "oracle")
+"""What ``pihr simulate`` runs: the engine's methods and the oracle bound (never a live method)."""
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="replay the paper's study offline with simulated users",
+                       description="Replay a scripted study with simulated users on the same session "
+                                   "state machine the server runs, and print the paper's kind of table.")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--scene", type=scene_path, help="scene file (TOML), or the name of a shipped one")
+    src.add_argument("--generate", type=str.upper, choices=["U", "C", "TWO-USER"],
+                     help="the paper's random scene, laid out from the seed: U, C (single user) or two-user")
+    p.add_argument("--threshold", default=None, choices=sorted(PRESETS),
+                   help="gain thresholds preset (default: the scene's, T2 for generated scenes)")
+    p.add_argument("--angular", type=float, help="custom angular threshold (degrees)")
+    p.add_argument("--translation", type=float, help="custom translation-gain threshold")
+    add_translation_rule(p)
+    p.add_argument("--methods", type=csv_list, default=["pihr", "cc1", "cc2"],
+                   help="comma list of " + ",".join(SIM_METHODS) + " (oracle: the bound of a beam search over "
+                        "the whole known script; docs/ahead.md)")
+    p.add_argument("--beam", type=int, default=64, help="oracle: beam width of its search (default 64)")
+    add_reset_aware(p, both=True)
+    p.add_argument("--strategies", type=csv_list, default=["equivalent"], help="comma list of " + ",".join(STRATEGIES))
+    p.add_argument("--seeds", type=int, default=10, help="number of seeds (default 10)")
+    p.add_argument("--seed-start", type=int, default=0)
+    p.add_argument("--moves", type=int, default=None,
+                   help="moves per user (default 50; 25 for two-user, as in the paper's study 2)")
+    p.add_argument("--noise", type=float, default=0.0, help="placement noise σ of the simulated user (m)")
+    p.add_argument("--json", type=Path, help="write runs and summary to this JSON file")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pihr.server.scenes.scene_file import load_scene
+    from pihr.server.study.simulator import RunConfig, UserModel, run_many, summarise
+    from pihr.server.study.simulator.runner import FixedScene, GeneratedScene
+    from pihr.server.study.simulator.table import format_per_user, format_table
+
+    for m in args.methods:
+        if m not in SIM_METHODS:
+            raise SystemExit(f"pihr: unknown method {m!r}; choose from {', '.join(SIM_METHODS)}")
+    if args.beam < 1:
+        raise SystemExit("pihr: --beam must be at least 1")
+    for s in args.strategies:
+        if s not in STRATEGIES:
+            raise SystemExit(f"pihr: unknown strategy {s!r}; choose from {', '.join(STRATEGIES)}")
+    if args.moves is None:
+        args.moves = 25 if (args.generate or "").upper() == "TWO-USER" else 50
+    if args.seeds < 1 or args.moves < 1:
+        raise SystemExit("pihr: --seeds and --moves must be at least 1")
+    if args.scene:
+        spec = load_scene(args.scene)
+        if args.threshold or args.angular is not None:
+            spec = spec.with_thresholds(thresholds_from(args, spec.thresholds.translation_rule))
+        spec = with_rule(spec, args)
+        factory = FixedScene(spec, args.moves)
+        label = f"scene {spec.name}"
+        if spec.script:
+            args.moves = len(spec.script)  # the file's own script, for the title and the JSON
+        thresholds = spec.thresholds
+    else:
+        kind = (args.generate or "U").upper()
+        args.threshold = args.threshold or "T2"
+        thresholds = thresholds_from(args)
+        factory = GeneratedScene(kind, args.moves, thresholds)
+        label = f"scene {kind}"
+    model = UserModel(placement_noise=args.noise)
+    several = len(factory(args.seed_start).users) > 1 or len(args.strategies) > 1
+    configs = []
+    ways = {"off": [False], "on": [True], "both": [False, True]}[args.reset_aware]
+    for m in args.methods:
+        for s in (args.strategies if m == "pihr" else ["equivalent"]):
+            for aware in (ways if m == "pihr" else [False]):
+                configs.append(RunConfig(method=m, strategy=s, user_model=model, named_strategy=several,
+                                         beam=args.beam, settings=EngineSettings(reset_aware=aware)))
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
+    runs = run_many(factory, configs, seeds, workers=args.workers, progress=False if args.no_progress else None)
+    summary = summarise(runs)
+    title = f"{label}, thresholds {thresholds.name} ({thresholds.angular_deg:g}°, {thresholds.translation:g}, " \
+            f"{thresholds.translation_rule}), " \
+            f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves" + ("" if args.scene else " per user")
+    conditions = [c.condition for c in configs]
+    reference = next((c for c in ("pihr/weighted+reset-aware", "pihr/weighted") if c in conditions), None)
+    print(format_table(runs, title=title, reference=reference))
+    if len(runs[0]["users"]) > 1:
+        print("\n" + format_per_user(runs))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        doc = {"command": " ".join(["pihr"] + args.argv), "scene": label, "threshold": thresholds.name,
+               "thresholds": {"angular_deg": thresholds.angular_deg, "translation": thresholds.translation,
+                              "translation_rule": thresholds.translation_rule},
+               "seeds": list(seeds), "moves": args.moves, "runs": runs, "summary": summary}
+        args.json.write_text(json.dumps(doc, indent=1))
+        print(f"\nwrote {args.json}")
+    return 0

@@ -1,0 +1,169 @@
+"""Planners that look past the current redirection (beyond the paper: its §6 names looking only at
+the current step, with hand-set weights, as PIHR's first limitation).
+
+- ``expected``: the prop and the placement that minimise the resets now plus the expected resets
+  of the next pick, its user by the turn order and its object drawn uniformly from what that user
+  may move, its prop the best one then (``search``). Knows nothing of the future tasks.
+- ``lookahead`` (k = 1, 2, 3): the same with the next k tasks known, as in script mode where the
+  server draws the script: a beam search over this move and the next k, the expected next pick
+  after them.
+
+Both choose by counting resets, a principled replacement for PIHR's weighted sum; a metre of the
+real hand's travel breaks ties (``EngineSettings.tie_travel``). What comes next reaches them as
+an :class:`Upcoming` from the session; without one they plan for a single user who goes on alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from pihr.server.engine.gains import gains, needs_reset
+from pihr.server.engine.planners import _available, _Base
+from pihr.server.engine.scene import Scene
+from pihr.server.engine.search import Beam, Problem, Step, search
+
+
+@dataclass(frozen=True)
+class Task:
+    """A known next move: ``user`` (index into the Upcoming's users) moves object ``obj`` (index in
+    the scene the planner is given) to ``target``."""
+
+    user: int
+    obj: int
+    target: np.ndarray
+
+
+@dataclass(frozen=True)
+class Upcoming:
+    """What a planner may know beyond the scene: every user's hands, reset and rest points and the
+    objects each may move; this move's target when the pick is planned (script mode), and in
+    script mode the next tasks and who plays next. Users are indices into these arrays."""
+
+    user: int
+    hands_real: np.ndarray
+    """(U, 2)."""
+    hands_virtual: np.ndarray
+    reset_points: np.ndarray
+    rest_points: np.ndarray
+    """(U, 2), NaN rows for users without one."""
+    may_move: np.ndarray
+    """(U, M) bool."""
+    target: np.ndarray | None = None
+    tasks: tuple[Task, ...] = ()
+    next_users: tuple[int, ...] = ()
+    """Who picks after this move, then after each of ``tasks``, as far as it is known."""
+
+    @classmethod
+    def alone(cls, scene: Scene, hand_real, hand_virtual, rest_point=None, target=None) -> "Upcoming":
+        """One user who goes on alone and may move every object; no reset point known (the travel
+        tie-break then counts the direct path)."""
+        real = np.asarray(hand_real, dtype=float).reshape(1, 2)
+        rest = np.full((1, 2), np.nan) if rest_point is None else np.asarray(rest_point, dtype=float).reshape(1, 2)
+        return cls(0, real, np.asarray(hand_virtual, dtype=float).reshape(1, 2), real.copy(), rest,
+                   np.ones((1, scene.n_objects), dtype=bool), None if target is None else np.asarray(target, dtype=float))
+
+
+class _Ahead(_Base):
+    uses_upcoming = True
+    horizon = 0
+    """Known next tasks looked at."""
+
+    def _widths(self) -> tuple[int, int]:
+        return 1, 1
+
+    def _search(self, scene: Scene, up: Upcoming, first: Step, props, real, virtual):
+        """The search in a frame centred on this move's target, so that translating the whole
+        scene translates the decision exactly (ties included), as PIHR's; the path comes back in
+        the scene's frame."""
+        ref = np.asarray(first.target, dtype=float).copy()
+        problem = Problem(scene.table.translated(-ref), scene.sizes(self.settings.footprint), up.reset_points - ref,
+                          up.rest_points - ref, up.may_move, self.thresholds, self.settings)
+        objects = first.objects - ref
+        steps = [Step(first.user, first.obj, first.target - ref, objects.copy(), first.kept, first.prop,
+                      first.available)]
+        objects[first.obj] = steps[0].target
+        for task in up.tasks[:self.horizon]:
+            t = np.asarray(task.target, dtype=float) - ref
+            steps.append(Step(task.user, task.obj, t, objects.copy(), first.kept))
+            objects[task.obj] = t
+        n_users = up.reset_points.shape[0]
+        tail = np.full(n_users, 1.0 / n_users)
+        if len(up.next_users) >= len(steps):
+            tail = np.zeros(n_users)
+            tail[up.next_users[len(steps) - 1]] = 1.0
+        width, per_prop = self._widths()
+        start = Beam.start(np.asarray(props, dtype=float) - ref, np.asarray(real, dtype=float) - ref,
+                           np.asarray(virtual, dtype=float) - ref)
+        path = search(problem, start, steps, tail, width, per_prop, keep_candidates=True,
+                      future_cell=self.settings.future_cell)
+        first_choice = path.choices[0]
+        path = replace(path, choices=(replace(first_choice, location=first_choice.location + ref),) + path.choices[1:],
+                       candidates=None if path.candidates is None else path.candidates + ref)
+        return path, len(steps) - 1
+
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, upcoming=None,
+               reset_point=None):
+        mask = _available(scene, available)
+        up = upcoming or Upcoming.alone(scene, hand_real, hand_virtual)
+        real = np.asarray(up.hands_real, dtype=float).copy()
+        virtual = np.asarray(up.hands_virtual, dtype=float).copy()
+        real[up.user], virtual[up.user] = hand_real, hand_virtual
+        if up.target is None:
+            # Free mode: the target comes with the placement. The pick's own reset, then travel.
+            theta, g = gains(real[up.user], virtual[up.user], scene.props, scene.objects[obj],
+                             self.thresholds.translation_rule)
+            key = needs_reset(theta, g, self.thresholds) + self.settings.tie_travel * np.hypot(
+                *(scene.props - real[up.user]).T)
+            prop = int(np.argmin(np.where(mask, key, np.inf)))
+            return self._selected(scene, obj, prop, hand_real, hand_virtual, extra={"looked_ahead": 0})
+        first = Step(up.user, obj, np.asarray(up.target, dtype=float), scene.objects.copy(),
+                     np.ones(scene.n_objects, dtype=bool), available=mask)
+        path, ahead = self._search(scene, up, first, scene.props, real, virtual)
+        return self._selected(scene, obj, path.choices[0].prop, hand_real, hand_virtual,
+                              extra=_extra(path, ahead))
+
+    def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
+              next_from_virtual=None, upcoming=None, reset_point=None):
+        real0, virt0 = self._origin(scene, prop, obj, origin_real, origin_virtual)
+        target = np.asarray(target, dtype=float)
+        up = upcoming or Upcoming.alone(scene, real0, virt0, rest_point=next_from_virtual)
+        props = scene.props.copy()
+        props[prop] = real0
+        objects = scene.objects.copy()
+        objects[obj] = virt0
+        first = Step(up.user, obj, target, objects, np.ones(scene.n_objects, dtype=bool), prop=prop)
+        path, ahead = self._search(scene, up, first, props, up.hands_real, up.hands_virtual)
+        return self._placed(scene, prop, obj, path.choices[0].location, target, real0, virt0,
+                            candidates=path.candidates, fallback=path.choices[0].fallback,
+                            extra=_extra(path, ahead))
+
+
+def _extra(path, ahead: int) -> dict:
+    return {"looked_ahead": ahead, "planned_resets": path.resets, "expected_resets": round(path.key, 6)}
+
+
+class Expected(_Ahead):
+    """Resets now + expected resets of the next pick (no knowledge of the future)."""
+
+    name = "expected"
+
+
+class Lookahead(_Ahead):
+    """Resets of this move and of the next k known ones, then the expected next pick: a beam search
+    of ``beam_width`` states (``beam_per_prop`` placements per state and prop)."""
+
+    name = "lookahead"
+
+    def __init__(self, thresholds, settings=None, horizon: int | None = None) -> None:
+        super().__init__(thresholds, settings)
+        self.horizon = self.settings.horizon if horizon is None else int(horizon)
+        if horizon is not None:
+            self.name = f"lookahead{self.horizon}"
+
+    def _widths(self) -> tuple[int, int]:
+        return self.settings.beam_width, self.settings.beam_per_prop
+
+
+__all__ = ["Expected", "Lookahead", "Task", "Upcoming"]

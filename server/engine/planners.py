@@ -1,0 +1,351 @@
+"""Planners: which prop proxies a picked object, and where it is put down.
+
+``PIHR`` is the paper's proxy-importance method (docs/design.md §6); ``CC1`` and ``CC2`` its baselines
+(docs/design.md §7). Every planner returns a :class:`Decision` carrying what it chose and why, so that a
+caller can log or draw it. Planners hold no scene state: scene in, decision out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+from scipy.optimize import minimize
+
+from pihr.server.engine.gains import Thresholds, gains, needs_reset, passes
+from pihr.server.engine.geometry import footprint_fits, grid_candidates, nearest_free_location
+from pihr.server.engine.importance import combine, proxy_closeness, punishment, reset_avoidance
+from pihr.server.engine.scene import Scene
+from pihr.server.engine.scene_parameters import reset_region_radius, valid_proxy_distance
+from pihr.server.engine.settings import EngineSettings
+
+
+@dataclass
+class Decision:
+    """One choice of a planner, with its reasons (candidates and their PC/PR/PN/I where used)."""
+
+    method: str
+    kind: Literal["select", "place"]
+    prop: int
+    obj: int
+    location: np.ndarray
+    """Where the real hand must go: the prop (select) or the placement location (place)."""
+    virtual_target: np.ndarray
+    origin_real: np.ndarray
+    origin_virtual: np.ndarray
+    theta: float
+    gain: float
+    needs_reset: bool
+    """Whether the redirection origin → (location, virtual_target) exceeds the thresholds."""
+    d_valid: float | None = None
+    r_region: float | None = None
+    candidates: np.ndarray | None = None
+    candidate_props: np.ndarray | None = None
+    pc: np.ndarray | None = None
+    pr: np.ndarray | None = None
+    pn: np.ndarray | None = None
+    importance: np.ndarray | None = None
+    chosen: int | None = None
+    """Index of the choice among ``candidates``."""
+    fallback: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    def translated(self, delta: np.ndarray) -> "Decision":
+        """The same decision in a frame moved by ``delta`` (positions only)."""
+        for name in ("location", "virtual_target", "origin_real", "origin_virtual", "candidates"):
+            value = getattr(self, name)
+            if value is not None:
+                setattr(self, name, value + delta)
+        return self
+
+
+class Planner(Protocol):
+    """What the session calls. ``reset_point``: the user's, where a redirection that needs a reset
+    starts from (a reset-aware planner judges such a candidate from there; others ignore it)."""
+
+    name: str
+
+    def select(self, scene: Scene, obj: int, hand_real, hand_virtual, *,
+               available: np.ndarray | None = None, weights: np.ndarray | None = None,
+               reset_point=None) -> Decision: ...
+
+    def place(self, scene: Scene, prop: int, obj: int, target, *, origin_real=None,
+              origin_virtual=None, weights: np.ndarray | None = None,
+              next_from_virtual=None, reset_point=None) -> Decision: ...
+
+
+def _available(scene: Scene, available) -> np.ndarray:
+    mask = np.ones(scene.n_props, dtype=bool) if available is None else np.asarray(available, dtype=bool)
+    if not mask.any():
+        raise ValueError("no free prop: every prop is held by another user")
+    return mask
+
+
+def _nearest_prop(scene: Scene, obj: int, mask: np.ndarray) -> int:
+    d = np.linalg.norm(scene.props - scene.objects[obj], axis=1)
+    d = np.where(mask, d, np.inf)
+    return int(np.argmin(d))
+
+
+def _others_except(scene: Scene, prop: int, default_size: float) -> tuple[np.ndarray, np.ndarray]:
+    keep = np.arange(scene.n_props) != prop
+    return scene.props[keep], scene.sizes(default_size)[keep]
+
+
+class _Base:
+    name = "base"
+
+    def __init__(self, thresholds: Thresholds, settings: EngineSettings | None = None) -> None:
+        self.thresholds = thresholds
+        self.settings = settings or EngineSettings()
+
+    def _redirection(self, real0, virtual0, real1, virtual1) -> tuple[float, float, bool]:
+        theta, g = gains(real0, virtual0, real1, virtual1, self.thresholds.translation_rule)
+        return float(theta), float(g), bool(needs_reset(theta, g, self.thresholds))
+
+    def _selected(self, scene: Scene, obj: int, prop: int, hand_real, hand_virtual, **kw) -> Decision:
+        real = np.asarray(hand_real, dtype=float)
+        virt = np.asarray(hand_virtual, dtype=float)
+        loc = scene.props[prop].copy()
+        target = scene.objects[obj].copy()
+        theta, g, needs = self._redirection(real, virt, loc, target)
+        return Decision(self.name, "select", prop, obj, loc, target, real, virt, theta, g, needs, **kw)
+
+    def _placed(self, scene: Scene, prop: int, obj: int, location, target, origin_real, origin_virtual,
+                **kw) -> Decision:
+        theta, g, needs = self._redirection(origin_real, origin_virtual, location, target)
+        return Decision(self.name, "place", prop, obj, np.asarray(location, dtype=float),
+                        np.asarray(target, dtype=float), np.asarray(origin_real, dtype=float),
+                        np.asarray(origin_virtual, dtype=float), theta, g, needs, **kw)
+
+    def _origin(self, scene: Scene, prop: int, obj: int, origin_real, origin_virtual):
+        real = scene.props[prop] if origin_real is None else np.asarray(origin_real, dtype=float)
+        virt = scene.objects[obj] if origin_virtual is None else np.asarray(origin_virtual, dtype=float)
+        return real, virt
+
+    def _free_near(self, scene: Scene, prop: int, wanted) -> tuple[np.ndarray, str | None]:
+        """``wanted`` if the prop fits there, else the nearest location where it does."""
+        s = self.settings
+        size = float(scene.sizes(s.footprint)[prop])
+        others, other_sizes = _others_except(scene, prop, s.footprint)
+        wanted = np.asarray(wanted, dtype=float)
+        if footprint_fits(wanted[None], size, scene.table, others, other_sizes)[0]:
+            return wanted, None
+        # Searched in a frame centred on ``wanted``, as PIHR does, so that translating the scene
+        # translates the result exactly, ties between equally near places included.
+        loc, found = nearest_free_location(np.zeros(2), size, scene.table.translated(-wanted), others - wanted,
+                                           other_sizes, s.free_search_step)
+        return loc + wanted, ("nearest_free_location" if found else "table_full")
+
+
+class _NearestProp(_Base):
+    """Both baselines pick the free prop nearest the selected object."""
+
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None):
+        return self._selected(scene, obj, _nearest_prop(scene, obj, _available(scene, available)),
+                              hand_real, hand_virtual)
+
+
+class CC1(_NearestProp):
+    """Nearest prop; placement keeps the prop's offset to its object (docs/design.md §7)."""
+
+    name = "cc1"
+
+    def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
+              next_from_virtual=None, reset_point=None):
+        real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
+        target = np.asarray(target, dtype=float)
+        loc, fallback = self._free_near(scene, prop, scene.props[prop] + (target - scene.objects[obj]))
+        return self._placed(scene, prop, obj, loc, target, real, virt, fallback=fallback)
+
+
+def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-9) -> np.ndarray:
+    """Point minimising the sum of distances to ``points``.
+
+    A data point is the median iff the unit vectors from it to the other points sum to at most
+    its multiplicity (Kuhn): those are tested first, all at once. Otherwise the sum is smooth
+    near the optimum, and scipy's L-BFGS-B with the analytic gradient finds it from the centroid
+    (Weiszfeld's iteration crawls when the points are nearly collinear: centimetres off after
+    200 steps)."""
+    points = np.asarray(points, dtype=float)
+    diff = points[None, :, :] - points[:, None, :]  # [i, j] = p_j − p_i
+    dist = np.linalg.norm(diff, axis=2)
+    same = dist < tol
+    unit = np.where(same[..., None], 0.0, diff / np.where(same, 1.0, dist)[..., None])
+    optimal = np.linalg.norm(unit.sum(axis=1), axis=1) <= same.sum(axis=1)
+    if optimal.any():
+        return points[int(np.argmax(optimal))].copy()
+
+    origin = points[0]  # solved relative to a data point: translating the points translates the answer
+    local = points - origin
+
+    def total(y: np.ndarray) -> tuple[float, np.ndarray]:
+        r = y - local
+        d = np.maximum(np.sqrt(np.einsum("ij,ij->i", r, r)), tol)
+        return float(d.sum()), (r / d[:, None]).sum(axis=0)
+
+    result = minimize(total, local.mean(axis=0), jac=True, method="L-BFGS-B",
+                      options={"maxiter": iterations, "gtol": 1e-12, "ftol": 1e-15})
+    return np.asarray(result.x, dtype=float) + origin
+
+
+class CC2(_NearestProp):
+    """Nearest prop; placement at the geometric median of all objects after the move (docs/design.md §7)."""
+
+    name = "cc2"
+
+    def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
+              next_from_virtual=None, reset_point=None):
+        real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
+        target = np.asarray(target, dtype=float)
+        after = scene.objects.copy()
+        after[obj] = target
+        median = geometric_median(after, self.settings.median_iterations)
+        loc, fallback = self._free_near(scene, prop, median)
+        return self._placed(scene, prop, obj, loc, target, real, virt, fallback=fallback,
+                            extra={"median": median})
+
+
+class PIHR(_Base):
+    """Proxy-importance haptic retargeting (the paper's Algorithm 3 and §3.3; docs/design.md §5–§6).
+
+    Both decisions are computed in a frame centred on the selected object (selection) or the
+    virtual target (placement), so that translating the whole scene translates the decision
+    exactly, and every candidate is scored in one vectorised pass."""
+
+    name = "pihr"
+
+    def scene_parameters(self, props, objects) -> tuple[float, float]:
+        """(D, R) of the layout, recomputed at every interaction (docs/design.md §5)."""
+        s = self.settings
+        d = valid_proxy_distance(props, objects, s.ratio_d, s.search_tol)
+        return d, reset_region_radius(d, self.thresholds, s.ratio_r, s.k_samples, s.search_tol)
+
+    def _punishment(self, real, virt, cands, target, reset_point, ref):
+        """PN of every candidate (docs/design.md §6), and the gains and reset need of its redirection from
+        the hand. Reset-aware (``settings.reset_aware``, beyond the paper; docs/design.md §4): a candidate
+        that needs a reset is judged by the redirection it will really be, from the reset point:
+        PN = 2 + G from the reset point + 1 more if that is still over the thresholds. The 2 keeps
+        a reset at least as costly as plain PIHR makes it (1 + G with G > 1), so that among
+        candidates that need a reset one below the thresholds from the reset point wins, whatever
+        the gain from the hand would have been."""
+        pn, theta, g, needs = punishment(real, virt, cands, target, self.thresholds)
+        if self.settings.reset_aware and reset_point is not None and needs.any():
+            home = np.asarray(reset_point, dtype=float) - ref
+            pn_home = punishment(home, home, cands, target, self.thresholds)[0]
+            pn = np.where(needs, 2.0 + pn_home, pn)
+        return pn, theta, g, needs
+
+    def _ready_after_reset(self, props, target, mask, idx, hand_real, hand_virtual, reset_point, ref) -> np.ndarray:
+        """Reset-aware selection: when every candidate ``idx`` needs a reset, the free props that
+        need none from the reset point. The reset is made anyway and the redirection then starts
+        there, so such a prop is as good a candidate as one within D, and better than one still
+        over the thresholds from there. (While a candidate needs no reset, nothing is added: a
+        far prop taken then would only move props away from the objects they serve.)"""
+        real, virt = np.asarray(hand_real, dtype=float) - ref, np.asarray(hand_virtual, dtype=float) - ref
+        rule = self.thresholds.translation_rule
+        from_hand = needs_reset(*gains(real, virt, props, target, rule), self.thresholds)
+        if not from_hand[idx].all():
+            return np.zeros(0, dtype=int)
+        home = np.asarray(reset_point, dtype=float) - ref
+        from_home = needs_reset(*gains(home, home, props, target, rule), self.thresholds)
+        return np.flatnonzero(mask & ~from_home)
+
+    def _readiness(self, cands, others, objects, weights, home) -> np.ndarray:
+        """Reset-aware placement: for each candidate, the weighted share of objects that some prop
+        (the other props, and the placed one at the candidate) could proxy right after a reset,
+        with no warp over the thresholds from the reset point ``home``: the chance that a later
+        pick which needs a reset is not still noticeable after it."""
+        vx, vy = (objects - home).T  # (M,)
+        ox, oy = (others - home).T  # (K',)
+        covered = passes(ox[:, None], oy[:, None], vx[None], vy[None], self.thresholds).any(axis=0)  # (M,)
+        cx, cy = (cands - home).T  # (N,)
+        ready = covered[None, :] | passes(cx[:, None], cy[:, None], vx[None], vy[None], self.thresholds)
+        total = float(weights.sum())
+        return (ready @ weights) / total if total > 0 else np.zeros(len(cands))
+
+    def _weights(self, scene: Scene, weights, d_valid: float, r_region: float) -> np.ndarray:
+        """Object weights: none (all 1), an array, or a callable ``(D, R) -> array`` for strategies
+        that need this interaction's scene parameters (the weighted strategy)."""
+        if weights is None:
+            return np.ones(scene.n_objects)
+        if callable(weights):
+            weights = weights(d_valid, r_region)
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (scene.n_objects,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError(f"weights must be {scene.n_objects} finite non-negative numbers")
+        return w
+
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None):
+        s = self.settings
+        mask = _available(scene, available)
+        ref = scene.objects[obj].copy()
+        props, objects = scene.props - ref, scene.objects - ref
+        d_valid, r_region = self.scene_parameters(props, objects)
+        dist = np.linalg.norm(props - objects[obj], axis=1)
+        idx = np.flatnonzero(mask & (dist < d_valid))
+        fallback = None
+        if idx.size == 0:
+            idx = np.array([_nearest_prop(scene, obj, mask)])
+            fallback = "nearest_free_prop"
+        if s.reset_aware and reset_point is not None:
+            idx = np.union1d(idx, self._ready_after_reset(props, objects[obj], mask, idx, hand_real, hand_virtual,
+                                                          reset_point, ref))
+        w = self._weights(scene, weights, d_valid, r_region)
+        rest = np.arange(scene.n_objects) != obj
+        cands = props[idx]
+        pc = proxy_closeness(cands, objects[rest], w[rest], props, d_valid, scene.n_props)
+        pr = np.zeros(idx.size)
+        h_real = np.asarray(hand_real, dtype=float) - ref
+        h_virt = np.asarray(hand_virtual, dtype=float) - ref
+        pn, theta, g, needs = self._punishment(h_real, h_virt, cands, objects[obj], reset_point, ref)
+        imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, +s.weight_pn)
+        best = int(np.argmin(imp))
+        return Decision(self.name, "select", int(idx[best]), obj, cands[best] + ref, ref,
+                        h_real + ref, h_virt + ref, float(theta[best]), float(g[best]), bool(needs[best]),
+                        d_valid=d_valid, r_region=r_region, candidates=cands + ref, candidate_props=idx,
+                        pc=pc, pr=pr, pn=pn, importance=imp, chosen=best, fallback=fallback)
+
+    def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
+              next_from_virtual=None, reset_point=None):
+        s = self.settings
+        ref = np.asarray(target, dtype=float).copy()
+        real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
+        real, virt, tgt = real - ref, virt - ref, np.zeros(2)
+        props, objects = scene.props - ref, scene.objects - ref
+        table = scene.table.translated(-ref)
+        d_valid, r_region = self.scene_parameters(props, objects)
+        size = float(scene.sizes(s.footprint)[prop])
+        keep = np.arange(scene.n_props) != prop
+        others, other_sizes = props[keep], scene.sizes(s.footprint)[keep]
+        cands = grid_candidates(tgt, d_valid, s.cell, size, table, others, other_sizes)
+        if cands.shape[0] == 0:
+            loc, found = nearest_free_location(tgt, size, table, others, other_sizes, s.free_search_step)
+            # gains in the target's frame too, then moved back: exact under translation
+            decision = self._placed(scene, prop, obj, loc, tgt, real, virt, d_valid=d_valid,
+                                    r_region=r_region, fallback="nearest_free_location" if found else "table_full")
+            return decision.translated(ref)
+        w = self._weights(scene, weights, d_valid, r_region)
+        rest = np.arange(scene.n_objects) != obj
+        objs, w_rest = objects[rest], w[rest]
+        pc = proxy_closeness(cands, objs, w_rest, others, d_valid, scene.n_props)
+        # PR: the next redirection starts at the placed pair (candidate, target), or, with a rest
+        # point, with the virtual hand at the rest point and the real hand keeping the offset.
+        if next_from_virtual is None:
+            shift, from_virtual = np.zeros(2), tgt
+        else:
+            from_virtual = np.asarray(next_from_virtual, dtype=float) - ref
+            shift = from_virtual - tgt
+        pr = reset_avoidance(cands, shift, from_virtual, others, objs, w_rest, r_region, self.thresholds)
+        pn, theta, g, needs = self._punishment(real, virt, cands, tgt, reset_point, ref)
+        imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, -s.weight_pn)
+        if s.reset_aware and reset_point is not None and s.weight_ready > 0:
+            after = objects.copy()
+            after[obj] = tgt
+            imp = imp + s.weight_ready * self._readiness(cands, others, after, w, np.asarray(reset_point) - ref)
+        best = int(np.argmax(imp))
+        return Decision(self.name, "place", prop, obj, cands[best] + ref, ref, real + ref, virt + ref,
+                        float(theta[best]), float(g[best]), bool(needs[best]), d_valid=d_valid,
+                        r_region=r_region, candidates=cands + ref, pc=pc, pr=pr, pn=pn, importance=imp,
+                        chosen=best)

@@ -1,0 +1,490 @@
+"""Beam search over moves: the one core of the expected-reset and look-ahead planners and of the
+simulator's oracle bound.
+
+A *state* is what a sequence of decisions leaves behind: where every prop stands, and from which
+(real, virtual) pair each user's next redirection starts. A *step* is one move (a pick, then a
+placement) of a known user and object to a known target. Expanding a batch of B states by a step
+scores every child — every (state, prop, placement candidate) — in one numpy pass: the resets of
+the pick and of the placement (the engine's gain test, exactly as the session counts them), the
+real hand's travel, and a heuristic for the pick after the step:
+
+- the next pick known (its user and object): 1 if no prop then allows it without a reset, else 0;
+- the next pick unknown: the expected value of the same, its user drawn from ``user_probs`` and
+  its object uniformly from the objects that user may move (ownership; under every strategy a
+  user's own objects weigh 1, docs/design.md §8);
+- nothing after: 0.
+
+Children are ranked by resets so far + heuristic, ties broken by the hand's travel (a lexicographic
+tie-break: ``tie_travel`` per metre is far below the smallest step of the expected value); the
+``per_prop`` best placements of each (state, prop) survive, and of those the ``width`` best. The
+candidate sets are the engine's: any free prop for a pick (the redirection test, not a distance,
+decides), and for a placement the centres of the ``cell`` grid within the state's own valid proxy
+distance D of the target (docs/design.md §5–§6) where the prop fits, else the nearest free location.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pihr.server.engine.gains import EPS, Thresholds, gains, gains_of_moves, needs_reset, passes
+from pihr.server.engine.geometry import nearest_free_location, on_table_axis, reach
+from pihr.server.engine.scene import Table
+from pihr.server.engine.scene_parameters import valid_proxy_distances
+from pihr.server.engine.settings import EngineSettings
+
+
+@dataclass(frozen=True)
+class Problem:
+    """What stays fixed while the search runs."""
+
+    table: Table
+    sizes: np.ndarray
+    """(K,) footprint sides of the props."""
+    reset_points: np.ndarray
+    """(U, 2) each user's reset point."""
+    rest_points: np.ndarray
+    """(U, 2) each user's rest point; NaN rows for users without one."""
+    may_move: np.ndarray
+    """(U, M) the objects each user may pick."""
+    thresholds: Thresholds
+    settings: EngineSettings
+
+
+@dataclass(frozen=True)
+class Step:
+    """One move to decide: ``user`` moves object ``obj`` (positions ``objects`` before the move,
+    ``kept`` those on the board) to ``target``."""
+
+    user: int
+    obj: int
+    target: np.ndarray
+    objects: np.ndarray
+    kept: np.ndarray
+    prop: int | None = None
+    """The prop already picked: only the placement is decided (its pick costs nothing here)."""
+    available: np.ndarray | None = None
+    """(K,) the props that may be picked (None: all)."""
+
+
+@dataclass(frozen=True)
+class NextPick:
+    """What the heuristic knows of the pick after a step."""
+
+    user_probs: np.ndarray
+    """(U,) the chance that each user picks next."""
+    objects: np.ndarray
+    """(M, 2) object positions after the step."""
+    kept: np.ndarray
+    obj: int | None = None
+    """The next object, when known."""
+
+
+@dataclass
+class Beam:
+    """B states."""
+
+    props: np.ndarray
+    """(B, K, 2)."""
+    real: np.ndarray
+    """(B, U, 2) where each user's next redirection starts: the real hand…"""
+    virtual: np.ndarray
+    """… and the virtual hand."""
+    resets: np.ndarray
+    """(B,) resets so far."""
+    travel: np.ndarray
+    """(B,) the real hands' travel so far (m)."""
+    key: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    """(B,) the rank of each state: resets + heuristic + tie-break."""
+
+    @classmethod
+    def start(cls, props, real, virtual) -> "Beam":
+        return cls(np.asarray(props, dtype=float)[None].copy(), np.asarray(real, dtype=float)[None].copy(),
+                   np.asarray(virtual, dtype=float)[None].copy(), np.zeros(1), np.zeros(1))
+
+    @property
+    def size(self) -> int:
+        return int(self.resets.shape[0])
+
+
+@dataclass
+class Level:
+    """How the states of one level came from the previous one (for reading the best path back)."""
+
+    parent: np.ndarray
+    prop: np.ndarray
+    location: np.ndarray
+    pick_reset: np.ndarray
+    place_reset: np.ndarray
+    fallback: np.ndarray
+    """0: a grid point; 1: the nearest free location; 2: none, the table is full (docs/design.md §6)."""
+    candidates: np.ndarray | None = None
+    """The placement candidates of the first state's chosen prop (first level only, for display)."""
+
+
+FALLBACKS = (None, "nearest_free_location", "table_full")
+
+
+@dataclass(frozen=True)
+class Choice:
+    prop: int
+    location: np.ndarray
+    pick_reset: bool
+    place_reset: bool
+    fallback: str | None = None
+    """``nearest_free_location`` or ``table_full`` where no grid point fitted."""
+
+
+@dataclass(frozen=True)
+class Path:
+    """The best sequence of decisions found, and what it costs."""
+
+    choices: tuple[Choice, ...]
+    resets: int
+    key: float
+    """resets + the heuristic after the last step + tie-break."""
+    travel: float
+    candidates: np.ndarray | None = None
+
+
+def _dist(a, b) -> np.ndarray:
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    return np.hypot(d[..., 0], d[..., 1])
+
+
+def _grid_offsets(radius: float, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ``cell`` grid centred on the origin, within ``radius``: offsets (G, 2) and |offset|² (G,),
+    in the order ``geometry.grid_candidates`` gives them (rows of y, then x)."""
+    n = int(np.ceil(radius / cell))
+    steps = np.arange(-n, n + 1, dtype=float) * cell
+    r2 = steps[None, :] ** 2 + steps[:, None] ** 2
+    jj, ii = np.nonzero(r2 <= radius * radius)
+    return np.stack([steps[ii], steps[jj]], axis=1), r2[jj, ii]
+
+
+def _fits(problem: Problem, locs: np.ndarray, props: np.ndarray, pb: np.ndarray, pk: np.ndarray) -> np.ndarray:
+    """(P, G) where prop ``pk`` of state ``pb`` fits at ``locs`` (G, 2), the state's other props
+    standing: the comparisons of ``geometry.footprint_fits``."""
+    table, sizes = problem.table, problem.sizes
+    half = sizes[pk, None] / 2.0  # (P, 1)
+    fits = on_table_axis(locs[None, :, 0], half, table, 0) & on_table_axis(locs[None, :, 1], half, table, 1)
+    q = props[pb]  # (P, Kq, 2)
+    r = reach(sizes[pk, None], sizes[None, :])[:, :, None]  # (P, Kq, 1)
+    near = ((np.abs(locs[None, None, :, 0] - q[:, :, None, 0]) < r)
+            & (np.abs(locs[None, None, :, 1] - q[:, :, None, 1]) < r))  # (P, Kq, G)
+    near[np.arange(pb.size), pk] = False  # its own old place
+    return fits & ~near.any(axis=1)
+
+
+def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target: np.ndarray,
+                move_v: np.ndarray, d_valid: np.ndarray, cell: float):
+    """The reset-free placements on the ``cell`` grid laid on the target, for every allowed
+    (state, prop): the grid points within the state's D of the target where the prop fits and the
+    redirection (prop → point, object → target) passes the thresholds. Enumerated in the bounding
+    box of that cone of real moves (a fixed shape, moved to each prop) instead of testing the whole
+    disc: the same points, a fraction of the work. Returns (state, prop, point) arrays."""
+    th = problem.thresholds
+    length = float(np.hypot(*move_v))
+    g, half_angle = th.translation, np.radians(th.angular_deg)
+    if length < EPS:
+        # The object goes nowhere: the one reset-free placement is the prop put back where it
+        # stands (no real move either, docs/design.md §2), on the grid or not.
+        pb, pk = np.nonzero(allowed)
+        return pb, pk, props[pb, pk].copy()
+    # Bounding box of {w: angle(w, v) ≤ θ_T, |v|/g_T ≤ |w| ≤ g_T|v|} (two-sided; one-sided the
+    # outer arc is the table's diagonal, as no real move on the table is longer): its two arcs
+    # and, where the angular range crosses an axis, the arcs' extreme points.
+    outer = g if th.two_sided else max(g, (float(np.hypot(*problem.table.size)) + 2 * cell) / length)
+    base = np.arctan2(move_v[1], move_v[0])
+    angles = np.concatenate([np.linspace(-half_angle, half_angle, 33) + base,
+                             [a for a in np.arange(-4, 5) * (np.pi / 2) if abs(_wrap(a - base)) <= half_angle]])
+    radii = np.array([length / g, length * outer])
+    pts = radii[:, None, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)[None]
+    lo, hi = pts.reshape(-1, 2).min(axis=0), pts.reshape(-1, 2).max(axis=0)
+    # Only the (state, prop) pairs whose cone reaches the disc: the cone lies within ρ of the
+    # ideal point prop + v, which is |prop − object| from the target.
+    rho = length * max(abs(outer * np.exp(1j * half_angle) - 1.0), abs(np.exp(1j * half_angle) / g - 1.0))
+    ideal = props + move_v - target
+    reach_ok = np.hypot(ideal[..., 0], ideal[..., 1]) <= d_valid[:, None] + rho + 2 * cell
+    pb, pk = np.nonzero(allowed & reach_ok)
+    # Each pair's box of grid indices around the target, cut to the disc's square; all of the size
+    # of the largest (one array), laid from each one's first index.
+    n = int(np.ceil(float(d_valid.max()) / cell))
+    first = np.maximum(np.floor((props[pb, pk] - target + lo) / cell).astype(int) - 1, -n)  # (P, 2)
+    last = np.minimum(np.ceil((props[pb, pk] - target + hi) / cell).astype(int) + 1, n)
+    size = np.maximum((last - first + 1).max(axis=0, initial=0), 0)
+    start = np.minimum(first, n + 1 - size)
+    # The box's rows (y) and columns (x) per pair: the table, the disc and the cone are tested on
+    # them and broadcast to (P, rows, cols), never materialising the box's points.
+    ox = (start[:, 0, None] + np.arange(size[0])) * cell  # (P, cols) offsets from the target
+    oy = (start[:, 1, None] + np.arange(size[1])) * cell  # (P, rows)
+    x, y = target[0] + ox, target[1] + oy
+    table, sizes = problem.table, problem.sizes
+    half = (sizes[pk] / 2.0)[:, None]
+    ok_x = on_table_axis(x, half, table, 0)
+    ok_y = on_table_axis(y, half, table, 1)
+    ok = (ok_y[:, :, None] & ok_x[:, None, :]
+          & (ox[:, None, :] ** 2 + oy[:, :, None] ** 2 <= (d_valid[pb] ** 2)[:, None, None]))
+    q = props[pb, pk]
+    ok &= passes((x - q[:, 0, None])[:, None, :], (y - q[:, 1, None])[:, :, None], move_v[0], move_v[1], th)
+    pp, jy, jx = np.nonzero(ok)
+    bb, kk = pb[pp], pk[pp]
+    at = np.stack([x[pp, jx], y[pp, jy]], axis=1)  # (C, 2)
+    r = reach(sizes[kk][:, None], sizes[None, :])  # (C, Kq)
+    gap = np.abs(at[:, None, :] - props[bb])  # (C, Kq, 2)
+    near = (gap[..., 0] < r) & (gap[..., 1] < r)
+    near[np.arange(bb.size), kk] = False
+    free = ~near.any(axis=1)
+    return bb[free], kk[free], at[free]
+
+
+def _wrap(a: float) -> float:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.ndarray, loc: np.ndarray,
+                    mover: int, target: np.ndarray, nxt: NextPick) -> np.ndarray:
+    """The heuristic for N children (state ``parent``, ``prop`` placed at ``loc``): the (expected)
+    chance that the pick after the step needs a reset whatever prop is taken then."""
+    th = problem.thresholds
+    n = parent.shape[0]
+    out = np.zeros(n)
+    if n == 0:
+        return out
+    q = beam.props[parent]  # (N, Kq, 2) the props before the step
+    rest = problem.rest_points[mover]
+    has_rest = bool(np.all(np.isfinite(rest)))
+    rows = np.arange(n)
+    for u2 in np.flatnonzero(nxt.user_probs > 0):
+        idx = np.array([nxt.obj]) if nxt.obj is not None else np.flatnonzero(problem.may_move[u2] & nxt.kept)
+        if idx.size == 0:
+            continue
+        objs = nxt.objects[idx]  # (M2, 2)
+        if u2 == mover:
+            # The next pick starts where this move leaves the hand: (loc, target), or with a rest
+            # point (rest − (target − loc), rest).
+            base = (rest - target) if has_rest else np.zeros(2)
+            vm = objs - (rest if has_rest else target)  # (M2, 2)
+            rf = q - (base + loc)[:, None]  # (N, Kq, 2)
+            fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, 0], vm[:, 1], th)  # (N, Kq, M2)
+            moved_ok = passes(-base[0], -base[1], vm[:, 0], vm[:, 1], th)[None]  # the placed prop itself
+        else:
+            r0, v0 = beam.real[parent, u2], beam.virtual[parent, u2]  # (N, 2)
+            vm = objs[None] - v0[:, None]  # (N, M2, 2)
+            rf = q - r0[:, None]
+            fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, None, :, 0], vm[:, None, :, 1], th)
+            rm = loc - r0
+            moved_ok = passes(rm[:, 0, None], rm[:, 1, None], vm[..., 0], vm[..., 1], th)  # (N, M2)
+        # the props that would allow it, but the moved one's old place, where it stands no more
+        others = fixed_ok.sum(axis=1) - fixed_ok[rows, prop]
+        free = (others > 0) | moved_ok
+        out += float(nxt.user_probs[u2]) * (1.0 - free.mean(axis=-1))
+    return out
+
+
+def _top_per_group(group: np.ndarray, key: np.ndarray, m: int) -> np.ndarray:
+    """Indices of the ``m`` lowest keys of every group, best first within each (ties by index)."""
+    order = np.lexsort((key, group))  # stable: ties stay in index order
+    g = group[order]
+    starts = np.empty(g.size, dtype=bool)
+    starts[:1] = True
+    np.not_equal(g[1:], g[:-1], out=starts[1:])
+    if m == 1:
+        return order[starts]
+    first = np.flatnonzero(starts)
+    rank = np.arange(g.size) - np.repeat(first, np.diff(np.r_[first, g.size]))
+    return order[rank < m]
+
+
+def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width: int, per_prop: int,
+           keep_candidates: bool = False, cell: float | None = None, reset_cell: float | None = None
+           ) -> tuple[Beam, Level]:
+    """Every child of every state in ``beam`` by ``step``; the best ``width`` of them (at most
+    ``per_prop`` per state and prop) as the next beam, best first. ``cell``: the placement grid's
+    (default: the settings'); ``reset_cell``: a coarser grid for the placements that need a reset
+    (default: the same), which may then go anywhere the prop fits.
+
+    The heuristic, the costly part, is computed only where it can change the ranking: a
+    placement that needs a reset costs 1 more than one that does not, and the heuristic is at
+    most 1, so the placements needing one are looked at only for a (state, prop) whose
+    ``per_prop``-th best reset-free placement ranks no better than a reset."""
+    s, th = problem.settings, problem.thresholds
+    b, k = beam.props.shape[:2]
+    u = step.user
+    target = np.asarray(step.target, dtype=float)
+    obj_pos = step.objects[step.obj]
+    kept_objects = step.objects[step.kept]
+    d_valid = valid_proxy_distances(beam.props, kept_objects, s.ratio_d, s.search_tol)
+
+    allowed = np.ones((b, k), dtype=bool)
+    if step.available is not None:
+        allowed &= np.asarray(step.available, dtype=bool)[None]
+    reset_u = problem.reset_points[u]
+    if step.prop is not None:
+        allowed &= (np.arange(k) == step.prop)[None]
+        pick = np.zeros((b, k), dtype=bool)
+        pick_travel = np.zeros((b, k))
+    else:
+        r0, v0 = beam.real[:, u, None], beam.virtual[:, u, None]
+        theta, gain = gains(r0, v0, beam.props, obj_pos, th.translation_rule)
+        pick = needs_reset(theta, gain, th)
+        pick_travel = np.where(pick, _dist(r0, reset_u) + _dist(reset_u, beam.props), _dist(beam.props, r0))
+
+    move_v = target - obj_pos
+    d2 = d_valid * d_valid
+
+    def grid(size: float, pb: np.ndarray, pk: np.ndarray):
+        """The placement grid laid on the target (the same for every state): points (G, 2), and
+        for the pairs (state pb, prop pk) where the prop fits (P, G) and where its placement
+        needs no reset."""
+        offsets, r2 = _grid_offsets(float(d_valid.max()), size)
+        locs = target + offsets
+        fits = _fits(problem, locs, beam.props, pb, pk) & (r2[None, :] <= d2[pb, None])
+        real_move = locs[None] - beam.props[pb, pk][:, None]  # (P, G, 2)
+        return locs, fits, passes(real_move[..., 0], real_move[..., 1], move_v[0], move_v[1], th)
+
+    fine = s.cell if cell is None else cell
+
+    def evaluate(bb, kk, loc, threshold: float):
+        """(place reset, travel, key) of children; the heuristic, the costly part (≥ 0), by
+        branch and bound: in order of the key without it, until the next one's cannot enter the
+        width best (key ∞ for those not scored)."""
+        origin = beam.props[bb, kk]
+        theta, gain = gains_of_moves(loc - origin, move_v, th.translation_rule)
+        place = needs_reset(theta, gain, th)
+        travel = np.where(place, _dist(origin, reset_u) + _dist(reset_u, loc), _dist(loc, origin))
+        travel += pick_travel[bb, kk] + beam.travel[bb]
+        lower = beam.resets[bb] + pick[bb, kk] + place + s.tie_travel * travel
+        if nxt is None:
+            return place, travel, lower
+        key = np.full(bb.size, np.inf)
+        order = np.argsort(lower, kind="stable")
+        done, chunk = 0, max(1024, 8 * width)
+        while done < order.size and lower[order[done]] <= threshold:
+            idx = order[done:done + chunk]
+            key[idx] = lower[idx] + _next_pick_free(problem, beam, bb[idx], kk[idx], loc[idx], u, target, nxt)
+            done += idx.size
+            chunk *= 2
+            threshold = min(threshold, cut(bb[order[:done]], kk[order[:done]], key[order[:done]]))
+        return place, travel, key
+
+    def cut(bb, kk, key) -> float:
+        """The width-th best key once each (state, prop) keeps its per_prop best (∞ if fewer)."""
+        best = key[_top_per_group(bb * k + kk, key, per_prop)]
+        best = best[np.isfinite(best)]
+        return float(np.partition(best, width - 1)[width - 1]) if best.size >= width else np.inf
+
+    # Stage 1: the reset-free placements.
+    parts = [_cone_cells(problem, beam.props, allowed, target, move_v, d_valid, fine)]
+    codes = [np.zeros(parts[0][0].size, dtype=np.int8)]
+    scored = [evaluate(*parts[0], np.inf)]
+    threshold = cut(parts[0][0], parts[0][1], scored[0][2])
+    # Stage 2: a placement that needs a reset ranks at best at resets + pick + 1, so a pair's are
+    # looked at only where that could still enter the width best; where nothing fits, the
+    # nearest free location (docs/design.md §6), which ranks at best at resets + pick.
+    has_cone = np.zeros((b, k), dtype=bool)
+    has_cone[parts[0][0], parts[0][1]] = True
+    base = beam.resets[:, None] + pick
+    pb, pk = np.nonzero(allowed & ((base + 1.0 <= threshold) | (~has_cone & (base <= threshold))))
+    if pb.size:
+        coarse = fine if reset_cell is None else reset_cell
+        r_locs, r_fits, r_free = grid(coarse, pb, pk)
+        lost = ~has_cone[pb, pk] & ~r_fits.any(axis=1)
+        take = r_fits & ~r_free & (base[pb, pk] + 1.0 <= threshold)[:, None]
+        pp, gg = np.nonzero(take)
+        if pp.size:
+            parts.append((pb[pp], pk[pp], r_locs[gg]))
+            codes.append(np.zeros(pp.size, dtype=np.int8))
+            scored.append(evaluate(*parts[-1], threshold))
+        if lost.any() and coarse != fine:
+            # nothing fits on the coarse grid: the engine's own grid, before the last resort
+            f_locs, f_fits, f_free = grid(fine, pb[lost], pk[lost])
+            found_fine = f_fits.any(axis=1)
+            pp, gg = np.nonzero(f_fits & ~f_free & found_fine[:, None])
+            if pp.size:
+                parts.append((pb[lost][pp], pk[lost][pp], f_locs[gg]))
+                codes.append(np.zeros(pp.size, dtype=np.int8))
+                scored.append(evaluate(*parts[-1], threshold))
+            lost[np.flatnonzero(lost)[found_fine]] = False
+        if lost.any():
+            li, lj = pb[lost], pk[lost]
+            found = [nearest_free_location(target, float(problem.sizes[j]), problem.table,
+                                           beam.props[i, np.arange(k) != j], problem.sizes[np.arange(k) != j],
+                                           s.free_search_step) for i, j in zip(li, lj)]
+            parts.append((li, lj, np.array([f[0] for f in found])))
+            codes.append(np.array([1 if f[1] else 2 for f in found], dtype=np.int8))
+            scored.append(evaluate(*parts[-1], threshold))
+    bb = np.concatenate([p[0] for p in parts])
+    kk = np.concatenate([p[1] for p in parts])
+    loc = np.concatenate([p[2] for p in parts])
+    place, travel, key = (np.concatenate([sc[i] for sc in scored]) for i in range(3))
+    code = np.concatenate(codes)
+    if bb.size == 0:  # every allowed pair has a candidate (a grid point, or the last resort)
+        raise ValueError("no legal move: no prop may be picked")
+
+    # The per_prop best placements of every (state, prop), then the width best of those.
+    keep = _top_per_group(bb * k + kk, key, per_prop)
+    keep = keep[np.isfinite(key[keep])]
+    keep = keep[np.lexsort((keep, key[keep]))][:width]
+    parent, prop, location = bb[keep], kk[keep], loc[keep]
+
+    props = beam.props[parent].copy()
+    props[np.arange(parent.size), prop] = location
+    real, virtual = beam.real[parent].copy(), beam.virtual[parent].copy()
+    rest = problem.rest_points[u]
+    if np.all(np.isfinite(rest)):
+        real[:, u], virtual[:, u] = rest - (target - location), rest
+    else:
+        real[:, u], virtual[:, u] = location, target
+    level = Level(parent, prop, location, pick[parent, prop], place[keep], code[keep])
+    if keep_candidates:  # the engine's grid where the chosen prop fits, for display
+        c_locs, c_fits, _ = grid(fine, parent[:1], prop[:1])
+        level.candidates = c_locs[c_fits[0]]
+    new = Beam(props, real, virtual, beam.resets[parent] + pick[parent, prop] + place[keep], travel[keep], key[keep])
+    return new, level
+
+
+def search(problem: Problem, start: Beam, steps: list[Step], tail: np.ndarray | None, width: int,
+           per_prop: int, keep_candidates: bool = False, future_cell: float | None = None) -> Path:
+    """The best path through ``steps`` from ``start`` found with a beam of ``width``. Between two
+    steps the heuristic knows the next step's user and object; after the last, ``tail`` (U,) gives
+    the chance of each user picking next (the next object uniformly drawn), or None for nothing.
+    ``future_cell``: the grid of the placements that need a reset, which may then go anywhere the
+    prop fits (default: the settings' cell)."""
+    if not steps:
+        raise ValueError("search needs at least one step")
+    beam, levels = start, []
+    for i, step in enumerate(steps):
+        after = step.objects.copy()
+        after[step.obj] = step.target
+        if i + 1 < len(steps):
+            n = steps[i + 1]
+            probs = np.zeros(problem.reset_points.shape[0])
+            probs[n.user] = 1.0
+            nxt = NextPick(probs, after, n.kept, n.obj)
+        elif tail is not None:
+            nxt = NextPick(np.asarray(tail, dtype=float), after, step.kept)
+        else:
+            nxt = None
+        w, cap = width, per_prop
+        if i == 0 and beam.size == 1:
+            # A live decision. A placement: every child is of the one (state, prop), and per_prop
+            # would cut the choice to the greedy one. A pick: every prop keeps its per_prop best
+            # placements, so that each prop is looked at ahead (what the pick decides).
+            k = beam.props.shape[1]
+            w, cap = (width, width) if step.prop is not None else (max(width, k * per_prop), per_prop)
+        if i == len(steps) - 1:
+            w = 1  # only the best path is read back
+        beam, level = expand(problem, beam, step, nxt, w, cap, keep_candidates and i == 0,
+                             reset_cell=future_cell)
+        levels.append(level)
+    best = int(np.argmin(beam.key))  # the beam is sorted already; argmin keeps the first of ties
+    choices = []
+    j = best
+    for level in reversed(levels):
+        choices.append(Choice(int(level.prop[j]), level.location[j].copy(), bool(level.pick_reset[j]),
+                              bool(level.place_reset[j]), FALLBACKS[int(level.fallback[j])]))
+        j = int(level.parent[j])
+    return Path(tuple(reversed(choices)), int(round(beam.resets[best])), float(beam.key[best]),
+                float(beam.travel[best]), levels[0].candidates)

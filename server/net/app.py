@@ -1,0 +1,320 @@
+"""The socket edge: a FastAPI app (served by uvicorn) around one SyncManager.
+
+It only moves text. Every frame goes to the SyncManager (``receive``), which answers with the
+frames to send; each connection has its own outbound queue and sender task, so a slow reader
+never blocks the event loop or the other users. Frames over ``MAX_FRAME_BYTES`` are refused by
+the WebSocket layer itself (uvicorn's ``ws_max_size``), which closes with code 1009.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import itertools
+import json
+import secrets
+import time
+from collections import deque
+from pathlib import Path
+
+from fastapi import FastAPI, WebSocket, WebSocketDisconnect
+from fastapi.responses import HTMLResponse
+
+from pihr.protocol import ErrorMsg
+from pihr.server.store.eventlog import EventLog
+from pihr.server.store.journal import Journal
+from pihr.server.sync.limits import CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
+from pihr.server.sync.manager import Outgoing, SyncManager
+from pihr.server.sync.view import view_state
+
+VIEW_PAGE = Path(__file__).resolve().parent / "static" / "view.html"
+VIEW_HZ = 20.0
+"""How often a viewer connection is sent the view when it changed."""
+MAX_VIEWERS = 8
+CLOSE_FORBIDDEN = 4403
+"""Close code for a viewer connection without the viewer token."""
+
+UVICORN_WS_SETTINGS = Limits().uvicorn_settings()
+"""Passed to ``uvicorn.Config`` by default: see ``Limits.uvicorn_settings``."""
+
+COALESCED = ("offset", "state")
+"""Frames a newer one of the same kind makes stale (an offset answers an old pose; a state is
+replaced by the next): dropped from a slow reader's queue, never plans, tasks or prompts."""
+
+
+class TooSlow(Exception):
+    """The connection's queue is over ``queue_hard`` even after coalescing."""
+
+
+class Outbox:
+    """One connection's way out. Its own replies go straight to the socket when nothing is waiting
+    (no extra trip through the event loop for an offset); frames from other users' events, or
+    anything while a send is under way, queue behind in order for the sender task. The queue is
+    bounded: past ``queue_soft`` stale offsets and states are coalesced, past ``queue_hard`` the
+    connection is given up (the sender raises ``TooSlow``)."""
+
+    def __init__(self, websocket: WebSocket, limits: Limits, on_too_slow=None) -> None:
+        self.websocket = websocket
+        self.limits = limits
+        self.on_too_slow = on_too_slow
+        """Called once (a coroutine function) when the queue passes ``queue_hard``: the sender may
+        be stuck in a send to this very peer, so the app is told directly."""
+        self.queue: deque[tuple[str, str]] = deque()
+        self.ready = asyncio.Event()
+        self.lock = asyncio.Lock()
+        self.coalesced = 0
+        self.too_slow = False
+        self.last = time.monotonic()
+        """When the connection last sent something (the watchdog's clock)."""
+
+    def put(self, kind: str, text: str) -> None:
+        if self.too_slow:
+            return
+        self.queue.append((kind, text))
+        if len(self.queue) > self.limits.queue_soft:
+            self._coalesce()
+            if len(self.queue) > self.limits.queue_hard:
+                self.too_slow = True
+                self.queue.clear()  # nothing more will be sent to this peer
+                if self.on_too_slow is not None:
+                    asyncio.ensure_future(self.on_too_slow())
+        self.ready.set()
+
+    def _coalesce(self) -> None:
+        newest: dict[str, int] = {}
+        for i, (kind, _) in enumerate(self.queue):
+            if kind in COALESCED:
+                newest[kind] = i
+        kept = deque(item for i, item in enumerate(self.queue) if item[0] not in COALESCED or newest[item[0]] == i)
+        self.coalesced += len(self.queue) - len(kept)
+        self.queue = kept
+
+    async def reply(self, kind: str, text: str) -> None:
+        if not self.queue and not self.lock.locked():
+            async with self.lock:
+                await self.websocket.send_text(text)
+        else:
+            self.put(kind, text)
+
+    async def run(self) -> None:
+        while True:
+            if self.too_slow:
+                raise TooSlow()
+            if not self.queue:
+                self.ready.clear()
+                await self.ready.wait()
+                continue
+            _, text = self.queue.popleft()
+            async with self.lock:
+                await self.websocket.send_text(text)
+
+
+def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = False,
+               viewer_token: str | None = None) -> FastAPI:
+    """The app around ``sync`` (already resumed from ``log`` when it is a restart, see
+    ``journal.open_log``). ``echo`` adds ``/echo``, a bare echo WebSocket on the same stack, the
+    baseline of ``bench/server_rtt.py``. The live view (``/`` and ``/view``) reads the session over
+    ``/view/ws?token=…`` with ``viewer_token`` (made at random when None: ``app.state.viewer_token``);
+    a viewer can never change the scene: what it sends is dropped."""
+    app = FastAPI(title="pihr", description="Proxy-importance haptic retargeting server")
+    app.state.viewer_token = viewer_token = viewer_token or secrets.token_urlsafe(12)
+    page = VIEW_PAGE.read_text(encoding="utf-8")
+    viewers: set[int] = set()
+    changes = [0]
+    """Counts the messages the session has handled (and the connections it lost): a viewer builds
+    the view again only when it moved on."""
+    outboxes: dict[str, Outbox] = {}
+    ids = itertools.count(1)
+    limits = sync.limits
+    journal = Journal(log, sync) if log is not None else None
+    # Session time goes on from where the log stopped, so that times stay monotonic over restarts.
+    t0 = time.monotonic() - (log.last_time() if log is not None else 0.0)
+
+    async def dispatch(frames: list[Outgoing], own: str | None = None) -> None:
+        """Address each frame. The other connections' frames are queued first, then ``own`` (the
+        connection whose message this answers) gets its replies directly: a connection that is
+        slow to take its own replies never holds up what the others are owed."""
+        mine: list[tuple[str, str]] = []
+        for f in frames:
+            text = f.message.model_dump_json()
+            kind = f.message.type
+            if f.conn is not None:
+                targets = [f.conn]
+            elif f.user is not None:
+                targets = [sync.user_conn[f.user]] if f.user in sync.user_conn else []
+            else:
+                targets = list(sync.user_conn.values())
+            for conn in targets:
+                box = outboxes.get(conn)
+                if box is None:
+                    continue
+                if conn == own:
+                    mine.append((kind, text))
+                else:
+                    box.put(kind, text)
+        box = outboxes.get(own) if own is not None else None
+        for kind, text in mine:
+            await box.reply(kind, text)
+
+    @app.get("/", response_class=HTMLResponse)
+    @app.get("/view", response_class=HTMLResponse)
+    def view_page() -> HTMLResponse:
+        """The experimenter's live view: open it as /view?token=VIEWER_TOKEN."""
+        return HTMLResponse(page)
+
+    @app.websocket("/view/ws")
+    async def view_ws(websocket: WebSocket, token: str = "") -> None:
+        await websocket.accept()
+        if not hmac.compare_digest(token.encode(), viewer_token.encode()):
+            await websocket.close(code=CLOSE_FORBIDDEN, reason="wrong or missing viewer token")
+            return
+        if len(viewers) >= MAX_VIEWERS:
+            await websocket.close(code=CLOSE_FULL, reason=f"the server has {MAX_VIEWERS} viewers")
+            return
+        me = id(websocket)
+        viewers.add(me)
+
+        async def drain() -> None:  # read-only: whatever a viewer sends goes nowhere
+            while (await websocket.receive())["type"] != "websocket.disconnect":
+                pass
+
+        reader = asyncio.create_task(drain())
+        last, seen = None, None
+        try:
+            while not reader.done():
+                if changes[0] != seen:
+                    seen = changes[0]
+                    text = json.dumps(view_state(sync.session, set(sync.user_conn)))
+                    if text != last:
+                        await websocket.send_text(text)
+                        last = text
+                await asyncio.wait({reader}, timeout=1.0 / VIEW_HZ)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            reader.cancel()
+            viewers.discard(me)
+
+    @app.get("/health")
+    def health() -> dict:
+        """Up, who is connected, and whether the log is being written (``log``: ``ok``, ``off``,
+        or what went wrong while the session goes on in memory)."""
+        return {"status": "ok", "users_connected": sorted(sync.user_conn), "connections": len(outboxes),
+                "log": "off" if journal is None else journal.status,
+                "coalesced_frames": sum(b.coalesced for b in outboxes.values())}
+
+    @app.get("/session")
+    def session_state() -> dict:
+        return {**sync.state().model_dump(), "cursor": sync.session.cursor, "started": sync.session.started,
+                "done": sync.session.done}
+
+    @app.get("/metrics")
+    def metrics() -> dict:
+        return sync.session.metrics()
+
+    @app.get("/events")
+    def events(after: int = 0, limit: int = 100, kind: str | None = None) -> dict:
+        """The session log, oldest first; page with ``after`` = the last id you have."""
+        if log is None:
+            return {"events": [], "logging": False}
+        return {"events": log.events(after, limit, kind), "logging": True}
+
+    @app.websocket("/ws")
+    async def ws(websocket: WebSocket) -> None:
+        await websocket.accept()
+        if len(outboxes) >= limits.max_connections:
+            await websocket.close(code=CLOSE_FULL, reason=f"the server has {limits.max_connections} connections")
+            return
+        conn = f"c{next(ids)}"
+        handler = asyncio.current_task()
+        ended: list[str] = []
+
+        async def end(code: int, reason: str) -> None:
+            """Close from outside the receive loop, then stop the loop (a dead peer may never
+            answer the close)."""
+            ended.append(reason)
+            try:
+                await websocket.close(code=code, reason=reason)
+            except Exception:  # noqa: BLE001 - the socket may be gone already
+                pass
+            handler.cancel()
+
+        async def too_slow() -> None:
+            if not ended:
+                await end(CLOSE_TOO_SLOW, f"too slow: over {limits.queue_hard} frames waiting")
+
+        box = outboxes[conn] = Outbox(websocket, limits, too_slow)
+
+        async def sender() -> None:
+            try:
+                await box.run()
+            except TooSlow:
+                await too_slow()
+            except Exception:  # noqa: BLE001 - a send to a socket that went away
+                handler.cancel()
+
+        async def watchdog() -> None:
+            while True:
+                joined = conn in sync.conn_user
+                limit = limits.idle_timeout_s if joined else limits.hello_timeout_s
+                left = box.last + limit - time.monotonic()
+                if left <= 0:
+                    await end(CLOSE_TIMEOUT, f"idle for {limit:g} s" if joined else f"no hello within {limit:g} s")
+                    return
+                await asyncio.sleep(min(left, 1.0) + 0.01)
+
+        tasks = [asyncio.create_task(sender()), asyncio.create_task(watchdog())]
+        try:
+            while True:
+                message = await websocket.receive()
+                if message["type"] == "websocket.disconnect":
+                    break
+                box.last = time.monotonic()
+                text = message.get("text")
+                now = box.last - t0
+                refused = sync.throttle(conn, now)
+                if refused is None:
+                    msg = sync.parse(conn, text) if text is not None else \
+                        sync.refuse(conn, "bad_message", "binary frames are not part of the protocol: send JSON text")
+                    if isinstance(msg, Outgoing):  # refused at the edge: only the error goes out
+                        msg, refused = None, [msg]
+                if refused is not None:
+                    if journal is not None and refused:
+                        journal.commit(now, sync.conn_user.get(conn), None, refused)
+                    await dispatch(refused, conn)
+                    continue
+                user = sync.conn_user.get(conn)  # before the message: a bye unbinds the connection
+                frames = sync.handle(conn, msg, now)
+                changes[0] += 1
+                if journal is not None:  # committed before any answer goes out
+                    journal.commit(now, user, msg, frames)
+                    if journal.notices:  # the log failed or came back: everybody is told
+                        frames = frames + [Outgoing(ErrorMsg(code=c, message=m)) for c, m in journal.notices]
+                        journal.notices.clear()
+                await dispatch(frames, conn)
+        except WebSocketDisconnect:
+            pass
+        except asyncio.CancelledError:
+            if not ended:  # not ours: the server is shutting down
+                raise
+        finally:
+            for t in tasks:
+                t.cancel()
+            user = sync.conn_user.get(conn)
+            if journal is not None and user is not None:
+                journal.leave(time.monotonic() - t0, user, conn, ended[0] if ended else "closed")
+            outboxes.pop(conn, None)
+            changes[0] += 1
+            await dispatch(sync.disconnect(conn))
+
+    if echo:
+        @app.websocket("/echo")
+        async def echo_ws(websocket: WebSocket) -> None:
+            await websocket.accept()
+            try:
+                while True:
+                    await websocket.send_text(await websocket.receive_text())
+            except WebSocketDisconnect:
+                pass
+
+    return app

@@ -1,0 +1,252 @@
+"""Scene files: TOML under ``config/scenes/`` into a :class:`~server.scenario.SceneSpec`.
+
+Every problem is reported as ``FILE: KEY: PROBLEM`` (a :class:`SceneFileError`), never a
+traceback: wrong or unknown keys, missing fields, non-finite numbers, positions off the table,
+overlapping props, unknown users or objects, a script move of another user's object.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from pihr.server.engine import Table, Thresholds
+from pihr.server.engine.gains import ONE_SIDED, PRESETS
+from pihr.server.scenes.scenario import OBJECT_SIZE, MoveSpec, ObjectSpec, PropSpec, SceneSpec, UserSpec
+
+DEFAULT_PROP_SIZE = 0.10
+
+
+class SceneFileError(ValueError):
+    """A scene file that cannot be used; the message names the file, the key and the problem."""
+
+
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+"""A finite number; strict, so that TOML booleans and strings are not taken for coordinates."""
+Point = tuple[Finite, Finite]
+Id = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$")]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class TableModel(_Strict):
+    size: tuple[Annotated[float, Field(gt=0, allow_inf_nan=False)], Annotated[float, Field(gt=0, allow_inf_nan=False)]] = (2.0, 2.0)
+
+
+class ThresholdsModel(_Strict):
+    preset: Literal["T1", "T2", "T3"] | None = None
+    angular_deg: Annotated[float, Field(gt=0, le=180, allow_inf_nan=False)] | None = None
+    translation: Annotated[float, Field(gt=1, allow_inf_nan=False)] | None = None
+    translation_rule: Literal["one-sided", "two-sided"] = ONE_SIDED
+    """How the translation gain is read (docs/design.md §2): one-sided |v|/|p|, or two-sided."""
+
+    @model_validator(mode="after")
+    def _one_way(self):
+        custom = (self.angular_deg, self.translation)
+        if self.preset is not None and any(c is not None for c in custom):
+            raise ValueError("give either preset or angular_deg and translation, not both")
+        if self.preset is None and any(c is None for c in custom):
+            raise ValueError("give preset, or both angular_deg and translation")
+        return self
+
+    def build(self) -> Thresholds:
+        if self.preset is not None:
+            return PRESETS[self.preset].with_rule(self.translation_rule)
+        return Thresholds(self.angular_deg, self.translation, "custom", self.translation_rule)
+
+
+class UserModel(_Strict):
+    id: Id
+    reset_point: Point
+    rest_point: Point | None = None
+    hand: Point | None = None
+    token: Annotated[str, Field(min_length=8, max_length=256)] | None = None
+
+
+class PropModel(_Strict):
+    id: Id
+    position: Point
+    size: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
+
+
+class ObjectModel(_Strict):
+    id: Id
+    position: Point
+    owner: Id | None = None
+
+
+class MoveModel(_Strict):
+    user: Id
+    object: Id
+    target: Point
+    captures: Id | None = None
+    """An object taken off the board when this move is done (chess)."""
+
+
+class SceneModel(_Strict):
+    name: Annotated[str, Field(min_length=1)]
+    table: TableModel = TableModel()
+    thresholds: ThresholdsModel = ThresholdsModel(preset="T2")
+    users: list[UserModel] = Field(min_length=1)
+    props: list[PropModel] = Field(min_length=1)
+    objects: list[ObjectModel] = Field(min_length=1)
+    script: list[MoveModel] = []
+
+
+def _loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "(top level)"
+
+
+def _problem(err: dict) -> str:
+    kind = err.get("type", "")
+    if kind == "extra_forbidden":
+        return "unknown key"
+    if kind == "missing":
+        return "missing"
+    if kind == "finite_number":
+        return "must be a finite number"
+    return err.get("msg", "invalid").removeprefix("Value error, ")
+
+
+def _semantic_checks(m: SceneModel) -> list[tuple[str, str]]:
+    """Problems that need the whole scene: ids, ownership, positions on the table, overlaps."""
+    errs: list[tuple[str, str]] = []
+    w, h = m.table.size
+
+    def on_table(p, key: str, half: float = 0.0) -> None:
+        if not (half <= p[0] <= w - half and half <= p[1] <= h - half):
+            what = "position" if half == 0 else f"{2 * half:g} m footprint at"
+            errs.append((key, f"{what} {tuple(p)} is off the {w:g} × {h:g} m table"))
+
+    for group, items in (("users", m.users), ("props", m.props), ("objects", m.objects)):
+        seen: dict[str, int] = {}
+        for i, it in enumerate(items):
+            if it.id in seen:
+                errs.append((f"{group}[{i}].id", f"duplicate id {it.id!r} (also {group}[{seen[it.id]}])"))
+            seen.setdefault(it.id, i)
+    users = {u.id for u in m.users}
+    objects = {o.id: o for o in m.objects}
+    for i, u in enumerate(m.users):
+        for key in ("reset_point", "rest_point", "hand"):
+            p = getattr(u, key)
+            if p is not None:
+                on_table(p, f"users[{i}].{key}")
+    for i, p in enumerate(m.props):
+        on_table(p.position, f"props[{i}].position", (p.size or DEFAULT_PROP_SIZE) / 2)
+    for i, a in enumerate(m.props):
+        for j in range(i):
+            b = m.props[j]
+            reach = ((a.size or DEFAULT_PROP_SIZE) + (b.size or DEFAULT_PROP_SIZE)) / 2
+            reach -= 1e-12  # squares that only touch do not overlap (as in the engine's geometry)
+            if abs(a.position[0] - b.position[0]) < reach and abs(a.position[1] - b.position[1]) < reach:
+                errs.append((f"props[{i}].position", f"prop {a.id!r} overlaps prop {b.id!r} (props[{j}])"))
+    cube = OBJECT_SIZE / 2
+    for i, o in enumerate(m.objects):
+        on_table(o.position, f"objects[{i}].position", cube)
+        if o.owner is not None and o.owner not in users:
+            errs.append((f"objects[{i}].owner", f"unknown user {o.owner!r}"))
+    if not m.script:
+        for i, u in enumerate(m.users):
+            if not any(o.owner in (None, u.id) for o in m.objects):
+                errs.append((f"users[{i}]", f"user {u.id!r} owns no object, so no script can be generated"
+                             " for it (give a [[script]] or an object)"))
+    gone: set[str] = set()
+    for i, mv in enumerate(m.script):
+        if mv.user not in users:
+            errs.append((f"script[{i}].user", f"unknown user {mv.user!r}"))
+        if mv.object not in objects:
+            errs.append((f"script[{i}].object", f"unknown object {mv.object!r}"))
+        else:
+            owner = objects[mv.object].owner
+            if owner is not None and owner != mv.user and mv.user in users:
+                errs.append((f"script[{i}].object", f"object {mv.object!r} belongs to {owner!r}, not {mv.user!r}"))
+            if mv.object in gone:
+                errs.append((f"script[{i}].object", f"object {mv.object!r} was captured earlier"))
+        on_table(mv.target, f"script[{i}].target", cube)
+        if mv.captures is not None:
+            if mv.captures not in objects:
+                errs.append((f"script[{i}].captures", f"unknown object {mv.captures!r}"))
+            gone.add(mv.captures)
+    return errs
+
+
+def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
+    try:
+        m = SceneModel.model_validate(data)
+    except ValidationError as e:
+        lines = [f"{source}: {_loc(err['loc'])}: {_problem(err)}" for err in e.errors()]
+        raise SceneFileError("\n".join(lines)) from None
+    errs = _semantic_checks(m)
+    if errs:
+        raise SceneFileError("\n".join(f"{source}: {k}: {p}" for k, p in errs))
+    return SceneSpec(
+        name=m.name,
+        table=Table(size=tuple(m.table.size)),
+        thresholds=m.thresholds.build(),
+        users=tuple(UserSpec(u.id, tuple(u.reset_point), u.rest_point and tuple(u.rest_point),
+                             u.hand and tuple(u.hand), u.token) for u in m.users),
+        props=tuple(PropSpec(p.id, tuple(p.position), p.size) for p in m.props),
+        objects=tuple(ObjectSpec(o.id, tuple(o.position), o.owner) for o in m.objects),
+        script=tuple(MoveSpec(mv.user, mv.object, tuple(mv.target)) for mv in m.script),
+        captures=tuple((i, mv.captures) for i, mv in enumerate(m.script) if mv.captures is not None),
+    )
+
+
+def load_scene(path: str | Path) -> SceneSpec:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise SceneFileError(f"{path}: cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise SceneFileError(f"{path}: not a UTF-8 text file (byte {e.start})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SceneFileError(f"{path}: not valid TOML: {e}") from None
+    return parse_scene(data, str(path))
+
+
+def scene_to_dict(spec: SceneSpec) -> dict:
+    """The inverse of :func:`parse_scene` (for saving generated scenes)."""
+    th = spec.thresholds
+    thresholds = {"preset": th.name} if th.name in PRESETS and PRESETS[th.name] == th.with_rule(ONE_SIDED) else \
+        {"angular_deg": th.angular_deg, "translation": th.translation}
+    if th.translation_rule != ONE_SIDED:  # the default is left unsaid, as in a hand-written file
+        thresholds["translation_rule"] = th.translation_rule
+
+    def pt(p):
+        return [float(p[0]), float(p[1])]
+
+    def drop_none(d):
+        return {k: v for k, v in d.items() if v is not None}
+
+    captured = dict(spec.captures)
+    return {
+        "name": spec.name,
+        "table": {"size": [float(x) for x in spec.table.size]},
+        "thresholds": thresholds,
+        "users": [drop_none({"id": u.id, "reset_point": pt(u.reset_point),
+                             "rest_point": u.rest_point and pt(u.rest_point), "hand": u.hand and pt(u.hand),
+                             "token": u.token}) for u in spec.users],
+        "props": [drop_none({"id": p.id, "position": pt(p.position), "size": p.size}) for p in spec.props],
+        "objects": [drop_none({"id": o.id, "position": pt(o.position), "owner": o.owner}) for o in spec.objects],
+        "script": [drop_none({"user": mv.user, "object": mv.object, "target": pt(mv.target),
+                              "captures": captured.get(i)}) for i, mv in enumerate(spec.script)],
+    }
+
+
+def dump_scene(spec: SceneSpec) -> str:
+    text = tomli_w.dumps(scene_to_dict(spec))
+    # tomli-w writes every array over several lines; points read better on one.
+    return re.sub(r"\[\n\s+([^\[\]\n]+),\n\s+([^\[\]\n]+),\n\]", r"[\1, \2]", text)

@@ -1,0 +1,241 @@
+"""The SyncManager: the protocol around the pure session (the paper's SyncManager, still sans-I/O).
+
+A frame in (with the connection it came on and the server's clock), the frames to send out.
+The app (sockets, asyncio) only moves text; this class validates every frame at the edge,
+authenticates users, translates between wire messages and session events, and addresses the
+answers: to one connection, to one user, or to everybody. One client's garbage gets that client
+an ``error`` and changes nothing else.
+"""
+
+from __future__ import annotations
+
+import hmac
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+from pydantic import BaseModel, ValidationError
+
+from pihr.protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg,
+                           PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Thresholds,
+                           Welcome, parse_client)
+from pihr.server.scenes.scene_file import scene_to_dict
+from pihr.server.session import (Error, Grabbed, Offset, Pick, Place, Placed, Plan, Pose, ResetClear, ResetDone,
+                                 ResetPrompt, Session, StateChanged, Task)
+from pihr.server.sync.limits import Limits
+
+MAX_FRAME_BYTES = Limits.max_frame_bytes
+"""Frames larger than this are refused (the app closes the connection with code 1009)."""
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """One frame to send: to a connection (``conn``), to a user's connection (``user``), or to
+    every connected user (both None)."""
+
+    message: BaseModel
+    conn: str | None = None
+    user: str | None = None
+
+
+def public_scene(spec) -> dict:
+    """The scene as clients see it: the scene file's content without any user's token."""
+    scene = scene_to_dict(spec)
+    for u in scene["users"]:
+        u.pop("token", None)
+    return scene
+
+
+def _v3(p, z: float = 0.0) -> tuple[float, float, float]:
+    """A point (2-D on the table, or 3-D) as the wire's [x, y, z]."""
+    return (float(p[0]), float(p[1]), float(p[2]) if len(p) > 2 else z)
+
+
+class SyncManager:
+    def __init__(self, session: Session, tokens: dict[str, str], session_id: str = "default",
+                 limits: Limits | None = None) -> None:
+        missing = [u for u in session.users if u not in tokens]
+        if missing:
+            raise ValueError(f"no token for users {missing}")
+        limits = limits or Limits()
+        if len(session.users) > limits.max_users_per_session:
+            raise ValueError(f"{len(session.users)} users in the scene; this server takes at most "
+                             f"{limits.max_users_per_session} per session")
+        self.session = session
+        self.tokens = dict(tokens)
+        self.session_id = session_id
+        self.conn_user: dict[str, str] = {}
+        self.user_conn: dict[str, str] = {}
+        self.hand_z: dict[str, float] = {}
+        self.limits = limits
+        self._buckets: dict[str, list[float]] = {}
+        """conn → [tokens left, time of the last refill, time of the last rate_limited error]."""
+
+    # --- connections ------------------------------------------------------------------------
+
+    def disconnect(self, conn: str) -> list[Outgoing]:
+        """A connection went away (closed or vanished): the user's state is kept for its return,
+        and everybody else is told (``state``, the user no longer ``connected``)."""
+        self._buckets.pop(conn, None)
+        user = self.conn_user.pop(conn, None)
+        if user is not None and self.user_conn.get(user) == conn:
+            del self.user_conn[user]
+            return [Outgoing(self.state())]  # the others see the user gone
+        return []
+
+    def receive(self, conn: str, frame: str | bytes, now: float) -> list[Outgoing]:
+        """One frame in, the frames to send out: ``throttle``, ``parse``, then ``handle``."""
+        refused = self.throttle(conn, now)
+        if refused is not None:
+            return refused
+        parsed = self.parse(conn, frame)
+        return [parsed] if isinstance(parsed, Outgoing) else self.handle(conn, parsed, now)
+
+    def throttle(self, conn: str, now: float) -> list[Outgoing] | None:
+        """None when ``conn`` may send this message; else what to answer (an error at most once a
+        second) for the message, which is dropped."""
+        lim = self.limits
+        bucket = self._buckets.get(conn)
+        if bucket is None:
+            bucket = self._buckets[conn] = [lim.burst, now, -np.inf]
+        bucket[0] = min(lim.burst, bucket[0] + max(0.0, now - bucket[1]) * lim.messages_per_second)
+        bucket[1] = now
+        if bucket[0] >= 1.0:
+            bucket[0] -= 1.0
+            return None
+        if now - bucket[2] < 1.0:
+            return []
+        bucket[2] = now
+        return [self._error(conn, "rate_limited",
+                            f"over {lim.messages_per_second:g} messages per second: messages are being dropped")]
+
+    def parse(self, conn: str, frame: str | bytes) -> BaseModel | Outgoing:
+        """The frame's message, or the error to send back for it."""
+        if len(frame) > self.limits.max_frame_bytes:
+            return self._error(conn, "too_large",
+                               f"frame of {len(frame)} bytes; the limit is {self.limits.max_frame_bytes}")
+        try:
+            return parse_client(frame)
+        except ValidationError as e:
+            first = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid"}
+            where = ".".join(str(x) for x in first.get("loc", ()))
+            return self._error(conn, "bad_message", f"{where}: {first.get('msg')}" if where else first.get("msg"))
+
+    def handle(self, conn: str, msg: BaseModel, now: float) -> list[Outgoing]:
+        """A parsed message from ``conn``."""
+        if isinstance(msg, Hello):
+            return self._hello(conn, msg, now)
+        user = self.conn_user.get(conn)
+        if user is None:
+            return [self._error(conn, "hello_first", "say hello (with your user and token) first")]
+        if isinstance(msg, Bye):
+            return self.disconnect(conn)
+        return self._event(user, msg, now)
+
+    def refuse(self, conn: str, code: str, message: str) -> Outgoing:
+        """The error for a frame the edge refused before parsing (e.g. a binary frame)."""
+        return self._error(conn, code, message)
+
+    def _error(self, conn: str, code: str, message: str) -> Outgoing:
+        return Outgoing(ErrorMsg(code=code, message=message), conn=conn)
+
+    def _hello(self, conn: str, msg: Hello, now: float) -> list[Outgoing]:
+        if msg.protocol.split(".")[0] != PROTOCOL_VERSION.split(".")[0]:
+            return [self._error(conn, "protocol", f"this server speaks protocol {PROTOCOL_VERSION}, not {msg.protocol}")]
+        if msg.session not in (None, self.session_id):
+            return [self._error(conn, "unknown_session", f"no session {msg.session!r} here")]
+        if conn in self.conn_user:
+            return [self._error(conn, "already_joined", f"this connection is already {self.conn_user[conn]}")]
+        expected = self.tokens.get(msg.user)
+        if expected is None or not hmac.compare_digest(expected.encode(), msg.token.encode()):
+            return [self._error(conn, "auth", "unknown user or wrong token")]
+        out: list[Outgoing] = []
+        old = self.user_conn.get(msg.user)
+        if old is not None:  # the user is back on a new connection: the old one is dropped
+            out.append(self._error(old, "replaced", "this user connected again elsewhere"))
+            self.conn_user.pop(old, None)
+        self.conn_user[conn] = msg.user
+        self.user_conn[msg.user] = conn
+        s = self.session
+        th = s.spec.thresholds
+        out.append(Outgoing(Welcome(protocol=PROTOCOL_VERSION, user=msg.user, scene=public_scene(s.spec),
+                                    thresholds=Thresholds(angular_deg=th.angular_deg, translation=th.translation,
+                                                          name=th.name, translation_rule=th.translation_rule)), conn=conn))
+        out.append(Outgoing(self.state()))  # to everybody: the user is connected
+        u = s.users[msg.user]
+        if u.move is not None and u.target is not None and u.obj is not None:  # mid-move: its task again
+            out.append(Outgoing(TaskMsg(object=s.spec.objects[u.obj].id, target=_v3(u.target), move=u.move),
+                                conn=conn))
+        if u.plan is not None and u.redirection is not None:  # mid-redirection: its plan again (holding: none)
+            out.append(Outgoing(self._plan(msg.user, u.plan, "pick" if u.phase in ("reset_pick", "reaching") else "place",
+                                           u.phase.startswith("reset_")), conn=conn))
+        if not s.started and all(uid in self.user_conn for uid in s.users):
+            out += self._translate(s.start(now))
+        return out
+
+    # --- events -------------------------------------------------------------------------------
+
+    def _event(self, user: str, msg: BaseModel, now: float) -> list[Outgoing]:
+        if isinstance(msg, PoseMsg):
+            self.hand_z[user] = msg.hand[2]
+            props = None if msg.props is None else {k: (v[0], v[1]) for k, v in msg.props.items()}
+            event = Pose(user, now, (msg.hand[0], msg.hand[1]), msg.seq, props)
+        elif isinstance(msg, PickMsg):
+            event = Pick(user, now, msg.object)
+        elif isinstance(msg, PlaceMsg):
+            event = Place(user, now, (msg.target[0], msg.target[1]))
+        elif isinstance(msg, GrabbedMsg):
+            event = Grabbed(user, now)
+        elif isinstance(msg, PlacedMsg):
+            event = Placed(user, now, None if msg.position is None else (msg.position[0], msg.position[1]))
+        elif isinstance(msg, ResetDoneMsg):
+            event = ResetDone(user, now)
+        else:  # pragma: no cover - every client message type is handled above
+            return [Outgoing(ErrorMsg(code="bad_message", message=f"unexpected {msg.type}"), user=user)]
+        return self._translate(self.session.handle(event))
+
+    def _plan(self, user: str, decision, phase: str, reset: bool, warp_real=None, warp_virtual=None) -> PlanMsg:
+        s = self.session
+        if warp_real is None:  # sent again on reconnection: the warp under way now
+            r = s.users[user].redirection
+            warp_real, warp_virtual = r.origin, r.origin + r.origin_offset
+        return PlanMsg(phase=phase, object=s.spec.objects[decision.obj].id, prop=s.spec.props[decision.prop].id,
+                       physical_target=_v3(decision.location), virtual_target=_v3(decision.virtual_target),
+                       origin_real=_v3(decision.origin_real), origin_virtual=_v3(decision.origin_virtual),
+                       reset=reset, reset_point=_v3(s.users[user].reset_point),
+                       warp_origin_real=_v3(warp_real), warp_origin_virtual=_v3(warp_virtual))
+
+    def _translate(self, outs: Iterable) -> list[Outgoing]:
+        frames: list[Outgoing] = []
+        changed = False
+        for o in outs:
+            if isinstance(o, Offset):  # every pose: built without re-validating the server's own floats
+                z = self.hand_z.get(o.user, 0.0)
+                frames.append(Outgoing(OffsetMsg.model_construct(type="offset", seq=o.seq, offset=_v3(o.offset),
+                                                                 virtual_hand=_v3(o.virtual_hand, z)), user=o.user))
+            elif isinstance(o, Plan):
+                frames.append(Outgoing(self._plan(o.user, o.decision, o.phase, o.reset, o.warp_real, o.warp_virtual),
+                                       user=o.user))
+            elif isinstance(o, Task):
+                frames.append(Outgoing(TaskMsg(object=o.object, target=_v3(o.target), move=o.move), user=o.user))
+            elif isinstance(o, ResetPrompt):
+                frames.append(Outgoing(ResetPromptMsg(reset_point=_v3(o.reset_point)), user=o.user))
+            elif isinstance(o, ResetClear):
+                frames.append(Outgoing(ResetClearMsg(), user=o.user))
+            elif isinstance(o, Error):
+                frames.append(Outgoing(ErrorMsg(code=o.code, message=o.message), user=o.user))
+            elif isinstance(o, StateChanged):
+                changed = True
+        if changed:
+            frames.append(Outgoing(self.state()))
+        return frames
+
+    def state(self) -> StateMsg:
+        s = self.session
+        props = {p.id: _v3(s.scene.props[i]) for i, p in enumerate(s.spec.props)}
+        objects = {o.id: _v3(s.scene.objects[i]) for i, o in enumerate(s.spec.objects) if i not in s.removed}
+        users = {uid: {"phase": u.phase, "connected": uid in self.user_conn, "hand_real": list(_v3(u.hand_real)),
+                       "hand_virtual": list(_v3(u.hand_virtual)), "moves": u.stats["moves"],
+                       "resets": u.stats["resets"], "redirections": u.stats["redirections"]}
+                 for uid, u in s.users.items()}
+        return StateMsg(props=props, objects=objects, users=users)

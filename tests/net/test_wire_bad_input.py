@@ -1,0 +1,588 @@
+"""Bad input over real sockets on loopback: uvicorn started by the test, websockets clients.
+
+Every bad frame gets one ``error`` with the right code, is logged as one ``error`` event, and
+leaves the connection usable, the other user undisturbed and the scene unchanged; frames over
+64 KiB close the connection with 1009; a flood is throttled (frames dropped, one
+``rate_limited`` error per second) without starving the other user.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import time
+import urllib.request
+from dataclasses import dataclass
+
+import pytest
+import websockets
+
+from pihr.server.engine import make_planner
+from pihr.server.scenes.scenario import generate
+from pihr.server.session import Session, SessionConfig
+from pihr.server.store.eventlog import EventLog
+from pihr.server.sync.manager import MAX_FRAME_BYTES, Limits, SyncManager
+from tests.support.servers import serve_in_thread
+
+TIMEOUT = 5.0
+"""Seconds any single socket operation may take before the test fails (nothing may hang)."""
+
+
+# --- the server -------------------------------------------------------------------------------
+
+@dataclass
+class Served:
+    spec: object
+    sync: SyncManager
+    log: EventLog
+    port: int
+
+    @property
+    def url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}/ws"
+
+    def get(self, path: str) -> dict:
+        with urllib.request.urlopen(f"http://127.0.0.1:{self.port}{path}", timeout=TIMEOUT) as r:
+            return json.loads(r.read())
+
+    async def aget(self, path: str) -> dict:
+        return await asyncio.wait_for(asyncio.to_thread(self.get, path), TIMEOUT + 1)
+
+    def error_rows(self) -> list[dict]:
+        return self.log.events(kind="error", limit=1000)
+
+
+@contextlib.contextmanager
+def serving(tmp_path, mode: str = "free", limits: Limits | None = None):
+    spec = generate("two-user", 3, 3)
+    session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig(mode=mode))
+    sync = SyncManager(session, {u.id: f"token-{u.id}" for u in spec.users}, limits=limits)
+    log = EventLog(tmp_path / f"session-{mode}.db")
+    server, thread, port = serve_in_thread(sync, log, log_level="critical")
+    try:
+        yield Served(spec, sync, log, port)
+    finally:
+        server.should_exit = True
+        thread.join(10)
+        log.close()
+
+
+@pytest.fixture
+def served(tmp_path):
+    with serving(tmp_path, "free") as s:
+        yield s
+
+
+# --- a client ---------------------------------------------------------------------------------
+
+class Client:
+    """One websockets connection, with the user's start hand for its poses."""
+
+    def __init__(self, ws, hand=(1.0, 1.0)) -> None:
+        self.ws = ws
+        self.hand = hand
+        self.seq = 0
+        self.errors: list[dict] = []
+
+    @classmethod
+    @contextlib.asynccontextmanager
+    async def connect(cls, s: Served, user: str = "u1", **kw):
+        hand = next(u.start_hand for u in s.spec.users if u.id == user)
+        async with websockets.connect(s.url, open_timeout=TIMEOUT, close_timeout=2, **kw) as ws:
+            yield cls(ws, hand)
+
+    async def send(self, frame) -> None:
+        if isinstance(frame, (dict, list)):
+            frame = json.dumps(frame)
+        await asyncio.wait_for(self.ws.send(frame), TIMEOUT)
+
+    async def recv(self, timeout: float = TIMEOUT) -> dict:
+        raw = await asyncio.wait_for(self.ws.recv(), timeout)
+        assert isinstance(raw, str), f"the server sent a binary frame: {raw!r}"
+        msg = json.loads(raw)
+        if msg.get("type") == "error":
+            self.errors.append(msg)
+        return msg
+
+    async def expect(self, kind: str) -> dict:
+        """The next frame of ``kind``; ``state`` broadcasts (another user joining or leaving, say)
+        may come in between and are skipped, unless a ``state`` is what is expected."""
+        msg = await self.recv()
+        while msg["type"] == "state" and kind != "state":
+            msg = await self.recv()
+        assert msg["type"] == kind, f"expected {kind}, got {msg}"
+        return msg
+
+    async def expect_error(self, code: str) -> dict:
+        msg = await self.expect("error")
+        assert msg["code"] == code, msg
+        assert isinstance(msg["message"], str) and msg["message"]
+        return msg
+
+    async def hello(self, user: str = "u1", token: str | None = None) -> None:
+        await self.send({"type": "hello", "protocol": "1.0", "user": user, "token": token or f"token-{user}"})
+        welcome = await self.expect("welcome")
+        assert welcome["user"] == user and "token" not in json.dumps(welcome["scene"])
+        await self.expect("state")
+
+    async def pose(self) -> int:
+        self.seq += 1
+        await self.send({"type": "pose", "seq": self.seq, "t": 0.0, "hand": [self.hand[0], self.hand[1], 0.0]})
+        return self.seq
+
+    async def answered_pose(self) -> None:
+        """A valid pose gets its offset (the very next frame), with its seq."""
+        seq = await self.pose()
+        offset = await self.expect("offset")
+        assert offset["seq"] == seq, offset
+
+
+class SteadyUser:
+    """A well-behaved user on its own connection: a pose every ``period`` s, each answered by an
+    offset with the same seq, in order, and nothing else."""
+
+    def __init__(self, client: Client, period: float = 0.005) -> None:
+        self.client = client
+        self.period = period
+        self.sent: dict[int, float] = {}
+        self.answered: list[int] = []
+        self.answered_at: list[float] = []
+        self.latencies: list[float] = []
+        self.others: list[dict] = []
+        self.states: list[dict] = []
+        """``state`` broadcasts (other connections joining or leaving send one)."""
+        self._stop = asyncio.Event()
+        self._tasks: list[asyncio.Task] = []
+
+    async def _send(self) -> None:
+        while not self._stop.is_set():
+            self.sent[self.client.seq + 1] = time.monotonic()
+            await self.client.pose()
+            await asyncio.sleep(self.period)
+
+    async def _read(self) -> None:
+        while True:
+            msg = await self.client.recv(timeout=3600)
+            if msg["type"] == "offset":
+                now = time.monotonic()
+                self.answered.append(msg["seq"])
+                self.answered_at.append(now)
+                self.latencies.append(now - self.sent[msg["seq"]])
+            elif msg["type"] == "state":
+                self.states.append(msg)
+            else:
+                self.others.append(msg)
+
+    async def answered_again(self) -> None:
+        """Wait until one more pose than now has been answered."""
+        n = len(self.answered)
+        deadline = time.monotonic() + TIMEOUT
+        while len(self.answered) <= n:
+            assert time.monotonic() < deadline, "the steady user is no longer answered"
+            assert not self._tasks[1].done(), self._tasks[1].exception()
+            await asyncio.sleep(0.002)
+
+    def start(self) -> None:
+        self._tasks = [asyncio.create_task(self._send()), asyncio.create_task(self._read())]
+
+    async def stop(self, expected_errors: tuple[str, ...] = ()) -> None:
+        """Stop sending, wait for the last answer, and check every pose was answered in order and
+        nothing else came but the ``expected_errors``."""
+        self._stop.set()
+        await asyncio.wait_for(self._tasks[0], TIMEOUT)
+        deadline = time.monotonic() + TIMEOUT
+        while len(self.answered) < len(self.sent) and time.monotonic() < deadline:
+            assert not self._tasks[1].done(), self._tasks[1].exception()
+            await asyncio.sleep(0.01)
+        self._tasks[1].cancel()
+        assert self.answered == sorted(self.sent), "the steady user missed or reordered offsets"
+        assert [m.get("code") for m in self.others] == list(expected_errors), self.others
+        # joins and leaves are broadcast, but the garbage moved nothing on the table
+        assert all((m["props"], m["objects"]) == (self.states[0]["props"], self.states[0]["objects"])
+                   for m in self.states)
+
+
+def run(coro, timeout: float = 25.0):
+    async def bounded():
+        return await asyncio.wait_for(coro, timeout)
+    return asyncio.run(bounded())
+
+
+# --- the bad inputs ---------------------------------------------------------------------------
+
+def pose(**over):
+    return json.dumps({"type": "pose", "seq": 7, "t": 0.5, "hand": [1.0, 1.0, 0.0], **over})
+
+
+def hello(**over):
+    return json.dumps({"type": "hello", "protocol": "1.0", "user": "u1", "token": "token-u1", **over})
+
+
+JOINED = [  # sent after a successful hello: (id, frame, error code)
+    ("not-json", "hello there", "bad_message"),
+    ("empty-text", "", "bad_message"),
+    ("truncated-json", '{"type": "pose", "seq": 1', "bad_message"),
+    ("trailing-garbage", pose() + " x", "bad_message"),
+    ("json-array", "[1, 2, 3]", "bad_message"),
+    ("json-number", "42", "bad_message"),
+    ("json-string", '"pose"', "bad_message"),
+    ("json-null", "null", "bad_message"),
+    ("no-type", json.dumps({"seq": 1, "t": 0.0, "hand": [1.0, 1.0, 0.0]}), "bad_message"),
+    ("unknown-type", json.dumps({"type": "teleport", "to": [0, 0, 0]}), "bad_message"),
+    ("server-type-from-client", json.dumps({"type": "offset", "seq": 1, "offset": [0, 0, 0],
+                                            "virtual_hand": [0, 0, 0]}), "bad_message"),
+    ("type-not-a-string", json.dumps({"type": 3}), "bad_message"),
+    ("missing-hand", json.dumps({"type": "pose", "seq": 1, "t": 0.0}), "bad_message"),
+    ("missing-seq", json.dumps({"type": "pose", "t": 0.0, "hand": [1.0, 1.0, 0.0]}), "bad_message"),
+    ("missing-pick-object", json.dumps({"type": "pick"}), "bad_message"),
+    ("seq-string", pose(seq="1"), "bad_message"),
+    ("seq-float", pose(seq=1.5), "bad_message"),
+    ("seq-negative", pose(seq=-1), "bad_message"),
+    ("seq-too-big", pose(seq=2**53 + 1), "bad_message"),
+    ("t-string", pose(t="now"), "bad_message"),
+    ("t-negative", pose(t=-1.0), "bad_message"),
+    ("hand-bool", pose(hand=[True, 0.0, 0.0]), "bad_message"),
+    ("hand-string", pose(hand=["1.0", 0.0, 0.0]), "bad_message"),
+    ("hand-null", pose(hand=[None, 0.0, 0.0]), "bad_message"),
+    ("hand-two-numbers", pose(hand=[1.0, 1.0]), "bad_message"),
+    ("hand-four-numbers", pose(hand=[1.0, 1.0, 0.0, 0.0]), "bad_message"),
+    ("hand-object", pose(hand={"x": 1.0, "y": 1.0, "z": 0.0}), "bad_message"),
+    ("hand-nan", '{"type":"pose","seq":1,"t":0,"hand":[NaN,0,0]}', "bad_message"),
+    ("hand-infinity", '{"type":"pose","seq":1,"t":0,"hand":[0,Infinity,0]}', "bad_message"),
+    ("hand-minus-infinity", '{"type":"pose","seq":1,"t":0,"hand":[0,0,-Infinity]}', "bad_message"),
+    ("hand-overflow", '{"type":"pose","seq":1,"t":0,"hand":[1e400,0,0]}', "bad_message"),
+    ("hand-huge-int", '{"type":"pose","seq":1,"t":0,"hand":[1' + "0" * 400 + ',0,0]}', "bad_message"),
+    ("t-nan", '{"type":"pose","seq":1,"t":NaN,"hand":[0,0,0]}', "bad_message"),
+    ("hand-1e9-metres", pose(hand=[1e9, 0.0, 0.0]), "bad_message"),
+    ("hand-just-over-10-km", pose(hand=[1.0, -10000.5, 0.0]), "bad_message"),
+    ("props-nan", '{"type":"pose","seq":1,"t":0,"hand":[0,0,0],"props":{"R1":[NaN,0,0]}}', "bad_message"),
+    ("props-bad-id", pose(props={"R 1": [0.5, 0.5, 0.0]}), "bad_message"),
+    ("props-not-a-dict", pose(props=[[0.5, 0.5, 0.0]]), "bad_message"),
+    ("extra-field-pose", pose(confidence=0.9), "bad_message"),
+    ("extra-field-misspelt", json.dumps({"type": "pose", "seq": 1, "t": 0.0, "hnad": [1.0, 1.0, 0.0]}),
+     "bad_message"),
+    ("extra-field-bye", json.dumps({"type": "bye", "reason": "done"}), "bad_message"),
+    ("extra-field-grabbed", json.dumps({"type": "grabbed", "prop": "R1"}), "bad_message"),
+    ("place-1e9-metres", json.dumps({"type": "place", "target": [1e9, 1.0, 0.0]}), "bad_message"),
+    ("placed-nan", '{"type":"placed","position":[NaN,0,0]}', "bad_message"),
+    ("pick-bad-id", json.dumps({"type": "pick", "object": "V1; DROP TABLE events"}), "bad_message"),
+    ("pick-id-too-long", json.dumps({"type": "pick", "object": "V" * 65}), "bad_message"),
+    ("pick-non-ascii-id", json.dumps({"type": "pick", "object": "V\u00fc1"}), "bad_message"),
+    ("replayed-hello", hello(), "already_joined"),
+    ("hello-as-the-other-user", hello(user="u2", token="token-u2"), "already_joined"),
+    ("pick-another-users-object", json.dumps({"type": "pick", "object": "V6"}), "not_owner"),
+    ("pick-unknown-object", json.dumps({"type": "pick", "object": "V99"}), "unknown_object"),
+    ("place-while-idle", json.dumps({"type": "place", "target": [1.0, 1.0, 0.0]}), "not_holding"),
+    ("grabbed-while-idle", json.dumps({"type": "grabbed"}), "not_reaching"),
+]
+
+FRESH = [  # sent on a new connection, before any hello: (id, frame, error code)
+    ("pose-before-hello", pose(), "hello_first"),
+    ("pick-before-hello", json.dumps({"type": "pick", "object": "V1"}), "hello_first"),
+    ("bye-before-hello", json.dumps({"type": "bye"}), "hello_first"),
+    ("garbage-before-hello", "{", "bad_message"),
+    ("wrong-token", hello(token="token-wrong"), "auth"),
+    ("another-users-token", hello(token="token-u2"), "auth"),
+    ("unknown-user", hello(user="u3", token="token-u3"), "auth"),
+    ("user-case", hello(user="U1"), "auth"),
+    ("other-protocol", hello(protocol="2.0"), "protocol"),
+    ("unknown-session", hello(session="elsewhere"), "unknown_session"),
+    ("hello-without-token", json.dumps({"type": "hello", "protocol": "1.0", "user": "u1"}), "bad_message"),
+    ("hello-empty-token", hello(token=""), "bad_message"),
+    ("hello-bad-user-id", hello(user="u1/../u2"), "bad_message"),
+    ("hello-extra-field", hello(admin=True), "bad_message"),
+]
+
+SCRIPT = [  # script mode, after hello
+    ("pick-in-script-mode", json.dumps({"type": "pick", "object": "V1"}), "script_mode"),
+    ("place-in-script-mode", json.dumps({"type": "place", "target": [1.0, 1.0, 0.0]}), "script_mode"),
+]
+
+CASES = ([pytest.param("free", True, f, c, id=i) for i, f, c in JOINED]
+         + [pytest.param("free", False, f, c, id=i) for i, f, c in FRESH]
+         + [pytest.param("script", True, f, c, id=i) for i, f, c in SCRIPT])
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory):
+    """One server per mode for the many one-frame cases; each case leaves it as it found it."""
+    with contextlib.ExitStack() as stack:
+        servers: dict[str, Served] = {}
+
+        def get(mode: str) -> Served:
+            if mode not in servers:
+                servers[mode] = stack.enter_context(serving(tmp_path_factory.mktemp(mode), mode))
+            return servers[mode]
+        yield get
+
+
+async def nobody_connected(s: Served) -> None:
+    deadline = time.monotonic() + TIMEOUT
+    while (await s.aget("/health"))["users_connected"]:
+        assert time.monotonic() < deadline, "a closed connection still holds its user"
+        await asyncio.sleep(0.01)
+
+
+@pytest.mark.parametrize("mode, joined, frame, code", CASES)
+def test_a_bad_frame_gets_one_error_is_logged_and_the_connection_stays_usable(shared, mode, joined, frame, code):
+    s = shared(mode)
+
+    async def main():
+        await nobody_connected(s)
+        before = await s.aget("/session")
+        async with Client.connect(s) as c:
+            if joined:
+                await c.hello()
+                await c.answered_pose()
+            await c.send(frame)
+            await c.expect_error(code)
+            if not joined:
+                await c.hello()  # the same connection can still join...
+            await c.answered_pose()  # ...and is answered, seq for seq
+            await c.answered_pose()
+        await nobody_connected(s)
+        return before, await s.aget("/session"), c.errors
+
+    last = max([r["id"] for r in s.error_rows()], default=0)
+    before, after, errors = run(main())
+    assert after == before  # the refused frame changed nothing in the session
+    assert [e["code"] for e in errors] == [code]
+    rows = s.log.events(after=last, kind="error")
+    assert [(r["data"]["code"], r["data"]["message"]) for r in rows] == [(code, errors[0]["message"])]
+    assert rows[0]["user"] == ("u1" if joined else None)
+    assert s.get(f"/events?kind=error&after={last}")["events"] == rows
+
+
+def test_a_binary_frame_gets_bad_message_and_the_connection_stays_usable(served):
+    async def main():
+        async with Client.connect(served) as c:
+            await c.hello()
+            await c.send(pose().encode())
+            await c.expect_error("bad_message")
+            await c.answered_pose()
+
+    run(main())
+    assert [r["data"]["code"] for r in served.error_rows()] == ["bad_message"]
+
+
+# --- nobody else is disturbed -----------------------------------------------------------------
+
+def test_garbage_from_one_user_disturbs_neither_the_other_user_nor_the_scene_and_every_error_is_logged(served):
+    s = served
+
+    async def main():
+        async with Client.connect(s, "u1") as bad, Client.connect(s, "u2") as good:
+            await good.hello("u2")
+            steady = SteadyUser(good)
+            steady.start()
+            expected: list[tuple[str, str | None]] = []  # (code, user) of every error frame sent
+            # before hello, on the connection that will then join as u1
+            for _, frame, code in FRESH:
+                await bad.send(frame)
+                await bad.expect_error(code)
+                expected.append((code, None))
+            await bad.hello("u1")
+            await bad.answered_pose()
+            before = await s.aget("/session")
+            for _, frame, code in JOINED:
+                await bad.send(frame)
+                await bad.expect_error(code)
+                await bad.answered_pose()
+                expected.append((code, "u1"))
+                await steady.answered_again()  # u2 is answered between any two bad frames
+            # other connections fail to join meanwhile
+            for _, frame, code in FRESH:
+                async with Client.connect(s) as stranger:
+                    await stranger.send(frame)
+                    await stranger.expect_error(code)
+                    await stranger.send(pose())  # still not joined: still answered
+                    await stranger.expect_error("hello_first")
+                    bad.errors += stranger.errors
+                    expected += [(code, None), ("hello_first", None)]
+                await steady.answered_again()
+            after = await s.aget("/session")
+            await steady.stop()
+            assert len(steady.answered) >= len(JOINED) + len(FRESH)
+            assert max(steady.latencies) < 1.0, max(steady.latencies)
+            return before, after, bad.errors, good.errors, expected
+
+    before, after, errors, good_errors, expected = run(main())
+    assert after == before  # props, objects, every user's phase, hands and counts, cursor
+    assert all(u["phase"] == "idle" and u["connected"] for u in after["users"].values())
+    assert good_errors == []
+    assert [e["code"] for e in errors] == [c for c, _ in expected]
+    assert len(errors) == len(FRESH) * 3 + len(JOINED)
+    # the log: one error row per error frame that went out, in order, with its code, message and user
+    rows = s.error_rows()
+    assert [(r["data"]["code"], r["data"]["message"]) for r in rows] == [(e["code"], e["message"]) for e in errors]
+    assert [(r["data"]["code"], r["user"]) for r in rows] == expected
+    assert s.get("/events?kind=error&limit=1000")["events"] == rows
+
+
+def test_refused_free_mode_moves_change_nothing_and_the_user_can_go_on(served):
+    s = served
+
+    async def main():
+        async with Client.connect(s, "u1") as u1, Client.connect(s, "u2") as u2:
+            await u1.hello("u1")
+            await u2.hello("u2")
+            await u1.send({"type": "pick", "object": "V1"})
+            plan = await u1.expect("plan")
+            assert plan["phase"] == "pick" and plan["object"] == "V1"
+            if plan["reset"]:
+                await u1.expect("reset_prompt")
+                await u1.expect("state")
+                await u1.send({"type": "reset_done"})
+                await u1.expect("reset_clear")
+            else:
+                await u1.expect("state")
+            await u1.send({"type": "grabbed"})
+            await u1.expect("state")
+            await u1.answered_pose()
+            for _ in range(2):  # u2 heard both changes: the pick and the grab
+                assert (await u2.expect("state"))["users"]["u1"]["phase"] in ("reset_pick", "reaching", "holding")
+            steady = SteadyUser(u2)
+            steady.start()
+            before = await s.aget("/session")
+            assert before["users"]["u1"]["phase"] == "holding"
+            refused = [
+                ({"type": "place", "target": [2.5, 1.0, 0.0]}, "off_table"),
+                ({"type": "place", "target": [1.0, -0.3, 0.0]}, "off_table"),
+                ({"type": "place", "target": [1.98, 1.0, 0.0]}, "off_table"),  # the cube would overhang
+                ({"type": "place", "target": [-9999.0, 9999.0, 0.0]}, "off_table"),
+                ({"type": "pick", "object": "V2"}, "busy"),
+                ({"type": "pick", "object": "V6"}, "busy"),
+                ({"type": "grabbed", "extra": 1}, "bad_message"),
+            ]
+            for frame, code in refused:
+                await u1.send(frame)
+                await u1.expect_error(code)
+                await u1.answered_pose()
+            # u2 cannot take u1's object, held or not
+            await u2.send({"type": "pick", "object": "V1"})
+            await u2.send({"type": "pick", "object": "V2"})
+            await asyncio.sleep(0.2)
+            after = await s.aget("/session")
+            await steady.stop(expected_errors=("not_owner", "not_owner"))
+            # and u1 goes on: a place on the table is planned
+            await u1.send({"type": "place", "target": [1.0, 1.0, 0.0]})
+            plan = await u1.expect("plan")
+            assert plan["phase"] == "place" and plan["object"] == "V1"
+            return before, after, u1.errors + steady.others
+
+    before, after, errors = run(main())
+    assert after == before
+    assert len(errors) == 9
+    assert [(r["data"]["code"], r["user"]) for r in s.error_rows()] == \
+        [(e["code"], "u1") for e in errors[:7]] + [("not_owner", "u2")] * 2
+
+
+# --- frames over 64 KiB -----------------------------------------------------------------------
+
+def test_a_frame_over_64_kib_closes_that_connection_with_1009_only(served):
+    s = served
+
+    async def main():
+        async with Client.connect(s, "u1", max_size=None) as u1, Client.connect(s, "u2") as u2:
+            await u1.hello("u1")
+            await u2.hello("u2")
+            steady = SteadyUser(u2)
+            steady.start()
+            # exactly at the limit is still a frame: a valid pose padded with spaces
+            body = pose(seq=41)
+            await u1.send(body + " " * (MAX_FRAME_BYTES - len(body.encode())))
+            offset = await u1.expect("offset")
+            assert offset["seq"] == 41
+            await u1.send(pose(seq=42) + " " * MAX_FRAME_BYTES)
+            with pytest.raises(websockets.ConnectionClosed) as closed:
+                while True:
+                    await u1.recv()
+            assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009, closed.value
+            # the server stays up and u1's seat is freed...
+            deadline = time.monotonic() + TIMEOUT
+            while (health := await s.aget("/health"))["users_connected"] != ["u2"]:
+                assert time.monotonic() < deadline, health
+                await asyncio.sleep(0.02)
+            assert health["status"] == "ok"
+            await asyncio.sleep(0.1)
+            await steady.stop()  # ...u2 was answered all along
+            # ...and u1 can come back
+            async with Client.connect(s, "u1") as again:
+                await again.hello("u1")
+                await again.answered_pose()
+            return u1.errors + again.errors + u2.errors
+
+    assert run(main()) == []
+    assert s.error_rows() == []  # no error frame went out, so none is logged
+    assert s.get("/health")["status"] == "ok"
+
+
+# --- a flood ----------------------------------------------------------------------------------
+
+FLOOD = 3000
+
+
+def test_a_flood_is_throttled_without_starving_the_other_user(served):
+    s = served
+    limits = s.sync.limits
+    assert limits == Limits()
+
+    async def main():
+        async with Client.connect(s, "u1") as u1, Client.connect(s, "u2") as u2:
+            await u1.hello("u1")
+            await u2.hello("u2")
+            steady = SteadyUser(u2, period=0.01)
+            steady.start()
+            frames: list[tuple[float, dict]] = []
+
+            async def read():
+                while True:
+                    msg = await u1.recv(timeout=3600)
+                    frames.append((time.monotonic(), msg))
+                    if msg["type"] == "offset" and msg["seq"] == FLOOD + 20:
+                        return
+
+            reader = asyncio.create_task(read())
+            h = u1.hand
+            t0 = time.monotonic()
+            for seq in range(1, FLOOD + 1):
+                await u1.send(f'{{"type":"pose","seq":{seq},"t":0,"hand":[{h[0]},{h[1]},0]}}')
+            t_sent = time.monotonic()
+            await asyncio.sleep(0.3)
+            after_flood = await s.aget("/session")
+            await asyncio.sleep(1.2)  # the bucket refills
+            u1.seq = FLOOD
+            for _ in range(20):  # served again, every pose
+                await u1.pose()
+            await asyncio.wait_for(reader, TIMEOUT)
+            await steady.stop()
+            during = [t for t in steady.answered_at if t0 <= t <= t_sent]
+            return t0, t_sent, frames, steady, during, after_flood
+
+    t0, t_sent, frames, steady, during, after_flood = run(main())
+    offsets = [m["seq"] for _, m in frames if m["type"] == "offset"]
+    errors = [(t, m) for t, m in frames if m["type"] == "error"]
+    flood_offsets = [q for q in offsets if q <= FLOOD]
+    dropped = FLOOD - len(flood_offsets)
+    last = max(t for t, m in frames if m["type"] == "offset" and m["seq"] <= FLOOD)
+    # throttled: the burst (less the hello) and the refill, in order, the rest dropped
+    assert flood_offsets == sorted(set(flood_offsets))
+    assert len(flood_offsets) >= limits.burst - 1
+    assert len(flood_offsets) <= limits.burst + limits.messages_per_second * (last - t0) + 2
+    assert dropped > 0
+    # one rate_limited error per second of flooding, not one per dropped frame
+    assert all(m["code"] == "rate_limited" for _, m in errors)
+    assert 1 <= len(errors) <= 1 + (errors[-1][0] - t0)
+    assert len(errors) * 50 < dropped
+    # after the flood, every pose answered again, nothing refused
+    assert offsets[len(flood_offsets):] == list(range(FLOOD + 1, FLOOD + 21))
+    assert all(t < frames[-20][0] for t, _ in errors)
+    # the other user was answered while the flood ran, and promptly
+    assert during, "the other user got no offset while the flood ran"
+    assert max(steady.latencies) < 1.0, max(steady.latencies)
+    assert steady.others == []
+    # the flood moved nothing and every error frame is logged
+    assert all(u["phase"] == "idle" for u in after_flood["users"].values())
+    assert [(r["data"]["code"], r["user"]) for r in s.error_rows()] == [("rate_limited", "u1")] * len(errors)
+    assert s.get("/health")["status"] == "ok"
