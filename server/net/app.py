@@ -1,7 +1,8 @@
 """The socket edge: a FastAPI app (served by uvicorn) around one SyncManager.
 
-It only moves text. Every frame goes to the SyncManager (``receive``), which answers with the
-frames to send; each connection has its own outbound queue and sender task, so a slow reader
+It only moves text. Every frame goes to one SyncManager call (``receive``), which answers with
+the frames to send and the record to log; the app commits the record, then sends. Each
+connection has its own outbound queue and sender task, so a slow reader
 never blocks the event loop or the other users. Frames over ``MAX_FRAME_BYTES`` are refused by
 the WebSocket layer itself (uvicorn's ``ws_max_size``), which closes with code 1009.
 """
@@ -20,7 +21,6 @@ from pathlib import Path
 from fastapi import FastAPI, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse
 
-from pihr.protocol import ErrorMsg
 from pihr.server.store.eventlog import EventLog
 from pihr.server.store.journal import Journal
 from pihr.server.sync.limits import CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
@@ -120,9 +120,6 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     app.state.viewer_token = viewer_token = viewer_token or secrets.token_urlsafe(12)
     page = VIEW_PAGE.read_text(encoding="utf-8")
     viewers: set[int] = set()
-    changes = [0]
-    """Counts the messages the session has handled (and the connections it lost): a viewer builds
-    the view again only when it moved on."""
     outboxes: dict[str, Outbox] = {}
     ids = itertools.count(1)
     limits = sync.limits
@@ -182,8 +179,8 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
         last, seen = None, None
         try:
             while not reader.done():
-                if changes[0] != seen:
-                    seen = changes[0]
+                if sync.version != seen:
+                    seen = sync.version
                     text = json.dumps(view_state(sync.session, set(sync.user_conn)))
                     if text != last:
                         await websocket.send_text(text)
@@ -270,27 +267,11 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                 if message["type"] == "websocket.disconnect":
                     break
                 box.last = time.monotonic()
-                text = message.get("text")
-                now = box.last - t0
-                refused = sync.throttle(conn, now)
-                if refused is None:
-                    msg = sync.parse(conn, text) if text is not None else \
-                        sync.refuse(conn, "bad_message", "binary frames are not part of the protocol: send JSON text")
-                    if isinstance(msg, Outgoing):  # refused at the edge: only the error goes out
-                        msg, refused = None, [msg]
-                if refused is not None:
-                    if journal is not None and refused:
-                        journal.commit(now, sync.conn_user.get(conn), None, refused)
-                    await dispatch(refused, conn)
-                    continue
-                user = sync.conn_user.get(conn)  # before the message: a bye unbinds the connection
-                frames = sync.handle(conn, msg, now)
-                changes[0] += 1
-                if journal is not None:  # committed before any answer goes out
-                    journal.commit(now, user, msg, frames)
-                    if journal.notices:  # the log failed or came back: everybody is told
-                        frames = frames + [Outgoing(ErrorMsg(code=c, message=m)) for c, m in journal.notices]
-                        journal.notices.clear()
+                frame = message["text"] if message.get("text") is not None else message.get("bytes", b"")
+                received = sync.receive(conn, frame, box.last - t0)
+                frames = received.frames
+                if journal is not None and received.record is not None:  # committed before any answer goes out
+                    frames = frames + journal.commit(received.record)
                 await dispatch(frames, conn)
         except WebSocketDisconnect:
             pass
@@ -304,7 +285,6 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
             if journal is not None and user is not None:
                 journal.leave(time.monotonic() - t0, user, conn, ended[0] if ended else "closed")
             outboxes.pop(conn, None)
-            changes[0] += 1
             await dispatch(sync.disconnect(conn))
 
     if echo:

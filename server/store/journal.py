@@ -16,10 +16,12 @@ import sqlite3
 
 from pydantic import BaseModel
 
+from pihr.protocol import ErrorMsg
+
 from pihr.server.session.machine import Interaction
 from pihr.server.session.snapshot import SnapshotMismatch, restore, snapshot
 from pihr.server.store.eventlog import EventLog
-from pihr.server.sync.manager import Outgoing, SyncManager, public_scene
+from pihr.server.sync.manager import Outgoing, Record, SyncManager, public_scene
 
 LOGGED_OUT = {"welcome": "join", "task": "task", "plan": "plan", "reset_prompt": "reset_prompt",
               "reset_clear": "reset_done", "error": "error"}
@@ -93,8 +95,15 @@ class Journal:
         self.notices: list[tuple[str, str]] = []
         """(code, message) for every user, when the log fails or comes back; the app sends them."""
 
-    def commit(self, now: float, user: str | None, msg: BaseModel | None, frames: list[Outgoing]) -> None:
-        """Log one handled message (``msg`` None: a frame refused at the edge) and its answers."""
+    def commit(self, record: Record) -> list[Outgoing]:
+        """Log one frame's record (``SyncManager.receive``): the message, if it parsed, and its
+        answers. Returns what everybody must be told besides: that the log failed, or is back."""
+        self._commit(record.now, record.user, record.message, record.frames)
+        notices = [Outgoing(ErrorMsg(code=c, message=m)) for c, m in self.notices]
+        self.notices.clear()
+        return notices
+
+    def _commit(self, now: float, user: str | None, msg: BaseModel | None, frames: list[Outgoing]) -> None:
         if msg is not None and msg.type == "pose" and len(frames) == 1 and frames[0].message.type == "offset":
             self._pose(now, user, msg)  # the common case, every pose: no event, no change
             return

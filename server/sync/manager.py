@@ -1,7 +1,8 @@
 """The SyncManager: the protocol around the pure session (the paper's SyncManager, still sans-I/O).
 
-A frame in (with the connection it came on and the server's clock), the frames to send out.
-The app (sockets, asyncio) only moves text; this class validates every frame at the edge,
+A frame in (with the connection it came on and the server's clock), the frames to send out and
+the record to log (``receive``, the one way in). The app (sockets, asyncio) only moves text,
+commits the record and sends; this class validates every frame at the edge,
 authenticates users, translates between wire messages and session events, and addresses the
 answers: to one connection, to one user, or to everybody. One client's garbage gets that client
 an ``error`` and changes nothing else.
@@ -38,6 +39,28 @@ class Outgoing:
     user: str | None = None
 
 
+@dataclass(frozen=True)
+class Record:
+    """One frame's entry for the session log (``pihr.server.store.journal``), committed before any
+    of its answers is sent."""
+
+    now: float
+    user: str | None
+    """Who sent it, as it was before the frame (a ``bye`` unbinds the connection)."""
+    message: BaseModel | None
+    """None: refused before it parsed (too large, not JSON, binary, over the flood limit)."""
+    frames: list[Outgoing]
+
+
+@dataclass(frozen=True)
+class Received:
+    """What the edge does with one frame: commit ``record`` (None: nothing to log, a dropped
+    frame), then send ``frames``."""
+
+    frames: list[Outgoing]
+    record: Record | None
+
+
 def public_scene(spec) -> dict:
     """The scene as clients see it: the scene file's content without any user's token."""
     scene = scene_to_dict(spec)
@@ -70,6 +93,9 @@ class SyncManager:
         self.limits = limits
         self._buckets: dict[str, list[float]] = {}
         """conn → [tokens left, time of the last refill, time of the last rate_limited error]."""
+        self.version = 0
+        """Counts the frames that reached the session and the departures: the live view is sent
+        again when it moves."""
 
     # --- connections ------------------------------------------------------------------------
 
@@ -77,21 +103,32 @@ class SyncManager:
         """A connection went away (closed or vanished): the user's state is kept for its return,
         and everybody else is told (``state``, the user no longer ``connected``)."""
         self._buckets.pop(conn, None)
+        self.version += 1
         user = self.conn_user.pop(conn, None)
         if user is not None and self.user_conn.get(user) == conn:
             del self.user_conn[user]
             return [Outgoing(self.state())]  # the others see the user gone
         return []
 
-    def receive(self, conn: str, frame: str | bytes, now: float) -> list[Outgoing]:
-        """One frame in, the frames to send out: ``throttle``, ``parse``, then ``handle``."""
-        refused = self.throttle(conn, now)
-        if refused is not None:
-            return refused
-        parsed = self.parse(conn, frame)
-        return [parsed] if isinstance(parsed, Outgoing) else self.handle(conn, parsed, now)
+    def receive(self, conn: str, frame: str | bytes, now: float) -> Received:
+        """The one way in: a frame from ``conn`` (text, or a binary frame, which is refused), and
+        what the edge does with it: the frames to send and the record to commit before them.
 
-    def throttle(self, conn: str, now: float) -> list[Outgoing] | None:
+        A frame over the flood limit is dropped (an error at most once a second); one that does
+        not parse, or is too large, gets its error and reaches nothing else."""
+        user = self.conn_user.get(conn)  # before the frame: a bye unbinds the connection
+        refused = self._throttle(conn, now)
+        if refused is None:
+            parsed = self._parse(conn, frame)
+            if isinstance(parsed, Outgoing):
+                refused = [parsed]
+        if refused is not None:
+            return Received(refused, Record(now, user, None, refused) if refused else None)
+        frames = self._handle(conn, parsed, now)
+        self.version += 1
+        return Received(frames, Record(now, user, parsed, frames))
+
+    def _throttle(self, conn: str, now: float) -> list[Outgoing] | None:
         """None when ``conn`` may send this message; else what to answer (an error at most once a
         second) for the message, which is dropped."""
         lim = self.limits
@@ -109,8 +146,10 @@ class SyncManager:
         return [self._error(conn, "rate_limited",
                             f"over {lim.messages_per_second:g} messages per second: messages are being dropped")]
 
-    def parse(self, conn: str, frame: str | bytes) -> BaseModel | Outgoing:
+    def _parse(self, conn: str, frame: str | bytes) -> BaseModel | Outgoing:
         """The frame's message, or the error to send back for it."""
+        if not isinstance(frame, str):
+            return self._error(conn, "bad_message", "binary frames are not part of the protocol: send JSON text")
         if len(frame) > self.limits.max_frame_bytes:
             return self._error(conn, "too_large",
                                f"frame of {len(frame)} bytes; the limit is {self.limits.max_frame_bytes}")
@@ -121,7 +160,7 @@ class SyncManager:
             where = ".".join(str(x) for x in first.get("loc", ()))
             return self._error(conn, "bad_message", f"{where}: {first.get('msg')}" if where else first.get("msg"))
 
-    def handle(self, conn: str, msg: BaseModel, now: float) -> list[Outgoing]:
+    def _handle(self, conn: str, msg: BaseModel, now: float) -> list[Outgoing]:
         """A parsed message from ``conn``."""
         if isinstance(msg, Hello):
             return self._hello(conn, msg, now)
@@ -131,10 +170,6 @@ class SyncManager:
         if isinstance(msg, Bye):
             return self.disconnect(conn)
         return self._event(user, msg, now)
-
-    def refuse(self, conn: str, code: str, message: str) -> Outgoing:
-        """The error for a frame the edge refused before parsing (e.g. a binary frame)."""
-        return self._error(conn, code, message)
 
     def _error(self, conn: str, code: str, message: str) -> Outgoing:
         return Outgoing(ErrorMsg(code=code, message=message), conn=conn)

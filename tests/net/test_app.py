@@ -104,7 +104,7 @@ def test_serve_takes_tokens_from_the_scene_file_or_makes_new_ones(tmp_path):
     made = iter(["fresh-token-1", "fresh-token-2"])
     sync, tokens = build_sync(load_scene(path), "pihr", "weighted", "script", lambda: next(made))
     assert tokens == {"u1": "u1-secret-token", "u2": "fresh-token-1"}
-    ok = sync.receive("c", json.dumps({"type": "hello", "protocol": "1.0", "user": "u1", "token": "u1-secret-token"}), 0.0)
+    ok = sync.receive("c", json.dumps({"type": "hello", "protocol": "1.0", "user": "u1", "token": "u1-secret-token"}), 0.0).frames
     assert ok[0].message.type == "welcome"
 
 

@@ -78,10 +78,8 @@ class Wire:
         self.sent += 1
         now = float(self.sent)
         sync = self.sync
-        msg = sync.parse(self.conns[u], step.message.model_dump_json(exclude_none=True))
-        user = sync.conn_user.get(self.conns[u])
-        out = sync.handle(self.conns[u], msg, now)
-        self.journal.commit(now, user, msg, out)
+        received = sync.receive(self.conns[u], step.message.model_dump_json(exclude_none=True), now)
+        out = received.frames + self.journal.commit(received.record)
         self.bots[u].sent(step)
         users_of = {c: x for x, c in self.conns.items()}
         for f in out:

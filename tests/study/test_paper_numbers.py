@@ -86,7 +86,7 @@ def test_welcome_and_log_identity_carry_the_rule(tmp_path):
     from pihr.server.sync.build import build_sync
     spec = generate("U", 0, 2, T2_TWO)
     sync, tokens = build_sync(spec, "pihr", "equivalent", "script")
-    out = sync.receive("c1", Hello(protocol=PROTOCOL_VERSION, user="u1", token=tokens["u1"]).model_dump_json(), 0.0)
+    out = sync.receive("c1", Hello(protocol=PROTOCOL_VERSION, user="u1", token=tokens["u1"]).model_dump_json(), 0.0).frames
     welcome = next(o.message for o in out if getattr(o.message, "type", None) == "welcome")
     assert welcome.thresholds.translation_rule == "two-sided"
     log = EventLog(tmp_path / "s.db")

@@ -56,27 +56,27 @@ def test_bad_frames_and_bad_hellos_get_errors_and_change_nothing():
         "unknown_session": hello("u1", session="other"),
     }
     for code, frame in cases.items():
-        out = m.receive("c1", frame, 0.0)
+        out = m.receive("c1", frame, 0.0).frames
         assert codes(out) == [code], (code, out)
         assert all(f.conn == "c1" for f in out)
-    assert codes(m.receive("c1", hello("nobody"), 0.0)) == ["auth"]
-    assert codes(m.receive("c1", hello("u1", "token-u2"), 0.0)) == ["auth"]  # another user's token
+    assert codes(m.receive("c1", hello("nobody"), 0.0).frames) == ["auth"]
+    assert codes(m.receive("c1", hello("u1", "token-u2"), 0.0).frames) == ["auth"]  # another user's token
     same(before, snapshot(m))
     # a good hello, then a replayed one on the same connection
-    out = m.receive("c1", hello("u1"), 0.0)
+    out = m.receive("c1", hello("u1"), 0.0).frames
     assert isinstance(out[0].message, Welcome) and out[0].message.user == "u1"
-    assert codes(m.receive("c1", hello("u1"), 0.0)) == ["already_joined"]
+    assert codes(m.receive("c1", hello("u1"), 0.0).frames) == ["already_joined"]
     assert not m.session.started  # the script waits for every user
 
 
 def test_a_returning_user_takes_over_and_gets_the_state_and_its_plan():
     m = manager(generate("two-user", 0, 2))
     m.receive("a", hello("u1"), 0.0)
-    out = m.receive("b", hello("u2"), 0.0)  # everybody is here: the first task goes out
+    out = m.receive("b", hello("u2"), 0.0).frames  # everybody is here: the first task goes out
     plans = [f for f in out if isinstance(f.message, PlanMsg)]
     assert len(plans) == 1 and plans[0].user == "u1"
     m.disconnect("a")
-    back = m.receive("c", hello("u1"), 1.0)
+    back = m.receive("c", hello("u1"), 1.0).frames
     kinds = [type(f.message) for f in back]
     assert Welcome in kinds and StateMsg in kinds and PlanMsg in kinds
     again = next(f.message for f in back if isinstance(f.message, PlanMsg))
@@ -93,7 +93,7 @@ def _play(m: SyncManager, spec) -> None:
     while pending:
         u, step = pending.popleft()
         now += 1.0
-        out = m.receive(conns[u], step.message.model_dump_json(exclude_none=True), now)
+        out = m.receive(conns[u], step.message.model_dump_json(exclude_none=True), now).frames
         bots[u].sent(step)
         if step.message.type == "pose":  # one answer per pose, echoing its seq
             offsets = [f.message for f in out if isinstance(f.message, OffsetMsg)]
@@ -129,7 +129,7 @@ def test_one_users_garbage_does_not_touch_the_other():
     before = snapshot(m)
     for frame in ["{", json.dumps({"type": "pick", "object": "V1"}), json.dumps({"type": "place", "target": [9e9, 0, 0]}),
                   json.dumps({"type": "grabbed"}), json.dumps({"type": "pose", "seq": 1, "t": 0, "hand": [1, 1]})]:
-        out = m.receive("b", frame, 1.0)
+        out = m.receive("b", frame, 1.0).frames
         assert all(isinstance(f.message, ErrorMsg) for f in out) and out, (frame, out)
         assert all(f.user in (None, "u2") and f.conn in (None, "b") for f in out)
     same(before, snapshot(m))
