@@ -19,20 +19,17 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from pihr.bench.charts import write_doc  # noqa: E402
-from pihr.server.engine import Thresholds  # noqa: E402
-from pihr.server.runtime import limit_threads, tune_allocator  # noqa: E402
-from pihr.server.study.simulator.runner import GeneratedScene, RunConfig, run_many  # noqa: E402
+from pihr.bench.charts import write_doc
+from pihr.server.engine import Thresholds
+from pihr.server.runtime import limit_threads, tune_allocator
+from pihr.server.study.simulator.runner import GeneratedScene, RunConfig, run_many
 
 METHODS = ("cc1", "pihr", "expected", "lookahead1", "lookahead2", "lookahead3", "oracle")
 SCENES = (("U", 50), ("C", 50), ("TWO-USER", 25))

@@ -1,5 +1,5 @@
 """Calibrate the simulated user's Fitts intercept once (docs/design.md §9), then freeze it in
-server/simulator/user_model.py.
+server/study/simulator/user_model.py.
 
 Completion time is linear in the intercept ``a`` (the number of aimed movements does not depend
 on it), so one pass with a = 0 gives the ``a`` at which CC1 on scene U at T2 (50 moves, 30 seeds)
@@ -15,13 +15,10 @@ import argparse
 import json
 import sys
 from dataclasses import replace
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pihr.server.engine import PRESETS  # noqa: E402
-from pihr.server.study.simulator import RunConfig, UserModel, run_many  # noqa: E402
-from pihr.server.study.simulator.runner import GeneratedScene  # noqa: E402
+from pihr.server.engine import PRESETS
+from pihr.server.study.simulator import RunConfig, UserModel, run_many
+from pihr.server.study.simulator.runner import GeneratedScene
 
 
 def main() -> int:

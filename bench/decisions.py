@@ -9,7 +9,7 @@ that prop and object towards a virtual target chosen (from the same seed) so tha
 grid has 600–900 cells, as on the paper's table.
 
 Every call is timed on its own with ``time.perf_counter`` after warm-up runs; p50/p99 are over
-the repeats. The reference (``tests/reference_alg3.py``) computes D and R with its own
+the repeats. The reference (``bench/reference_alg3.py``) computes D and R with its own
 Algorithms 1 and 2 and scores every candidate in Python loops; it is timed on the same inputs in
 the same run. Its decisions are also recomputed with the engine's D and R, which must agree with
 the engine's scores to 1e-9.
@@ -31,12 +31,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-for _p in (ROOT, ROOT / "tests"):
-    if str(_p) not in sys.path:
-        sys.path.insert(0, str(_p))
-
-from pihr.server import runtime  # noqa: E402  (before numpy allocates anything large)
+from pihr.server import runtime  # before numpy allocates anything large
 
 SEED = 2024
 TABLE = (2.0, 2.0)
@@ -121,7 +116,7 @@ def _agreement(dec, r, ref_own) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--json", default=str(ROOT / "runs" / "bench" / "decisions.json"), help="output file")
+    ap.add_argument("--json", default="runs/bench/decisions.json", help="output file")
     ap.add_argument("--repeats", type=int, default=2000, help="timed engine calls per decision")
     ap.add_argument("--ref-repeats", type=int, default=50, help="timed reference calls per decision")
     ap.add_argument("--seed", type=int, default=SEED, help="scene and target seed")

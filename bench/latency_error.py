@@ -30,13 +30,11 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from pihr.clients.track import MockRoles, Streamer  # noqa: E402
-from pihr.clients.trackers.mock import MockConfig, MockTracker  # noqa: E402
-from pihr.server.scenes.scenario import generate  # noqa: E402
-from pihr.server.scenes.scene_file import dump_scene  # noqa: E402
+from pihr.clients.track import MockRoles, Streamer
+from pihr.clients.trackers.mock import MockConfig, MockTracker
+from pihr.server.scenes.scenario import generate
+from pihr.server.scenes.scene_file import dump_scene
 
 
 def _free_port() -> int:

@@ -19,13 +19,11 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from pihr.bench.charts import write_doc  # noqa: E402
-from pihr.server.engine import EngineSettings, Thresholds  # noqa: E402
-from pihr.server.runtime import limit_threads, tune_allocator  # noqa: E402
-from pihr.server.study.simulator.runner import GeneratedScene, RunConfig, run_many  # noqa: E402
+from pihr.bench.charts import write_doc
+from pihr.server.engine import EngineSettings, Thresholds
+from pihr.server.runtime import limit_threads, tune_allocator
+from pihr.server.study.simulator.runner import GeneratedScene, RunConfig, run_many
 
 DEFAULTS = EngineSettings()
 

@@ -1,9 +1,9 @@
 """A plain-Python reference of the engine's decisions, written from docs/design.md §2, §5 and §6.
 
 Everything here loops over candidates, props and objects with ``math`` and plain floats: no
-numpy vectorisation and no call into ``server.retargeting``. It is slow on purpose and only
-meant to be obviously right, so that the tests (``tests/test_importance.py``,
-``tests/test_scene_parameters.py``) and the benchmark (``bench/decisions.py``) can hold the
+numpy vectorisation and no call into ``pihr.server.engine``. It is slow on purpose and only
+meant to be obviously right, so that the tests (``tests/engine/test_importance.py``,
+``tests/engine/test_scene_parameters.py``) and the benchmark (``bench/decisions.py``) can hold the
 vectorised engine against it.
 
 Inputs may be numpy arrays or sequences of ``(x, y)``; they are read into tuples of floats.

@@ -19,14 +19,12 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from pihr.bench.charts import write_doc  # noqa: E402
-from pihr.server.engine import Thresholds, make_planner  # noqa: E402
-from pihr.server.engine.strategies import object_weights  # noqa: E402
-from pihr.server.runtime import limit_threads, tune_allocator  # noqa: E402
-from pihr.server.scenes.scenario import generate  # noqa: E402
+from pihr.bench.charts import write_doc
+from pihr.server.engine import Thresholds, make_planner
+from pihr.server.engine.strategies import object_weights
+from pihr.server.runtime import limit_threads, tune_allocator
+from pihr.server.scenes.scenario import generate
 
 FRAME_MS = 1000.0 / 90.0
 OBJECTS = (10, 20, 50, 100, 200)

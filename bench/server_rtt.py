@@ -32,11 +32,9 @@ import numpy as np
 import websockets
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from pihr.server.scenes.scenario import ObjectSpec, UserSpec, generate  # noqa: E402
-from pihr.server.scenes.scene_file import dump_scene  # noqa: E402
+from pihr.server.scenes.scenario import ObjectSpec, UserSpec, generate
+from pihr.server.scenes.scene_file import dump_scene
 
 
 def scene_for(n_users: int) -> str:

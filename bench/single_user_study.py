@@ -14,11 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from pihr.bench.tables import paired_p, publish  # noqa: E402
-from pihr.server.cli import main as pihr  # noqa: E402
+from pihr.bench.tables import paired_p, publish
+from pihr.server.cli import main as pihr
 
 CONDITIONS = (("U", "T2"), ("C", "T2"), ("U", "T1"), ("U", "T3"))
 RULES = ("one-sided", "two-sided")

@@ -21,10 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from server_rtt import _rss_kb, _stats, close_users, scene_for, start_users  # noqa: E402
-
-from pihr.bench.charts import write_doc  # noqa: E402
+from pihr.bench.charts import write_doc
+from pihr.bench.server_rtt import _rss_kb, _stats, close_users, scene_for, start_users
 
 
 def check_order(sent: int, answered: list[int]) -> dict:

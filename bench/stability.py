@@ -31,14 +31,12 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from pihr.bench.charts import write_doc  # noqa: E402
-from pihr.server.engine import Thresholds  # noqa: E402
-from pihr.server.scenes.scenario import generate  # noqa: E402
-from pihr.server.study.simulator.runner import RunConfig, _worker_setup, run_one  # noqa: E402
-from pihr.server.study.simulator.user_model import UserModel  # noqa: E402
+from pihr.bench.charts import write_doc
+from pihr.server.engine import Thresholds
+from pihr.server.scenes.scenario import generate
+from pihr.server.study.simulator.runner import RunConfig, _worker_setup, run_one
+from pihr.server.study.simulator.user_model import UserModel
 
 METHODS = ("pihr", "cc1", "cc2")
 THRESHOLDS = ((2, 1.05), (5, 1.1), (10, 1.15), (15, 1.2), (20, 1.3), (30, 1.4), (40, 1.5))

@@ -16,16 +16,13 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from pihr.bench.tables import publish  # noqa: E402
-from pihr.server.engine import Thresholds  # noqa: E402
-from pihr.server.engine.strategies import WeightedParams  # noqa: E402
-from pihr.server.scenes.scene_file import load_scene  # noqa: E402
-from pihr.server.study.simulator import RunConfig, run_many  # noqa: E402
-from pihr.server.study.simulator.runner import FixedScene, GeneratedScene  # noqa: E402
-from pihr.server.study.simulator.table import comparison_rows  # noqa: E402
+from pihr.bench.tables import publish
+from pihr.server.engine import Thresholds
+from pihr.server.engine.strategies import WeightedParams
+from pihr.server.scenes.scene_file import load_scene
+from pihr.server.study.simulator import RunConfig, run_many
+from pihr.server.study.simulator.runner import FixedScene, GeneratedScene
+from pihr.server.study.simulator.table import comparison_rows
 
 ROOT = Path(__file__).resolve().parents[1]
 CONDITIONS = {

@@ -20,13 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pihr.server.engine import Thresholds  # noqa: E402
-from pihr.server.engine.strategies import WeightedParams  # noqa: E402
-from pihr.server.runtime import tune_allocator  # noqa: E402
-from pihr.server.study.simulator import RunConfig, run_many  # noqa: E402
-from pihr.server.study.simulator.runner import GeneratedScene  # noqa: E402
+from pihr.server.engine import Thresholds
+from pihr.server.engine.strategies import WeightedParams
+from pihr.server.runtime import tune_allocator
+from pihr.server.study.simulator import RunConfig, run_many
+from pihr.server.study.simulator.runner import GeneratedScene
 
 W1 = (0.3, 0.5, 0.8)
 W2 = (0.05, 0.2, 0.3)

@@ -1,7 +1,7 @@
 """The chess scene (the paper's Fig. 1): two users, 32 pieces on an 8×8 board of 12 cm squares at
 the table's centre (a 10 cm prop fits a square), 4 props, and the moves of a short real game.
 
-    python -m server.chess_scene > config/scenes/chess.toml
+    python -m pihr.server.scenes.chess > config/scenes/chess.toml
 
 The game is Morphy against the Duke of Brunswick and Count Isouard, Paris 1858 (the "Opera
 game"), 17 moves; castling is two script moves (king, then rook), a capture takes the captured

@@ -1,6 +1,6 @@
 """A study scenario: the scene, its users, and the script of moves, independent of any file.
 
-Scene files (``server.scene_file``) and the paper's generated scenes (``generate``) both produce
+Scene files (``pihr.server.scenes.scene_file``) and the paper's generated scenes (``generate``) both produce
 a :class:`SceneSpec`; the session and the simulator consume it.
 """
 

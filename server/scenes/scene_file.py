@@ -1,4 +1,4 @@
-"""Scene files: TOML under ``config/scenes/`` into a :class:`~server.scenario.SceneSpec`.
+"""Scene files: TOML under ``config/scenes/`` into a :class:`~pihr.server.scenes.scenario.SceneSpec`.
 
 Every problem is reported as ``FILE: KEY: PROBLEM`` (a :class:`SceneFileError`), never a
 traceback: wrong or unknown keys, missing fields, non-finite numbers, positions off the table,

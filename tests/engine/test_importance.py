@@ -1,6 +1,6 @@
 """Proxy importance I = a·PC + b·PR + c·PN (Algorithm 3, docs/design.md §6): the direction of each
 factor as the paper's figures describe it, the VNUM = 0 rule, and the vectorised engine against
-the plain-loop reference (``tests/reference_alg3.py``) on random scenes."""
+the plain-loop reference (``bench/reference_alg3.py``) on random scenes."""
 
 from __future__ import annotations
 

@@ -20,7 +20,6 @@ from pihr.server.session import Session, SessionConfig
 from pihr.server.store.eventlog import EventLog
 from pihr.server.study.simulator import RunConfig, run_one
 from pihr.server.sync.manager import MAX_FRAME_BYTES, SyncManager
-from tests.support import REPO
 from tests.support.servers import serve_in_thread
 
 
@@ -211,12 +210,10 @@ def test_the_round_trip_benchmark_runs_and_every_pose_is_answered(tmp_path):
     """bench/server_rtt.py end to end, briefly (its figures are for the closing note, not asserted)."""
     import subprocess
     import sys
-    from pathlib import Path
 
     out = tmp_path / "rtt.json"
-    repo = REPO
-    subprocess.run([sys.executable, str(repo / "bench" / "server_rtt.py"), "--users", "3", "--duration", "1",
-                    "--block", "0.5", "--rate", "60", "--json", str(out)], check=True, timeout=120, cwd=repo,
+    subprocess.run([sys.executable, "-m", "pihr.bench.server_rtt", "--users", "3", "--duration", "1",
+                    "--block", "0.5", "--rate", "60", "--json", str(out)], check=True, timeout=120, cwd=tmp_path,
                    capture_output=True)
     doc = json.loads(out.read_text())
     r = doc["results"][0]

@@ -9,15 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
-import re
-import signal
-import socket
-import sqlite3
-import subprocess
-import sys
-import time
-import urllib.request
 from collections import deque
 from pathlib import Path
 
@@ -25,7 +16,6 @@ import numpy as np
 import pytest
 
 from pihr.clients.bot import ScriptedUser
-from pihr.clients.netbot import NetBot
 from pihr.protocol import ErrorMsg, PlanMsg, ResetPromptMsg, TaskMsg, parse_server
 from pihr.server.engine import EngineSettings, make_planner
 from pihr.server.scenes.scenario import generate
@@ -36,8 +26,7 @@ from pihr.server.store.eventlog import EventLog
 from pihr.server.store.journal import Journal, LogMismatch, identity, open_log
 from pihr.server.study.simulator import RunConfig, run_one
 from pihr.server.sync.manager import SyncManager
-from tests.support import REPO
-from tests.support.crashes import ACKNOWLEDGED, Server, check_log_after_kills, get, play_through_crashes
+from tests.support.crashes import Server, check_log_after_kills, get, play_through_crashes
 
 
 def make_sync(spec, strategy="equivalent", detect=False) -> SyncManager:

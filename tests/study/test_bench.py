@@ -3,22 +3,14 @@ and their own logic (the front, the fitted exponent, the failure rule) is right.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
+import importlib
 
 import numpy as np
 import pytest
 
-from tests.support import REPO
-
 
 def _bench(name: str):
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", REPO / "bench" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return importlib.import_module(f"pihr.bench.{name}")
 
 
 def test_the_pareto_front_is_the_set_no_point_beats_on_both():
@@ -85,6 +77,7 @@ def test_an_illegal_decision_is_caught_by_the_checks():
     class Off:  # a planner that puts the prop off the table
         def __init__(self, inner):
             self.inner, self.name, self.settings = inner, inner.name, inner.settings
+            self.uses_upcoming, self.horizon = inner.uses_upcoming, inner.horizon
 
         def select(self, *a, **k):
             return self.inner.select(*a, **k)

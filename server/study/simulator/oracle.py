@@ -1,7 +1,7 @@
 """The oracle bound: the fewest resets a beam search finds for a whole known script.
 
 The yardstick for the planners, not a method users run: it knows every task in advance and
-plans them all at once (``retargeting.search`` over the whole script, the engine's candidate
+plans them all at once (``pihr.server.engine.search`` over the whole script, the engine's candidate
 sets, resets as the cost, the next known pick as the heuristic). Its plan is then played on the
 session like any other run (``Replay``), so that its reset rate is counted by the same code as
 every method's, and a plan the session counts differently is an error, not a figure.
@@ -77,16 +77,17 @@ class Replay(_Base):
         self.picks = 0
         self.places = 0
 
-    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None):
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None,
+               object_index=None):
         choice = self.choices[self.picks]
         self.picks += 1
         if available is not None and not np.asarray(available, dtype=bool)[choice.prop]:
             raise ValueError(f"the plan's prop {choice.prop} is held by another user")
-        return self._selected(scene, obj, choice.prop, hand_real, hand_virtual)
+        return self._selected(scene, obj, choice.prop, hand_real, hand_virtual, object_index)
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None, reset_point=None):
+              next_from_virtual=None, reset_point=None, object_index=None):
         choice = self.choices[self.places]
         self.places += 1
         real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
-        return self._placed(scene, prop, obj, choice.location, target, real, virt)
+        return self._placed(scene, prop, obj, choice.location, target, real, virt, object_index)

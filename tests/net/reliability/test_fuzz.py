@@ -9,7 +9,7 @@ bytes. They go in bursts over a handful of connections to a free-mode and a scri
 per server two connections that said ``hello`` (users u1 and u2) and two that never do.
 
 What each frame must get back is worked out on the client side with the protocol's own parser
-(``protocol.parse_client``) and the documented rules, and checked exactly:
+(``pihr.protocol.parse_client``) and the documented rules, and checked exactly:
 
 - an invalid frame (or a binary one): one ``error {bad_message}``, in order;
 - a valid frame before ``hello``: ``hello_first``; a ``hello``: ``protocol``,
@@ -21,7 +21,7 @@ What each frame must get back is worked out on the client side with the protocol
 After every burst a valid pose on each connection is answered (its ``offset``, or
 ``hello_first`` before ``hello``) and a marker frame (a ``hello`` of a protocol nobody speaks,
 whose ``protocol`` error names it) closes the burst: nothing may hang. Every frame the server
-sends must parse with ``protocol.parse_server``. No connection may close except a frame over
+sends must parse with ``pihr.protocol.parse_server``. No connection may close except a frame over
 64 KiB (1009) or a text frame that is not UTF-8 (1007, RFC 6455 §8.1); the server's ``/health``
 stays ``ok`` and its thread alive. Every error frame is logged as one ``error`` event.
 
@@ -655,7 +655,7 @@ class Conn:
         try:
             msg = parse_server(raw)
         except ValidationError as e:
-            raise self.violation("a server frame does not parse with protocol.parse_server",
+            raise self.violation("a server frame does not parse with pihr.protocol.parse_server",
                                  f"{raw[:400]}\n  {str(e)[:600]}") from None
         self.fig.received[msg.type] += 1
         if msg.type == "error":

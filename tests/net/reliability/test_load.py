@@ -5,26 +5,14 @@ once and in order; the round trip and the server's memory printed. (``bench/soak
 from __future__ import annotations
 
 import asyncio
-import importlib.util
 import os
-import sys
-from pathlib import Path
 
-from tests.support import REPO
+from pihr.bench import soak
 
 SECONDS = float(os.environ.get("PIHR_LOAD_SECONDS", "60"))
 
 
-def _soak():
-    sys.path.insert(0, str(REPO / "bench"))
-    spec = importlib.util.spec_from_file_location("bench_soak", REPO / "bench" / "soak.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_sixteen_users_at_120_hz_every_pose_answered_once_in_order(report_figures):
-    soak = _soak()
     r = asyncio.run(soak.soak(16, SECONDS, 120.0, sample=5.0, warmup=10.0))
     report_figures("load", [
         f"{r['users']} users @ 120 Hz, {SECONDS:g} s, {r['sent']} poses: lost {r['lost']}, duplicated "
