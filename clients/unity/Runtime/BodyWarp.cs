@@ -6,7 +6,7 @@
 // table plane); offsets have z = 0.
 using System;
 
-namespace Pihr.Client
+namespace Pihr
 {
     /// <summary>
     /// One redirection: the real hand starts at <see cref="Origin"/> carrying <see cref="OriginOffset"/>

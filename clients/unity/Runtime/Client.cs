@@ -5,11 +5,11 @@ using System;
 using System.Collections.Generic;
 using System.Diagnostics;
 
-namespace Pihr.Client
+namespace Pihr
 {
-    public sealed class PihrClient : IDisposable
+    public sealed class Client : IDisposable
     {
-        public readonly PihrConnection Connection;
+        public readonly Connection Connection;
         public readonly BodyWarp Warp = new BodyWarp();
         public readonly string User;
 
@@ -46,16 +46,16 @@ namespace Pihr.Client
         public event Action<int> Connected;
         public event Action<string> Disconnected;
         /// <summary>Every server message, after the client and the warp took it in.</summary>
-        public event Action<PihrMessage> MessageReceived;
+        public event Action<Message> MessageReceived;
 
         private readonly Dictionary<long, Vec3> _sent = new Dictionary<long, Vec3>();
         private readonly Queue<long> _sentOrder = new Queue<long>();
         private readonly Stopwatch _clock = Stopwatch.StartNew();
 
-        public PihrClient(string url, string user, string token, string session = null)
-            : this(new PihrConnection(new Uri(url), user, token, session)) { }
+        public Client(string url, string user, string token, string session = null)
+            : this(new Connection(new Uri(url), user, token, session)) { }
 
-        public PihrClient(PihrConnection connection)
+        public Client(Connection connection)
         {
             Connection = connection;
             User = connection.User;
@@ -131,7 +131,7 @@ namespace Pihr.Client
         /// <summary>Free mode: where the held object goes.</summary>
         public bool SendPlace(Vec3 target) { return Connection.Send(new PlaceMessage { Target = target }); }
 
-        private void OnMessage(PihrMessage m)
+        private void OnMessage(Message m)
         {
             switch (m.Type)
             {

@@ -10,7 +10,7 @@ using System.Text;
 using System.Threading;
 using System.Threading.Tasks;
 
-namespace Pihr.Client
+namespace Pihr
 {
     public enum ConnectionStatus
     {
@@ -20,12 +20,12 @@ namespace Pihr.Client
         Open,
         /// <summary>Waiting before the next attempt.</summary>
         Backoff,
-        /// <summary>Stopped for good: by <see cref="PihrConnection.Stop"/>, or after an error that
+        /// <summary>Stopped for good: by <see cref="Connection.Stop"/>, or after an error that
         /// another attempt cannot fix (auth, protocol, unknown_session, replaced).</summary>
         Stopped
     }
 
-    public sealed class PihrConnection : IDisposable
+    public sealed class Connection : IDisposable
     {
         /// <summary>Frames the server refuses (64 KiB); a larger incoming one is a server error.</summary>
         public const int MaxFrameBytes = 64 * 1024;
@@ -49,7 +49,7 @@ namespace Pihr.Client
         public bool DispatchOnReceiveThread = false;
 
         /// <summary>Every server message, in order (raised by <see cref="Poll"/>).</summary>
-        public event Action<PihrMessage> MessageReceived;
+        public event Action<Message> MessageReceived;
         public event Action<WelcomeMessage> WelcomeReceived;
         public event Action<TaskMessage> TaskReceived;
         public event Action<PlanMessage> PlanReceived;
@@ -87,7 +87,7 @@ namespace Pihr.Client
             public int Count;
         }
 
-        public PihrConnection(Uri url, string user, string token, string session = null)
+        public Connection(Uri url, string user, string token, string session = null)
         {
             if (url == null) throw new ArgumentNullException("url");
             if (string.IsNullOrEmpty(user)) throw new ArgumentException("user");
@@ -130,7 +130,7 @@ namespace Pihr.Client
         /// connection is open: the server sends its plan again on reconnection, so nothing stale is
         /// kept (docs/protocol.md, "Reconnecting"). Throws on numbers the server would refuse.
         /// </summary>
-        public bool Send(PihrMessage message)
+        public bool Send(Message message)
         {
             if (message == null) throw new ArgumentNullException("message");
             if (!message.FromClient) throw new ArgumentException(message.Type + " is not a client message");
@@ -395,7 +395,7 @@ namespace Pihr.Client
                     continue;
                 }
                 string text = Encoding.UTF8.GetString(bytes);
-                PihrMessage m;
+                Message m;
                 try
                 {
                     m = Protocol.Parse(text);
@@ -439,7 +439,7 @@ namespace Pihr.Client
 
         private void Raise(object item)
         {
-            var m = item as PihrMessage;
+            var m = item as Message;
             if (m != null)
             {
                 var h = MessageReceived;
@@ -470,7 +470,7 @@ namespace Pihr.Client
             }
         }
 
-        private void RaiseTyped(PihrMessage m)
+        private void RaiseTyped(Message m)
         {
             switch (m.Type)
             {

@@ -4,7 +4,7 @@ using System.IO;
 using Newtonsoft.Json;
 using Newtonsoft.Json.Linq;
 
-namespace Pihr.Client
+namespace Pihr
 {
     /// <summary>A frame that is not a valid message of this protocol version.</summary>
     public sealed class ProtocolException : Exception

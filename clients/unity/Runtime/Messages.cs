@@ -6,10 +6,10 @@ using System;
 using System.Collections.Generic;
 using Newtonsoft.Json.Linq;
 
-namespace Pihr.Client
+namespace Pihr
 {
     /// <summary>One frame: a JSON object with a <c>type</c>.</summary>
-    public abstract class PihrMessage
+    public abstract class Message
     {
         public abstract string Type { get; }
 
@@ -36,9 +36,9 @@ namespace Pihr.Client
     // --- client → server ------------------------------------------------------------------------
 
     /// <summary>First message of every connection (and of every reconnection).</summary>
-    public sealed class HelloMessage : PihrMessage
+    public sealed class HelloMessage : Message
     {
-        public string Protocol = Pihr.Client.Protocol.Version;
+        public string Protocol = global::Pihr.Protocol.Version;
         /// <summary>May be left null when the server runs one session.</summary>
         public string Session;
         public string User;
@@ -69,7 +69,7 @@ namespace Pihr.Client
     }
 
     /// <summary>The real hand (and optionally tracked props); answered by one <see cref="OffsetMessage"/>.</summary>
-    public sealed class PoseMessage : PihrMessage
+    public sealed class PoseMessage : Message
     {
         public long Seq;
         /// <summary>The client's clock (s, non-negative).</summary>
@@ -113,7 +113,7 @@ namespace Pihr.Client
     }
 
     /// <summary>Free mode: the object the user will move.</summary>
-    public sealed class PickMessage : PihrMessage
+    public sealed class PickMessage : Message
     {
         public string Object;
         public override string Type { get { return "pick"; } }
@@ -130,7 +130,7 @@ namespace Pihr.Client
     }
 
     /// <summary>Free mode: where the held object goes.</summary>
-    public sealed class PlaceMessage : PihrMessage
+    public sealed class PlaceMessage : Message
     {
         public Vec3 Target;
         public override string Type { get { return "place"; } }
@@ -147,14 +147,14 @@ namespace Pihr.Client
     }
 
     /// <summary>The hand holds the prop (the server also sees it from the pose).</summary>
-    public sealed class GrabbedMessage : PihrMessage
+    public sealed class GrabbedMessage : Message
     {
         public override string Type { get { return "grabbed"; } }
         public override bool FromClient { get { return true; } }
     }
 
     /// <summary>The prop is down; <see cref="Position"/> is where it really stands, when known.</summary>
-    public sealed class PlacedMessage : PihrMessage
+    public sealed class PlacedMessage : Message
     {
         public Vec3? Position;
         public override string Type { get { return "placed"; } }
@@ -176,13 +176,13 @@ namespace Pihr.Client
     }
 
     /// <summary>The hand touched the reset point (also seen from the pose within 5 cm).</summary>
-    public sealed class ResetDoneMessage : PihrMessage
+    public sealed class ResetDoneMessage : Message
     {
         public override string Type { get { return "reset_done"; } }
         public override bool FromClient { get { return true; } }
     }
 
-    public sealed class ByeMessage : PihrMessage
+    public sealed class ByeMessage : Message
     {
         public override string Type { get { return "bye"; } }
         public override bool FromClient { get { return true; } }
@@ -255,7 +255,7 @@ namespace Pihr.Client
         public Vec3 StartHand;
     }
 
-    public sealed class WelcomeMessage : PihrMessage
+    public sealed class WelcomeMessage : Message
     {
         public string Protocol;
         public string User;
@@ -322,7 +322,7 @@ namespace Pihr.Client
     }
 
     /// <summary>Script mode: what to move where.</summary>
-    public sealed class TaskMessage : PihrMessage
+    public sealed class TaskMessage : Message
     {
         public string Object;
         public Vec3 Target;
@@ -354,7 +354,7 @@ namespace Pihr.Client
     /// <see cref="VirtualTarget"/>; when <see cref="Reset"/> is true it touches <see cref="ResetPoint"/> first.
     /// The server's warp starts at (<see cref="WarpOriginReal"/>, <see cref="WarpOriginVirtual"/>).
     /// </summary>
-    public sealed class PlanMessage : PihrMessage
+    public sealed class PlanMessage : Message
     {
         /// <summary>"pick" or "place".</summary>
         public string Phase;
@@ -427,7 +427,7 @@ namespace Pihr.Client
     }
 
     /// <summary>The answer to one pose: virtual hand = real hand + offset (offset z = 0).</summary>
-    public sealed class OffsetMessage : PihrMessage
+    public sealed class OffsetMessage : Message
     {
         public long Seq;
         public Vec3 Offset;
@@ -453,7 +453,7 @@ namespace Pihr.Client
     }
 
     /// <summary>Show the reset point: the user must touch it before the redirection goes on.</summary>
-    public sealed class ResetPromptMessage : PihrMessage
+    public sealed class ResetPromptMessage : Message
     {
         public Vec3 ResetPoint;
         public override string Type { get { return "reset_prompt"; } }
@@ -473,7 +473,7 @@ namespace Pihr.Client
     }
 
     /// <summary>The reset is done: hide the reset point.</summary>
-    public sealed class ResetClearMessage : PihrMessage
+    public sealed class ResetClearMessage : Message
     {
         public override string Type { get { return "reset_clear"; } }
         public override bool FromClient { get { return false; } }
@@ -492,7 +492,7 @@ namespace Pihr.Client
     }
 
     /// <summary>The scene as it stands: to every user on every change.</summary>
-    public sealed class StateMessage : PihrMessage
+    public sealed class StateMessage : Message
     {
         public Dictionary<string, Vec3> Props = new Dictionary<string, Vec3>();
         public Dictionary<string, Vec3> Objects = new Dictionary<string, Vec3>();
@@ -551,7 +551,7 @@ namespace Pihr.Client
         }
     }
 
-    public sealed class ErrorMessage : PihrMessage
+    public sealed class ErrorMessage : Message
     {
         /// <summary>bad_message, hello_first, auth, protocol, unknown_session, already_joined,
         /// replaced, rate_limited, too_large; or from the session: busy, not_owner, …</summary>
@@ -576,7 +576,7 @@ namespace Pihr.Client
     }
 
     /// <summary>A server frame of a type this version does not know (a later version's): ignore it.</summary>
-    public sealed class UnknownMessage : PihrMessage
+    public sealed class UnknownMessage : Message
     {
         public string TypeName;
         public JObject Raw;
@@ -598,7 +598,7 @@ namespace Pihr.Client
 
         /// <summary>One frame (either direction) as its message; an unknown type gives an
         /// <see cref="UnknownMessage"/>; a malformed frame throws <see cref="ProtocolException"/>.</summary>
-        public static PihrMessage Parse(string text)
+        public static Message Parse(string text)
         {
             JObject o = Json.ParseObject(text);
             string type = Json.String(o, "type");
@@ -626,7 +626,7 @@ namespace Pihr.Client
 
         /// <summary>Checks a client message before it goes out: the server refuses non-finite
         /// numbers, numbers over 10 km from the origin and negative seq (error bad_message).</summary>
-        public static void Validate(PihrMessage m)
+        public static void Validate(Message m)
         {
             var pose = m as PoseMessage;
             if (pose != null)

@@ -4,7 +4,7 @@ using System;
 using System.Globalization;
 using Newtonsoft.Json.Linq;
 
-namespace Pihr.Client
+namespace Pihr
 {
     /// <summary>A point or vector in the table frame, in double precision (metres).</summary>
     public struct Vec3 : IEquatable<Vec3>

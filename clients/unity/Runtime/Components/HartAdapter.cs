@@ -1,8 +1,9 @@
-// pihr ↔ HaRT adapter (needs UnityEngine; not compiled outside Unity). See docs/unity.md.
+// pihr ↔ HaRT adapter (needs UnityEngine; outside Unity the tests type-check it against stub
+// UnityEngine types). See docs/unity.md.
 //
 // Every frame: the tracked real hand, converted to the table frame, goes to the server as a pose
 // (at poseRateHz); the virtual hand is placed at real hand + the local body warp's offset
-// (Pihr.Client.BodyWarp, computed from the last plan, so the rendered hand never waits for the
+// (Pihr.BodyWarp, computed from the last plan, so the rendered hand never waits for the
 // network). Every plan feeds a HaRT-style redirection target: the real target, the virtual target
 // and the warp origin transforms (e.g. the realPosition / virtualPosition of a HaRT
 // VirtualToRealConnection and the RedirectionManager's warpOrigin). A reset prompt object is
@@ -11,25 +12,25 @@
 // Coordinates: the table frame is right-handed and z-up (x right, y away from the user, z up);
 // Unity is left-handed and y-up. With `tableOrigin` calibrated on the table's corner (+x along
 // the table's x edge, +z along its y edge, +y up, scale 1), a point local to it (ux, uy, uz) is
-// the table point [ux, uz, uy], and back (Pihr.Client.TableFrame).
+// the table point [ux, uz, uy], and back (Pihr.TableFrame).
 using System;
 using System.Collections.Generic;
 using UnityEngine;
 using UnityEngine.Events;
 
-namespace Pihr.Client.Unity
+namespace Pihr.Components
 {
     /// <summary>A scene thing by its id in the pihr scene file (a prop "R1", an object "V3").</summary>
     [Serializable]
-    public class PihrBinding
+    public class SceneBinding
     {
         public string id;
         public Transform transform;
     }
 
-    [AddComponentMenu("pihr/Pihr HaRT Adapter")]
+    [AddComponentMenu("pihr/HaRT Adapter")]
     [DefaultExecutionOrder(10000)]  // late: after HaRT's RedirectionManager has written the virtual hand
-    public sealed class PihrHartAdapter : MonoBehaviour
+    public sealed class HartAdapter : MonoBehaviour
     {
         [Header("Server")]
         [Tooltip("pihr serve listens on ws://127.0.0.1:8765/ws by default")]
@@ -78,9 +79,9 @@ namespace Pihr.Client.Unity
 
         [Header("Scene")]
         [Tooltip("Virtual objects moved to the positions of every state (x, y; their height is kept)")]
-        public PihrBinding[] virtualObjects = new PihrBinding[0];
+        public SceneBinding[] virtualObjects = new SceneBinding[0];
         [Tooltip("Tracked real props sent with every pose (the real position wins on the server)")]
-        public PihrBinding[] trackedProps = new PihrBinding[0];
+        public SceneBinding[] trackedProps = new SceneBinding[0];
 
         [Header("Poses")]
         [Range(1f, 200f)]
@@ -95,7 +96,7 @@ namespace Pihr.Client.Unity
         public UnityEvent onResetClear = new UnityEvent();
 
         /// <summary>The runtime client (connection, local warp, last plan and state); null when disconnected.</summary>
-        public PihrClient Client { get; private set; }
+        public Client Client { get; private set; }
 
         /// <summary>The real hand in the table frame, this frame.</summary>
         public Vec3 RealHandTable { get; private set; }
@@ -123,7 +124,7 @@ namespace Pihr.Client.Unity
         public void Connect()
         {
             Disconnect();
-            Client = new PihrClient(serverUrl, user, token, string.IsNullOrEmpty(session) ? null : session);
+            Client = new Client(serverUrl, user, token, string.IsNullOrEmpty(session) ? null : session);
             Client.Connected += n => onConnected.Invoke();
             Client.Disconnected += why =>
             {
@@ -228,7 +229,7 @@ namespace Pihr.Client.Unity
 
         private void OnState(StateMessage state)
         {
-            foreach (PihrBinding b in virtualObjects)
+            foreach (SceneBinding b in virtualObjects)
             {
                 Vec3 p;
                 if (b == null || b.transform == null || !state.Objects.TryGetValue(b.id, out p))
@@ -256,7 +257,7 @@ namespace Pihr.Client.Unity
             if (trackedProps == null || trackedProps.Length == 0)
                 return null;
             _props.Clear();
-            foreach (PihrBinding b in trackedProps)
+            foreach (SceneBinding b in trackedProps)
                 if (b != null && b.transform != null && !string.IsNullOrEmpty(b.id))
                     _props[b.id] = WorldToTable(b.transform.position).XY;
             return _props.Count > 0 ? new Dictionary<string, Vec3>(_props) : null;

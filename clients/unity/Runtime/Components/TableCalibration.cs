@@ -5,17 +5,17 @@
 // y edge (away from you), calling CaptureCorner / CaptureXEdge / CaptureYEdge (from a button, a
 // UnityEvent, or the component's context menu). Apply() then puts `tableOrigin` on the corner,
 // +X along the x edge, +Z along the y edge (made square to +X), +Y up: the transform that
-// PihrHartAdapter converts through.
+// HartAdapter converts through.
 using UnityEngine;
 
-namespace Pihr.Client.Unity
+namespace Pihr.Components
 {
-    [AddComponentMenu("pihr/Pihr Table Calibration")]
-    public sealed class PihrTableCalibration : MonoBehaviour
+    [AddComponentMenu("pihr/Table Calibration")]
+    public sealed class TableCalibration : MonoBehaviour
     {
         [Tooltip("The tracked point that touches the table (fingertip, controller tip)")]
         public Transform trackedPoint;
-        [Tooltip("The transform to calibrate (PihrHartAdapter.tableOrigin); keep its parents unscaled")]
+        [Tooltip("The transform to calibrate (HartAdapter.tableOrigin); keep its parents unscaled")]
         public Transform tableOrigin;
         [Tooltip("Apply as soon as the third point is captured")]
         public bool applyWhenComplete = true;

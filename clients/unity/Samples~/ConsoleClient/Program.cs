@@ -1,14 +1,15 @@
-// A scripted pihr user in C#, on the Unity client's runtime (clients/unity/Runtime): the console
-// twin of clients/bot.py. It connects as one user, says hello, follows every plan exactly (to the
-// reset point when told, then to the physical target; grabbed / placed / reset_done; back to its
-// rest point with the carried offset), streams poses at a fixed rate along straight lines, and
-// checks every offset the server sends against its own BodyWarp for the same pose (and against a
-// second BodyWarp that is never told the plans' warp origin, to show what that would cost). At the
-// end it prints one JSON line: what it sent and heard, and the largest |server − local| offset (m).
+// A scripted pihr user in C#, on the Unity package's runtime (clients/unity/Runtime): the console
+// twin of clients/bot.py, and the package's sample "Console Client". It connects as one user, says
+// hello, follows every plan exactly (to the reset point when told, then to the physical target;
+// grabbed / placed / reset_done; back to its rest point with the carried offset), streams poses at
+// a fixed rate along straight lines, and checks every offset the server sends against its own
+// BodyWarp for the same pose (and against a second BodyWarp that is never told the plans' warp
+// origin, to show what that would cost). At the end it prints one JSON line: what it sent and
+// heard, and the largest |server − local| offset (m).
 //
-//   mcs -r:Newtonsoft.Json.dll -out:PihrCli.exe Runtime/*.cs Cli/Program.cs
-//   mono PihrCli.exe --url ws://127.0.0.1:8765/ws --user u1 --token T --moves 2
-//   mono PihrCli.exe --selftest | --samples
+//   mcs -r:Newtonsoft.Json.dll -out:ConsoleClient.exe Runtime/*.cs Samples~/ConsoleClient/Program.cs
+//   mono ConsoleClient.exe --url ws://127.0.0.1:8765/ws --user u1 --token T --moves 2
+//   mono ConsoleClient.exe --selftest | --samples
 using System;
 using System.Collections.Generic;
 using System.Diagnostics;
@@ -16,7 +17,7 @@ using System.Globalization;
 using System.Threading;
 using Newtonsoft.Json.Linq;
 
-namespace Pihr.Client.Cli
+namespace Pihr.Samples.ConsoleClient
 {
     internal sealed class Options
     {
@@ -94,7 +95,7 @@ namespace Pihr.Client.Cli
     internal sealed class ScriptedUser
     {
         private readonly Options _o;
-        private readonly PihrClient _client;
+        private readonly Client _client;
         /// <summary>Fed like the client's warp, but with every plan stripped of its warp origin.</summary>
         private readonly BodyWarp _blind = new BodyWarp();
         private PlanMessage _lastPlan;
@@ -125,7 +126,7 @@ namespace Pihr.Client.Cli
         public ScriptedUser(Options o)
         {
             _o = o;
-            _client = new PihrClient(o.Url, o.User, o.Token, o.Session);
+            _client = new Client(o.Url, o.User, o.Token, o.Session);
             _client.Connection.InitialBackoff = TimeSpan.FromSeconds(0.1);
             _client.Connection.MaxBackoff = TimeSpan.FromSeconds(2);
             _client.MessageReceived += m => { if (_firstMessage == null) _firstMessage = m.Type; };
@@ -392,7 +393,7 @@ namespace Pihr.Client.Cli
     internal static class SelfTest
     {
         /// <summary>One sample of every message of protocol 1.0, both directions.</summary>
-        public static List<PihrMessage> Samples()
+        public static List<Message> Samples()
         {
             var scene = Json.ParseObject("{\"name\": \"t\", \"table\": {\"size\": [2.0, 1.0]}, \"users\": " +
                                          "[{\"id\": \"u1\", \"reset_point\": [1.9, 0.1], \"rest_point\": [1.0, 0.1]}]}");
@@ -400,8 +401,10 @@ namespace Pihr.Client.Cli
             state.Props["R1"] = new Vec3(0.5, 0.25, 0.0);
             state.Objects["V1"] = new Vec3(0.75, 0.3, 0.0);
             state.Users["u1"] = new UserStatus { Phase = "reaching", Connected = true, HandReal = new Vec3(1, 0.1, 0),
-                                                 HandVirtual = new Vec3(1.05, 0.1, 0) };
-            return new List<PihrMessage>
+                                                 HandVirtual = new Vec3(1.05, 0.1, 0),
+                                                 // the counters the server sends too (kept as they came, in Raw)
+                                                 Raw = Json.ParseObject("{\"moves\": 2, \"resets\": 1, \"redirections\": 3}") };
+            return new List<Message>
             {
                 new HelloMessage { User = "u1", Token = "t0k3n" },
                 new HelloMessage { User = "u1", Token = "t0k3n", Session = "default" },
@@ -440,10 +443,10 @@ namespace Pihr.Client.Cli
         {
             var failures = new List<string>();
             var types = new HashSet<string>();
-            foreach (PihrMessage m in Samples())
+            foreach (Message m in Samples())
             {
                 string text = m.ToJson();
-                PihrMessage back = Protocol.Parse(text);
+                Message back = Protocol.Parse(text);
                 types.Add(m.Type);
                 if (back.GetType() != m.GetType() || back.ToJson() != text)
                     failures.Add("round trip of " + m.Type + ": " + text + " -> " + back.ToJson());
@@ -587,7 +590,7 @@ namespace Pihr.Client.Cli
                 if (args.Length == 1 && args[0] == "--samples")
                 {
                     // one line per message: direction, then the frame (for the server's own parser)
-                    foreach (PihrMessage m in SelfTest.Samples())
+                    foreach (Message m in SelfTest.Samples())
                         Console.WriteLine((m.FromClient ? "client " : "server ") + m.ToJson());
                     return 0;
                 }

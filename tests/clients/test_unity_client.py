@@ -1,0 +1,806 @@
+"""The Unity package (clients/unity) outside Unity: its layout, its C#, and its client against the
+real server on loopback.
+
+With Mono's ``mcs``, against Newtonsoft.Json, each assembly as Unity builds it: the engine-free
+runtime (``Runtime/``, assembly ``Pihr``) alone, with no UnityEngine; the MonoBehaviours
+(``Runtime/Components/``) against stand-ins for the UnityEngine members they use; the editor
+tests (``Tests/Editor/``) against NUnit (Debian's, when installed) or stand-ins for the NUnit
+attributes and asserts they use, run by a small reflection runner (and by ``nunit-console`` with
+the real NUnit); and the sample console client (``Samples~/ConsoleClient``), which plays user u1
+of a two-user scripted session (u2 is the Python bot) and checks every ``offset`` against its own
+local body warp. Skipped only where Mono cannot be had; in CI (``CI`` set, ``.ci/run`` installs
+mono-mcs) a missing Mono fails.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import glob
+import inspect
+import json
+import os
+import re
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from pihr.clients.bot import ScriptedUser
+from pihr.clients.netbot import NetBot
+from pihr.protocol import PlanMsg, Thresholds, Welcome, parse_client, parse_server
+from pihr.server.engine import make_planner
+from pihr.server.scenes.scenario import generate
+from pihr.server.session import Session, SessionConfig
+from pihr.server.study.simulator import RunConfig, run_one
+from pihr.server.sync.manager import SyncManager
+from tests.support import REPO
+from tests.support.servers import serve_in_thread
+
+UNITY = REPO / "clients" / "unity"
+RUNTIME, COMPONENTS = UNITY / "Runtime", UNITY / "Runtime" / "Components"
+EDITOR_TESTS, SAMPLE = UNITY / "Tests" / "Editor", UNITY / "Samples~" / "ConsoleClient"
+SEED, MOVES = 3, 2
+"""two-user seed 3: u1's first pick needs a reset, and so does its first place (an offset of
+object − prop carried to the reset point and unwound there)."""
+TOLERANCE = 1e-6
+
+
+def _newtonsoft() -> str | None:
+    env = os.environ.get("PIHR_NEWTONSOFT_DLL")
+    if env and Path(env).is_file():
+        return env
+    found = sorted(glob.glob("/usr/lib/cli/Newtonsoft.Json*/Newtonsoft.Json.dll")) + \
+        sorted(glob.glob("/usr/lib/mono/**/Newtonsoft.Json.dll", recursive=True))
+    return found[0] if found else None
+
+
+def _nunit() -> str | None:
+    """The real NUnit framework (Debian: libnunit-framework2.6.3-cil), if installed; else None."""
+    env = os.environ.get("PIHR_NUNIT_DLL")
+    if env and Path(env).is_file():
+        return env
+    found = sorted(glob.glob("/usr/lib/cli/nunit.framework*/nunit.framework.dll"))
+    return found[0] if found else None
+
+
+def _run(cmd, timeout=120.0, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def _sources(folder: Path) -> list[Path]:
+    found = sorted(folder.glob("*.cs"))
+    assert found, f"no {folder.relative_to(UNITY.parents[1])}/*.cs"
+    return found
+
+
+class Mono:
+    """mcs and mono, and the runtime built once as Unity builds its assembly ``Pihr``."""
+
+    def __init__(self, mcs: str, mono: str, newtonsoft: str, out: Path):
+        self.mcs, self.mono, self.newtonsoft, self.out = mcs, mono, newtonsoft, out
+        self.runtime = out / "Pihr.dll"
+
+    def compile(self, out: Path, sources: list[Path], refs=(), library=True, text: str | None = None) -> Path:
+        """``sources`` (and ``text``, C# written beside ``out``) into ``out``, warnings as errors."""
+        files = [str(f) for f in sources]
+        if text is not None:
+            out.with_suffix(".cs").write_text(text)
+            files.append(str(out.with_suffix(".cs")))
+        cmd = [self.mcs, *(["-target:library"] if library else []), "-warnaserror+",
+               *(f"-r:{r}" for r in refs), f"-out:{out}", *files]
+        built = _run(cmd)
+        assert built.returncode == 0, " ".join(cmd) + "\n" + built.stdout + built.stderr
+        return out
+
+
+@pytest.fixture(scope="module")
+def toolchain(tmp_path_factory) -> Mono:
+    mcs, mono, dll = shutil.which("mcs"), shutil.which("mono"), _newtonsoft()
+    if not (mcs and mono and dll):
+        missing = ", ".join(n for n, v in (("mcs", mcs), ("mono", mono), ("Newtonsoft.Json.dll", dll)) if not v)
+        if os.environ.get("CI"):
+            pytest.fail(f"{missing} missing: .ci/run installs mono-mcs and libnewtonsoft-json5.0-cil")
+        pytest.skip(f"{missing} missing (apt-get install mono-mcs libnewtonsoft-json5.0-cil)")
+    out = tmp_path_factory.mktemp("unity-build")
+    shutil.copy(dll, out / "Newtonsoft.Json.dll")
+    m = Mono(mcs, mono, str(out / "Newtonsoft.Json.dll"), out)
+    # Runtime alone, as the Unity package's assembly Pihr: no UnityEngine (none to reference), no warnings
+    m.compile(m.runtime, _sources(RUNTIME), refs=[m.newtonsoft])
+    return m
+
+
+@pytest.fixture(scope="module")
+def cli(toolchain) -> list[str]:
+    """The sample console client, built as its own assembly on the runtime's (as Unity does)."""
+    exe = toolchain.compile(toolchain.out / "ConsoleClient.exe", _sources(SAMPLE),
+                            refs=[toolchain.newtonsoft, toolchain.runtime], library=False)
+    return [toolchain.mono, str(exe)]
+
+
+def test_the_runtime_reads_and_writes_every_message_as_the_server_does(cli):
+    selftest = _run([*cli, "--selftest"], timeout=30)
+    assert selftest.returncode == 0 and json.loads(selftest.stdout)["selftest"] == "ok", selftest.stdout + selftest.stderr
+    samples = _run([*cli, "--samples"], timeout=30)
+    assert samples.returncode == 0, samples.stderr
+    seen = {"client": set(), "server": set()}
+    for line in samples.stdout.splitlines():
+        side, frame = line.split(" ", 1)
+        msg = parse_client(frame) if side == "client" else parse_server(frame)  # the server's own models
+        seen[side].add(msg.type)
+        assert json.loads(msg.model_dump_json(exclude_none=True)) == \
+            {k: v for k, v in json.loads(frame).items() if v is not None}
+    index = json.loads((Path(inspect.getfile(parse_client)).parent / "schema" / "index.json").read_text())
+    assert seen["client"] == set(index["client_to_server"]) and seen["server"] == set(index["server_to_client"])
+    # a server frame as pydantic writes it, read by the C# client and written back: the same message
+    # (with the warp origin, and without it, as from an older server: absent or null)
+    plan = PlanMsg(phase="place", object="V3", prop="R2", physical_target=(0.1 + 0.2, 1 / 3, 0.0),
+                   virtual_target=(1.2, 0.8, 0.0), origin_real=(1e-17, 0.5, 0.0), origin_virtual=(0.7, 0.55, 0.0),
+                   reset=True, reset_point=(1.95, 0.05, 0.0), warp_origin_real=(0.0123, 0.4987, 0.0),
+                   warp_origin_virtual=(0.7123, 0.5487, 0.0))
+    older = plan.model_copy(update={"warp_origin_real": None, "warp_origin_virtual": None})
+    for frame, want in ((plan.model_dump_json(), plan), (older.model_dump_json(exclude_none=True), older),
+                        (older.model_dump_json(), older)):
+        back = _run([*cli, "--parse", frame], timeout=30)
+        assert back.returncode == 0, back.stderr
+        assert parse_server(back.stdout.strip()) == want
+        assert ("warp_origin_real" in back.stdout) == (want.warp_origin_real is not None)
+
+
+def test_the_runtime_keeps_the_welcomes_translation_rule(cli):
+    """``thresholds.translation_rule`` as the server writes it comes back the same; a welcome
+    without it (an older server) reads as one-sided; an unknown rule is refused."""
+    scene = {"users": [{"id": "u1", "reset_point": [1.9, 0.1]}]}
+    for rule in ("one-sided", "two-sided"):
+        welcome = Welcome(protocol="1.0", user="u1", scene=scene,
+                          thresholds=Thresholds(angular_deg=15.0, translation=1.2, name="T2", translation_rule=rule))
+        back = _run([*cli, "--parse", welcome.model_dump_json()], timeout=30)
+        assert back.returncode == 0, back.stderr
+        assert parse_server(back.stdout.strip()) == welcome
+    older = {"type": "welcome", "protocol": "1.0", "user": "u1", "scene": scene,
+             "thresholds": {"angular_deg": 15.0, "translation": 1.2, "name": "T2"}}
+    back = _run([*cli, "--parse", json.dumps(older)], timeout=30)
+    assert back.returncode == 0, back.stderr
+    assert json.loads(back.stdout)["thresholds"]["translation_rule"] == "one-sided"
+    older["thresholds"]["translation_rule"] = "sideways"
+    bad = _run([*cli, "--parse", json.dumps(older)], timeout=30)
+    assert bad.returncode != 0 and "translation_rule" in bad.stderr
+
+
+def _dist_xy(a, b) -> float:
+    return ((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) ** 0.5
+
+
+def _serve(sync):
+    return serve_in_thread(sync)
+
+
+def _bot_in_thread(url: str, bot: ScriptedUser, done, timeout: float):
+    """u2, the Python bot, over its own WebSocket in a thread of its own until ``done()``."""
+    result: dict = {}
+
+    async def main():
+        stop = asyncio.Event()
+        net = NetBot(url, bot)
+        task = asyncio.create_task(net.run(stop))
+        deadline = time.monotonic() + timeout
+        while not done() and time.monotonic() < deadline and not task.done():
+            await asyncio.sleep(0.02)
+        stop.set()
+        await asyncio.wait_for(task, 10)
+        result["net"] = net
+
+    def run():
+        try:
+            asyncio.run(main())
+        except BaseException as e:  # noqa: BLE001 - reported by the test
+            result["error"] = e
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread, result
+
+
+@pytest.mark.parametrize("drop_after_plans, events, early, restart", [
+    (0, True, False, False), (2, True, False, False), (0, False, False, False), (0, False, True, False),
+    (2, False, True, True)], ids=["steady", "reconnects", "pose-detection-only", "early-detection", "restarted"])
+def test_the_csharp_client_plays_u1_and_its_local_warp_equals_the_servers_offsets(cli, drop_after_plans, events,
+                                                                                   early, restart):
+    """``events``: the C# client says reset_done/grabbed/placed (its warp switching at once);
+    without, the server sees them from the pose and the warp follows the plan, reset_clear and
+    ``state`` alone. With ``drop_after_plans`` it vanishes (no close) right after its second
+    plan, reconnects with backoff, says hello again and carries out the plan sent again; with
+    ``restart`` its warp forgets everything at the drop, as a Unity app restarted mid-move.
+    ``early``: the hand steps 1.5 cm at a time right up to each goal (no settling 6 cm short),
+    so the server detects the grab up to 2 cm before the prop and the place plan's warp starts
+    there, not at its ``origin_real`` (the prop): only the plan's warp origin says where."""
+    spec = generate("two-user", SEED, MOVES)
+    tokens = {u.id: f"token-{u.id}" for u in spec.users}
+    session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig())  # grabs, resets seen from the pose
+    sync = SyncManager(session, tokens)
+    server, thread, port = _serve(sync)
+    url = f"ws://127.0.0.1:{port}/ws"
+    try:
+        u2 = ScriptedUser("u2", tokens["u2"], rate_hz=100.0, movement_time=lambda d: 0.05)
+        bot_thread, bot = _bot_in_thread(url, u2, lambda: sync.session.done, timeout=45)
+        cmd = [*cli, "--url", url, "--user", "u1", "--token", tokens["u1"], "--moves", str(MOVES),
+               "--rate", "100", "--speed", "2.0", "--timeout", "30", "--tolerance", str(TOLERANCE)]
+        if drop_after_plans:
+            cmd += ["--drop-after-plans", str(drop_after_plans)]
+        if not events:
+            cmd += ["--no-events"]
+        if early:
+            cmd += ["--settle", "0", "--speed", "1.5"]
+        if restart:
+            cmd += ["--restart-warp"]
+        proc = _run(cmd, timeout=45)
+        assert proc.stdout.strip(), f"no summary (rc {proc.returncode}): {proc.stderr}"
+        summary = json.loads(proc.stdout.strip().splitlines()[-1])
+        deadline = time.monotonic() + 20
+        while not sync.session.done and time.monotonic() < deadline:  # u2's last move
+            time.sleep(0.05)
+        bot_thread.join(15)
+        assert "error" not in bot, bot.get("error")
+    finally:
+        server.should_exit = True
+        thread.join(10)
+
+    print("unity-cli summary:", json.dumps({k: v for k, v in summary.items() if k != "plans"}))
+    assert proc.returncode == 0, (summary, proc.stderr)
+    assert summary["finished"] and not summary["timed_out"] and summary["errors"] == []
+    assert summary["first_message"] == "welcome" and summary["welcomes"] >= 1  # hello → welcome
+    assert summary["poses_sent"] > 0 and summary["offsets_received"] > 0
+    assert summary["plans_seen"] >= 1 and summary["reset_prompts"] >= 1 and summary["reset_clears"] >= 1
+    assert summary["mismatches"] == [] and summary["max_offset_diff_m"] <= TOLERANCE
+    places = [p for p in summary["plans"] if p["phase"] == "place"]
+    assert places and all("warp_origin_real" in p and "warp_origin_virtual" in p for p in summary["plans"])
+    start_off_prop = max(_dist_xy(p["warp_origin_real"], p["origin_real"]) for p in places)
+    if early:  # the warp origin matters: a warp from origin_real would be off by millimetres
+        assert 1e-3 < start_off_prop <= 0.02 + 1e-9
+        assert summary["max_offset_diff_without_warp_origin_m"] > 1e-4
+    elif events:  # the grab said on the prop: the place plan's warp starts there
+        assert start_off_prop == 0.0
+    u1 = [i for i in sync.session.interactions if i.user == "u1"]
+    assert summary["plans_with_reset"] == sum(i.needs_reset for i in u1) == summary["reset_clears"]
+    if drop_after_plans:
+        assert summary["connections"] == 2 and summary["welcomes"] == 2 and summary["plans_sent_again"] >= 1
+        assert summary["offsets_compared"] >= summary["offsets_received"] - 1
+    else:
+        assert summary["connections"] == 1 and summary["plans_sent_again"] == 0
+        assert summary["offsets_received"] == summary["poses_sent"] == summary["offsets_compared"]
+        assert summary["reset_prompts"] == summary["plans_with_reset"]
+    assert sync.session.done
+    sim = run_one(spec, RunConfig("pihr", "equivalent"), SEED)
+    assert [[i.phase, i.object, i.prop, bool(i.needs_reset)] for i in sync.session.interactions] == sim["decisions"]
+
+
+# --- the package's layout, the components, the editor tests ------------------------------------
+
+
+def _asmdef(folder: Path) -> dict:
+    found = sorted(folder.glob("*.asmdef"))
+    assert len(found) == 1, f"{folder}: one .asmdef, found {found}"
+    data = json.loads(found[0].read_text())
+    assert data["name"] == found[0].stem, "the asmdef file is named after its assembly"
+    return data
+
+
+def test_the_package_follows_unitys_layout():
+    """Runtime/ (engine-free) and Runtime/Components/ (MonoBehaviours), Tests/Editor/, Samples~/,
+    CHANGELOG.md, LICENSE.md; every asset with a .meta of its own GUID; no name that stutters."""
+    package = json.loads((UNITY / "package.json").read_text())
+    assert package["name"] == "com.pihr.client" and package["license"] == "MIT"
+    [sample_entry] = package["samples"]
+    assert sample_entry["displayName"] == "Console Client" and sample_entry["description"]
+    assert sample_entry["path"] == "Samples~/ConsoleClient" and (UNITY / sample_entry["path"] / "Program.cs").is_file()
+    changelog = (UNITY / "CHANGELOG.md").read_text()
+    assert "keepachangelog.com" in changelog and "## [Unreleased]" in changelog
+    assert re.search(rf"^## \[{re.escape(package['version'])}\] - \d{{4}}-\d\d-\d\d$", changelog, re.MULTILINE), \
+        "CHANGELOG.md: a section for package.json's version"
+    license_text = (UNITY / "LICENSE.md").read_text()
+    assert license_text.startswith("MIT License") and "Copyright (c) 2026 pihr contributors" in license_text
+
+    runtime, components = _asmdef(RUNTIME), _asmdef(COMPONENTS)
+    tests, sample = _asmdef(EDITOR_TESTS), _asmdef(SAMPLE)
+    assert runtime["name"] == "Pihr" and runtime["references"] == [] and runtime["noEngineReferences"] is True
+    assert components["name"] == "Pihr.Components" and components["references"] == ["Pihr"]
+    assert components["noEngineReferences"] is False
+    assert tests["name"] == "Pihr.Editor.Tests" and tests["includePlatforms"] == ["Editor"]
+    assert {"Pihr", "UnityEngine.TestRunner", "UnityEditor.TestRunner"} <= set(tests["references"])
+    assert "nunit.framework.dll" in tests["precompiledReferences"] and tests["overrideReferences"] is True
+    assert tests["defineConstraints"] == ["UNITY_INCLUDE_TESTS"] and tests["autoReferenced"] is False
+    assert sample["references"] == ["Pihr"] and sample["autoReferenced"] is False
+    for folder, asmdef in ((RUNTIME, runtime), (COMPONENTS, components), (EDITOR_TESTS, tests), (SAMPLE, sample)):
+        for cs in folder.glob("*.cs"):
+            text = cs.read_text()
+            namespaces = re.findall(r"^namespace ([\w.]+)", text, re.MULTILINE)
+            assert namespaces and all(n == asmdef["rootNamespace"] or n.startswith(asmdef["rootNamespace"] + ".")
+                                      for n in namespaces), (cs.name, namespaces)
+            for behaviour in re.findall(r"class (\w+) : MonoBehaviour", text):  # Unity: the file named after it
+                assert behaviour == cs.stem
+    core = "".join(p.read_text() for p in RUNTIME.glob("*.cs"))
+    assert not re.search(r"^using UnityEngine", core, re.MULTILINE), "the runtime core stays engine-free"
+    everything = "".join(p.read_text() for p in UNITY.rglob("*.cs"))
+    assert not re.findall(r"\b(?:class|struct|enum|interface) Pihr\w*", everything), "no type repeats the namespace"
+    assert not re.search(r"namespace Pihr\.Client\b", everything)
+
+    # .meta: every file and folder Unity imports has one, with a GUID of its own; none is left over.
+    # Unity skips folders whose name ends in "~" (Samples~): no .meta for them; the sample's files
+    # keep theirs, for the copy that "Import" puts in Assets/Samples.
+    guids: dict[str, Path] = {}
+    for path in sorted(UNITY.rglob("*")):
+        rel = path.relative_to(UNITY)
+        if path.suffix == ".meta":
+            asset = path.with_suffix("")
+            assert asset.exists(), f"{rel}: a .meta without its asset"
+            assert not asset.name.endswith("~"), f"{rel}: Unity skips {asset.name}; no .meta"
+            text = path.read_text()
+            guid = re.search(r"^guid: ([0-9a-f]{32})$", text, re.MULTILINE)
+            assert guid, f"{rel}: no guid"
+            assert guid[1] not in guids, f"{rel}: the guid of {guids.get(guid[1])}"
+            guids[guid[1]] = rel
+            assert ("folderAsset: yes" in text) == asset.is_dir(), rel
+        elif not path.name.endswith("~"):
+            assert path.with_name(path.name + ".meta").is_file(), f"{rel}: no .meta"
+
+
+def test_the_components_type_check_against_unityengine_stand_ins(toolchain, tmp_path):
+    """Runtime/Components, as the assembly Pihr.Components, on the runtime and stand-ins for the
+    UnityEngine members it uses (a translation-only Transform); then their defaults, table-frame
+    conversion and the calibration's captures, run on the stand-ins."""
+    engine = toolchain.compile(tmp_path / "UnityEngine.dll", [], text=UNITYENGINE_STAND_INS)
+    for dll in (toolchain.runtime, Path(toolchain.newtonsoft)):
+        shutil.copy(dll, tmp_path / dll.name)
+    built = toolchain.compile(tmp_path / "Pihr.Components.dll", _sources(COMPONENTS),
+                              refs=[toolchain.newtonsoft, toolchain.runtime, engine])
+    smoke = toolchain.compile(tmp_path / "ComponentsSmoke.exe", [], refs=[toolchain.runtime, engine, built],
+                              library=False, text=COMPONENTS_SMOKE)
+    ran = _run([toolchain.mono, str(smoke)], timeout=30, cwd=tmp_path)
+    print(ran.stdout)
+    assert ran.returncode == 0 and ran.stdout.strip().splitlines()[-1] == "ok", ran.stdout + ran.stderr
+    assert ran.stdout.count("PASS ") == 8
+
+
+def _editor_test_count() -> int:
+    """[Test] methods and [TestCase] rows in Tests/Editor: every one must run."""
+    text = "".join(p.read_text() for p in EDITOR_TESTS.glob("*.cs"))
+    return len(re.findall(r"^\s*\[Test\]", text, re.MULTILINE)) + len(re.findall(r"^\s*\[TestCase\(", text, re.MULTILINE))
+
+
+@pytest.mark.parametrize("nunit", ["stand-in", "nunit"])
+def test_the_editor_tests_pass(toolchain, tmp_path, nunit):
+    """Tests/Editor, as the assembly Pihr.Editor.Tests on the runtime: against stand-ins for the
+    NUnit they use, or against Debian's NUnit 2.6 (skipped when not installed; Unity's Test
+    Framework has NUnit 3, and the tests keep to what both have), run by a reflection runner and,
+    with the real NUnit, by nunit-console too."""
+    if nunit == "stand-in":
+        framework = toolchain.compile(tmp_path / "nunit.framework.dll", [], text=NUNIT_STAND_INS)
+    else:
+        real = _nunit()
+        if not real:
+            pytest.skip("no NUnit (apt-get install libnunit-framework2.6.3-cil nunit-console)")
+        framework = tmp_path / "nunit.framework.dll"
+        shutil.copy(real, framework)
+    for dll in (toolchain.runtime, Path(toolchain.newtonsoft)):
+        shutil.copy(dll, tmp_path / dll.name)
+    tests = toolchain.compile(tmp_path / "Pihr.Editor.Tests.dll", _sources(EDITOR_TESTS),
+                              refs=[toolchain.newtonsoft, toolchain.runtime, framework])
+    runner = toolchain.compile(tmp_path / "TestRunner.exe", [], library=False, text=TEST_RUNNER)
+    ran = _run([toolchain.mono, str(runner), str(tests)], timeout=60, cwd=tmp_path)
+    print(ran.stdout)
+    want = _editor_test_count()
+    assert want >= 35
+    assert ran.returncode == 0 and ran.stdout.strip().splitlines()[-1] == f"{want} passed, 0 failed", \
+        ran.stdout + ran.stderr
+    console = shutil.which("nunit-console")
+    if nunit == "nunit" and console:
+        ran = _run([console, str(tests), "-nologo", "-noshadow", f"-xml={tmp_path / 'results.xml'}"], timeout=120,
+                   cwd=tmp_path)
+        print(ran.stdout)
+        assert ran.returncode == 0, ran.stdout + ran.stderr
+        assert re.search(rf"Tests run: {want}, Errors: 0, Failures: 0", ran.stdout), ran.stdout
+
+
+# --- C# stand-ins, written to tmp by the tests above ------------------------------------------------
+
+UNITYENGINE_STAND_INS = r"""// Stand-ins for the UnityEngine members the components use (type-checking only; Transform is
+// translation-only, Quaternion carries nothing).
+using System;
+
+namespace UnityEngine
+{
+    public class Object
+    {
+        public string name { get; set; }
+    }
+
+    public class Component : Object
+    {
+        private Transform _transform;
+        public Transform transform { get { return this as Transform ?? (_transform ?? (_transform = new Transform())); } }
+    }
+
+    public class Behaviour : Component
+    {
+        public bool enabled { get; set; }
+    }
+
+    public class MonoBehaviour : Behaviour { }
+
+    public class Transform : Component
+    {
+        public Vector3 position { get; set; }
+        public Quaternion rotation { get; set; }
+        public Vector3 up { get { return Vector3.up; } }
+        public Vector3 right { get { return Vector3.right; } }
+        public Vector3 forward { get { return Vector3.forward; } }
+        public Vector3 lossyScale { get { return Vector3.one; } }
+        public Vector3 InverseTransformPoint(Vector3 position) { return position - this.position; }
+        public Vector3 TransformPoint(Vector3 position) { return position + this.position; }
+        public Vector3 TransformVector(Vector3 vector) { return vector; }
+        public void SetPositionAndRotation(Vector3 position, Quaternion rotation) { this.position = position; this.rotation = rotation; }
+    }
+
+    public sealed class GameObject : Object
+    {
+        private readonly Transform _transform = new Transform();
+        public Transform transform { get { return _transform; } }
+        public bool activeSelf { get; private set; }
+        public void SetActive(bool value) { activeSelf = value; }
+    }
+
+    public struct Vector3
+    {
+        public float x, y, z;
+        public Vector3(float x, float y, float z) { this.x = x; this.y = y; this.z = z; }
+        public static Vector3 zero { get { return new Vector3(0f, 0f, 0f); } }
+        public static Vector3 one { get { return new Vector3(1f, 1f, 1f); } }
+        public static Vector3 up { get { return new Vector3(0f, 1f, 0f); } }
+        public static Vector3 right { get { return new Vector3(1f, 0f, 0f); } }
+        public static Vector3 forward { get { return new Vector3(0f, 0f, 1f); } }
+        public float magnitude { get { return (float)Math.Sqrt(x * x + y * y + z * z); } }
+        public Vector3 normalized { get { float m = magnitude; return m > 1e-5f ? this / m : zero; } }
+        public static Vector3 operator +(Vector3 a, Vector3 b) { return new Vector3(a.x + b.x, a.y + b.y, a.z + b.z); }
+        public static Vector3 operator -(Vector3 a, Vector3 b) { return new Vector3(a.x - b.x, a.y - b.y, a.z - b.z); }
+        public static Vector3 operator -(Vector3 a) { return new Vector3(-a.x, -a.y, -a.z); }
+        public static Vector3 operator *(Vector3 a, float d) { return new Vector3(a.x * d, a.y * d, a.z * d); }
+        public static Vector3 operator *(float d, Vector3 a) { return a * d; }
+        public static Vector3 operator /(Vector3 a, float d) { return new Vector3(a.x / d, a.y / d, a.z / d); }
+        public static float Dot(Vector3 a, Vector3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+        public static Vector3 Cross(Vector3 a, Vector3 b)
+        {
+            return new Vector3(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+        }
+        public override string ToString() { return "(" + x + ", " + y + ", " + z + ")"; }
+    }
+
+    public struct Quaternion
+    {
+        public static Quaternion identity { get { return new Quaternion(); } }
+        public static Quaternion LookRotation(Vector3 forward, Vector3 upwards) { return identity; }
+    }
+
+    public struct Color
+    {
+        public float r, g, b, a;
+        public Color(float r, float g, float b, float a) { this.r = r; this.g = g; this.b = b; this.a = a; }
+        public static Color red { get { return new Color(1f, 0f, 0f, 1f); } }
+        public static Color green { get { return new Color(0f, 1f, 0f, 1f); } }
+        public static Color blue { get { return new Color(0f, 0f, 1f, 1f); } }
+    }
+
+    public static class Mathf
+    {
+        public static float Min(float a, float b) { return a < b ? a : b; }
+        public static float Max(float a, float b) { return a > b ? a : b; }
+        public static float Abs(float f) { return Math.Abs(f); }
+    }
+
+    public static class Time
+    {
+        public static float deltaTime { get { return 1f / 90f; } }
+        public static float unscaledDeltaTime { get { return 1f / 90f; } }
+    }
+
+    public static class Debug
+    {
+        public static void Log(object message) { Console.Error.WriteLine(message); }
+        public static void LogWarning(object message) { Console.Error.WriteLine("warning: " + message); }
+        public static void LogError(object message) { Console.Error.WriteLine("error: " + message); }
+    }
+
+    public static class Gizmos
+    {
+        public static Color color { get; set; }
+        public static void DrawLine(Vector3 from, Vector3 to) { }
+    }
+
+    public abstract class PropertyAttribute : Attribute { }
+
+    [AttributeUsage(AttributeTargets.Field, AllowMultiple = true)]
+    public sealed class HeaderAttribute : PropertyAttribute
+    {
+        public readonly string header;
+        public HeaderAttribute(string header) { this.header = header; }
+    }
+
+    [AttributeUsage(AttributeTargets.Field, AllowMultiple = true)]
+    public sealed class TooltipAttribute : PropertyAttribute
+    {
+        public readonly string tooltip;
+        public TooltipAttribute(string tooltip) { this.tooltip = tooltip; }
+    }
+
+    [AttributeUsage(AttributeTargets.Field)]
+    public sealed class RangeAttribute : PropertyAttribute
+    {
+        public readonly float min, max;
+        public RangeAttribute(float min, float max) { this.min = min; this.max = max; }
+    }
+
+    [AttributeUsage(AttributeTargets.Class)]
+    public sealed class AddComponentMenu : Attribute
+    {
+        public AddComponentMenu(string menuName) { }
+    }
+
+    [AttributeUsage(AttributeTargets.Class)]
+    public sealed class DefaultExecutionOrder : Attribute
+    {
+        public DefaultExecutionOrder(int order) { }
+    }
+
+    [AttributeUsage(AttributeTargets.Method, AllowMultiple = true)]
+    public sealed class ContextMenu : Attribute
+    {
+        public ContextMenu(string itemName) { }
+    }
+}
+
+namespace UnityEngine.Events
+{
+    public delegate void UnityAction();
+
+    public class UnityEvent
+    {
+        private UnityAction _listeners;
+        public void AddListener(UnityAction call) { _listeners += call; }
+        public void RemoveListener(UnityAction call) { _listeners -= call; }
+        public void Invoke() { var h = _listeners; if (h != null) h(); }
+    }
+}
+"""
+
+
+COMPONENTS_SMOKE = r"""// The components on the stand-in UnityEngine: their defaults, the table frame conversion (an
+// unrotated table origin: what the stand-in Transform can do), and the calibration's captures.
+using System;
+using Pihr;
+using Pihr.Components;
+using UnityEngine;
+
+public static class ComponentsSmoke
+{
+    private static int _failures;
+
+    private static void Check(bool ok, string what)
+    {
+        Console.WriteLine((ok ? "PASS " : "FAIL ") + what);
+        if (!ok) _failures++;
+    }
+
+    private static bool Near(Vector3 a, Vector3 b) { return (a - b).magnitude < 1e-6f; }
+
+    private static bool Near(Vec3 a, Vec3 b) { return Vec3.Distance(a, b) < 1e-6; }
+
+    public static int Main()
+    {
+        var adapter = new HartAdapter();
+        Check(adapter.serverUrl == "ws://127.0.0.1:8765/ws" && adapter.user == "u1" && adapter.applyWarp &&
+              adapter.poseRateHz == 90f && adapter.Client == null, "adapter defaults, no client before Connect");
+        adapter.NotifyGrabbed();
+        adapter.NotifyPlaced();
+        adapter.NotifyResetDone();
+        adapter.Disconnect();
+        Check(Near(adapter.WorldToTable(new Vector3(1f, 2f, 3f)), new Vec3(1, 3, 2)), "world → table: [ux, uz, uy]");
+        Check(Near(adapter.TableToWorld(new Vec3(1, 3, 2), 0.5f), new Vector3(1f, 2.5f, 3f)), "table → world, with a height");
+        Check(Near(adapter.TableVectorToWorld(new Vec3(0.25, 0.5, 0)), new Vector3(0.25f, 0f, 0.5f)), "an offset → world");
+        adapter.tableOrigin = new GameObject().transform;
+        adapter.tableOrigin.position = new Vector3(10f, 0.75f, 20f);
+        Check(Near(adapter.WorldToTable(new Vector3(11f, 2.75f, 23f)), new Vec3(1, 3, 2)), "world → table through the table origin");
+        Check(Near(adapter.TableToWorld(new Vec3(1, 3, 0), 0f), new Vector3(11f, 0.75f, 23f)), "table → world through the table origin");
+
+        var calibration = new TableCalibration();
+        calibration.tableOrigin = new GameObject().transform;
+        calibration.trackedPoint = new GameObject().transform;
+        Check(!calibration.Apply(), "no captures: nothing applied");
+        calibration.trackedPoint.position = new Vector3(1f, 0.7f, 2f);
+        calibration.CaptureCorner();
+        calibration.trackedPoint.position = new Vector3(1.8f, 0.7f, 2f);
+        calibration.CaptureXEdge();
+        calibration.trackedPoint.position = new Vector3(1.1f, 0.7f, 2.6f);
+        calibration.CaptureYEdge();  // applies: the third capture
+        Check(Near(calibration.tableOrigin.position, new Vector3(1f, 0.7f, 2f)), "calibrated: the table origin on the corner");
+        Console.WriteLine(_failures == 0 ? "ok" : _failures + " failed");
+        return _failures == 0 ? 0 : 1;
+    }
+}
+"""
+
+
+NUNIT_STAND_INS = r"""// Stand-ins for the NUnit attributes and asserts the editor tests use (Unity's Test Framework
+// ships NUnit 3; this machine may have none).
+using System;
+
+namespace NUnit.Framework
+{
+    [AttributeUsage(AttributeTargets.Class)]
+    public sealed class TestFixtureAttribute : Attribute { }
+
+    [AttributeUsage(AttributeTargets.Method)]
+    public sealed class TestAttribute : Attribute { }
+
+    [AttributeUsage(AttributeTargets.Method, AllowMultiple = true)]
+    public sealed class TestCaseAttribute : Attribute
+    {
+        public readonly object[] Arguments;
+        public TestCaseAttribute(params object[] arguments) { Arguments = arguments; }
+    }
+
+    [AttributeUsage(AttributeTargets.Method)]
+    public sealed class SetUpAttribute : Attribute { }
+
+    public delegate void TestDelegate();
+
+    public sealed class AssertionException : Exception
+    {
+        public AssertionException(string message) : base(message) { }
+    }
+
+    public static class Assert
+    {
+        private static void Fail(string message, string user)
+        {
+            throw new AssertionException(string.IsNullOrEmpty(user) ? message : user + ": " + message);
+        }
+
+        public static void Fail(string message) { Fail(message, null); }
+
+        public static void IsTrue(bool condition, string message = null) { if (!condition) Fail("expected true", message); }
+
+        public static void IsFalse(bool condition, string message = null) { if (condition) Fail("expected false", message); }
+
+        public static void IsNull(object anObject, string message = null) { if (anObject != null) Fail("expected null, got " + anObject, message); }
+
+        public static void IsNotNull(object anObject, string message = null) { if (anObject == null) Fail("expected not null", message); }
+
+        public static void AreEqual(double expected, double actual, double delta, string message = null)
+        {
+            if (double.IsInfinity(expected) ? expected != actual : !(Math.Abs(expected - actual) <= delta))
+                Fail("expected " + expected.ToString("R") + " ± " + delta + ", got " + actual.ToString("R"), message);
+        }
+
+        public static void AreEqual(object expected, object actual, string message = null)
+        {
+            bool same = Equals(expected, actual) ||
+                        (expected is IConvertible && actual is IConvertible && !(expected is string) && !(actual is string) &&
+                         !(expected is bool) && !(actual is bool) &&
+                         Convert.ToDouble(expected) == Convert.ToDouble(actual));
+            if (!same)
+                Fail("expected " + (expected ?? "null") + ", got " + (actual ?? "null"), message);
+        }
+
+        public static void IsInstanceOf<T>(object actual, string message = null)
+        {
+            if (!(actual is T)) Fail("expected an instance of " + typeof(T).Name + ", got " + (actual == null ? "null" : actual.GetType().Name), message);
+        }
+
+        public static T Throws<T>(TestDelegate code, string message = null) where T : Exception
+        {
+            try
+            {
+                code();
+            }
+            catch (Exception e)
+            {
+                if (e.GetType() == typeof(T))
+                    return (T)e;
+                Fail("expected " + typeof(T).Name + ", got " + e.GetType().Name + ": " + e.Message, message);
+            }
+            Fail("expected " + typeof(T).Name + ", nothing thrown", message);
+            return null;
+        }
+    }
+}
+"""
+
+
+TEST_RUNNER = r"""// Runs the NUnit tests of one assembly by reflection ([Test], [TestCase], [SetUp]), whichever
+// NUnit the assembly was built against; one line per test, then "N passed, N failed".
+using System;
+using System.Collections.Generic;
+using System.Collections.ObjectModel;
+using System.Globalization;
+using System.Linq;
+using System.Reflection;
+
+public static class TestRunner
+{
+    private static bool Has(MemberInfo m, string attribute)
+    {
+        return m.GetCustomAttributesData().Any(a => a.AttributeType.Name == attribute);
+    }
+
+    private static object[] Arguments(CustomAttributeData a, MethodInfo m)
+    {
+        var values = new List<object>();
+        foreach (CustomAttributeTypedArgument arg in a.ConstructorArguments)
+        {
+            var many = arg.Value as ReadOnlyCollection<CustomAttributeTypedArgument>;
+            if (many != null && a.ConstructorArguments.Count == 1)
+                values.AddRange(many.Select(x => x.Value));
+            else
+                values.Add(arg.Value);
+        }
+        ParameterInfo[] ps = m.GetParameters();
+        if (values.Count != ps.Length)
+            throw new ArgumentException(values.Count + " arguments for " + ps.Length + " parameters");
+        for (int i = 0; i < ps.Length; i++)
+            if (values[i] != null && !ps[i].ParameterType.IsInstanceOfType(values[i]))
+                values[i] = Convert.ChangeType(values[i], ps[i].ParameterType, CultureInfo.InvariantCulture);
+        return values.ToArray();
+    }
+
+    private static string Show(object o)
+    {
+        if (o == null) return "null";
+        if (o is string) return "\"" + o + "\"";
+        var f = o as IFormattable;
+        return f != null ? f.ToString(null, CultureInfo.InvariantCulture) : o.ToString();
+    }
+
+    public static int Main(string[] args)
+    {
+        Assembly assembly = Assembly.LoadFrom(args[0]);
+        int passed = 0, failed = 0;
+        const BindingFlags Public = BindingFlags.Public | BindingFlags.Instance;
+        foreach (Type t in assembly.GetTypes().Where(t => t.IsClass && t.IsPublic && !t.IsAbstract).OrderBy(t => t.FullName))
+        {
+            MethodInfo[] setUps = t.GetMethods(Public).Where(m => Has(m, "SetUpAttribute")).ToArray();
+            foreach (MethodInfo m in t.GetMethods(Public).Where(m => Has(m, "TestAttribute") || Has(m, "TestCaseAttribute"))
+                                      .OrderBy(m => m.Name))
+            {
+                var cases = new List<CustomAttributeData>(m.GetCustomAttributesData().Where(a => a.AttributeType.Name == "TestCaseAttribute"));
+                if (Has(m, "TestAttribute") || cases.Count == 0)
+                    cases.Insert(0, null);
+                foreach (CustomAttributeData c in cases)
+                {
+                    string name = t.FullName + "." + m.Name;
+                    try
+                    {
+                        object[] values = c == null ? new object[0] : Arguments(c, m);
+                        if (values.Length > 0)
+                            name += "(" + string.Join(", ", values.Select(Show)) + ")";
+                        object fixture = Activator.CreateInstance(t);
+                        foreach (MethodInfo s in setUps)
+                            s.Invoke(fixture, null);
+                        m.Invoke(fixture, values);
+                        passed++;
+                        Console.WriteLine("PASS " + name);
+                    }
+                    catch (Exception e)
+                    {
+                        Exception inner = e is TargetInvocationException && e.InnerException != null ? e.InnerException : e;
+                        failed++;
+                        Console.WriteLine("FAIL " + name + ": " + inner.GetType().Name + ": " + inner.Message.Replace("\n", " "));
+                    }
+                }
+            }
+        }
+        Console.WriteLine(passed + " passed, " + failed + " failed");
+        return failed == 0 && passed > 0 ? 0 : 1;
+    }
+}
+"""
