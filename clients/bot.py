@@ -21,8 +21,8 @@ from typing import Callable
 
 from pydantic import BaseModel
 
-from pihr.protocol import (PROTOCOL_VERSION, GrabbedMsg, Hello, PickMsg, PlacedMsg, PlaceMsg, PlanMsg, PoseMsg,
-                           ResetDoneMsg, StateMsg, TaskMsg, Welcome)
+from pihr.protocol import (PROTOCOL_VERSION, GrabbedMsg, Hello, Phase, PickMsg, PlacedMsg, PlaceMsg, PlanMsg,
+                           PoseMsg, ResetDoneMsg, StateMsg, TaskMsg, Welcome)
 
 
 @dataclass(frozen=True)
@@ -125,13 +125,14 @@ class ScriptedUser:
         if not self._resync:
             return []
         self._resync = False
-        me = msg.users.get(self.user, {})
-        if self.free_moves and me.get("phase") == "idle":
+        me = msg.users.get(self.user)
+        phase = None if me is None else me.phase
+        if self.free_moves and phase == Phase.IDLE:
             return self._free_pick()  # (again) the move under way: the server has no plan of it
-        if self.free_moves and me.get("phase") == "holding":
+        if self.free_moves and phase == Phase.HOLDING:
             return [Step(0.0, PlaceMsg(target=(*self.free_moves[self.free_next][1], 0.0)))]
-        if me.get("phase") == "returning" and self.rest_point is not None:
-            real, virtual = me["hand_real"], me["hand_virtual"]
+        if phase == Phase.RETURNING and self.rest_point is not None:
+            real, virtual = me.hand_real, me.hand_virtual
             self.carried = (virtual[0] - real[0], virtual[1] - real[1])
             return self._go((self.rest_point[0] - self.carried[0], self.rest_point[1] - self.carried[1]))
         return []

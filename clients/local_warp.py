@@ -18,9 +18,6 @@ from pydantic import BaseModel
 
 from pihr.protocol import PlanMsg, ResetClearMsg, StateMsg, Welcome
 
-CARRYING_PHASES = ("idle", "returning", "holding")
-"""Phases with no warp under way: the offset is carried as it is."""
-
 
 def warp_offset(hand, origin, origin_offset, real_target, target_offset) -> tuple[float, float]:
     """The offset (virtual − real, x and y) at ``hand``."""
@@ -45,9 +42,9 @@ class LocalWarp:
             self.plan, self.leg = None, None
         elif isinstance(msg, StateMsg):
             me = msg.users.get(self.user)
-            if me is not None and me.get("phase") in CARRYING_PHASES:
+            if me is not None and me.phase.plan is None:  # no warp under way: the offset is carried as it is
                 self.leg = None
-                self.carried = _sub(me["hand_virtual"], me["hand_real"])
+                self.carried = _sub(me.hand_virtual, me.hand_real)
         elif isinstance(msg, PlanMsg):
             self.plan = msg
             origin = msg.warp_origin_real or msg.origin_real

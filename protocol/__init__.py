@@ -1,11 +1,14 @@
 """The pihr wire protocol: pydantic models of every message, the protocol version, and their
-JSON Schema (``protocol/schema/``, made by ``python -m protocol.schema``). Nothing else."""
+JSON Schema (``protocol/schema/``, made by ``python -m pihr.protocol.schema``), and the phases
+they name (``Phase``, ``PlanPhase``). Nothing else."""
 
 from pihr.protocol.messages import (CLIENT_MESSAGES, PROTOCOL_VERSION, SERVER_MESSAGES, Bye, ErrorMsg, GrabbedMsg,
                                     Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg, PlanMsg, PoseMsg, ResetClearMsg,
-                                    ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Thresholds, Welcome, parse_client,
-                                    parse_server)
+                                    ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Thresholds, UserStatus, Welcome,
+                                    parse_client, parse_server)
+from pihr.protocol.phases import Phase, PlanPhase
 
 __all__ = ["CLIENT_MESSAGES", "PROTOCOL_VERSION", "SERVER_MESSAGES", "Bye", "ErrorMsg", "GrabbedMsg", "Hello",
-           "OffsetMsg", "PickMsg", "PlacedMsg", "PlaceMsg", "PlanMsg", "PoseMsg", "ResetClearMsg", "ResetDoneMsg",
-           "ResetPromptMsg", "StateMsg", "TaskMsg", "Thresholds", "Welcome", "parse_client", "parse_server"]
+           "OffsetMsg", "Phase", "PickMsg", "PlacedMsg", "PlaceMsg", "PlanMsg", "PlanPhase", "PoseMsg",
+           "ResetClearMsg", "ResetDoneMsg", "ResetPromptMsg", "StateMsg", "TaskMsg", "Thresholds", "UserStatus",
+           "Welcome", "parse_client", "parse_server"]

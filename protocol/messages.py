@@ -15,6 +15,8 @@ from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
+from pihr.protocol.phases import Phase, PlanPhase
+
 PROTOCOL_VERSION = "1.0"
 
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e4, le=1e4)]
@@ -118,7 +120,7 @@ class TaskMsg(_FromServer):
 class PlanMsg(_FromServer):
     """A redirection to perform: clients that warp locally (Unity/HaRT) need only this."""
     type: Literal["plan"] = "plan"
-    phase: Literal["pick", "place"]
+    phase: PlanPhase
     object: str
     prop: str
     physical_target: ServerVec3
@@ -155,12 +157,24 @@ class ResetClearMsg(_FromServer):
     type: Literal["reset_clear"] = "reset_clear"
 
 
+class UserStatus(_FromServer):
+    """One user as ``state`` shows it to everybody: its phase, whether it is connected, its hands
+    (the offset carried between plans is ``hand_virtual`` − ``hand_real``) and its counters."""
+    phase: Phase
+    connected: bool
+    hand_real: ServerVec3
+    hand_virtual: ServerVec3
+    moves: int
+    resets: int
+    redirections: int
+
+
 class StateMsg(_FromServer):
     """To every user on every change."""
     type: Literal["state"] = "state"
     props: dict[str, ServerVec3]
     objects: dict[str, ServerVec3]
-    users: dict[str, dict]
+    users: dict[str, UserStatus]
 
 
 class ErrorMsg(_FromServer):

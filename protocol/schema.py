@@ -1,6 +1,6 @@
 """JSON Schema of every message, for clients not written in Python (C#, Unity).
 
-    python -m protocol.schema [DIR]     # writes DIR/<type>.json (default protocol/schema/)
+    python -m pihr.protocol.schema [DIR]     # writes DIR/<type>.json (default protocol/schema/)
 """
 
 from __future__ import annotations

@@ -67,8 +67,6 @@ class Upcoming:
 
 class _Ahead(_Base):
     uses_upcoming = True
-    horizon = 0
-    """Known next tasks looked at."""
 
     def _widths(self) -> tuple[int, int]:
         return 1, 1
@@ -104,7 +102,7 @@ class _Ahead(_Base):
         return path, len(steps) - 1
 
     def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, upcoming=None,
-               reset_point=None):
+               reset_point=None, object_index=None):
         mask = _available(scene, available)
         up = upcoming or Upcoming.alone(scene, hand_real, hand_virtual)
         real = np.asarray(up.hands_real, dtype=float).copy()
@@ -117,15 +115,15 @@ class _Ahead(_Base):
             key = needs_reset(theta, g, self.thresholds) + self.settings.tie_travel * np.hypot(
                 *(scene.props - real[up.user]).T)
             prop = int(np.argmin(np.where(mask, key, np.inf)))
-            return self._selected(scene, obj, prop, hand_real, hand_virtual, extra={"looked_ahead": 0})
+            return self._selected(scene, obj, prop, hand_real, hand_virtual, object_index, extra={"looked_ahead": 0})
         first = Step(up.user, obj, np.asarray(up.target, dtype=float), scene.objects.copy(),
                      np.ones(scene.n_objects, dtype=bool), available=mask)
         path, ahead = self._search(scene, up, first, scene.props, real, virtual)
-        return self._selected(scene, obj, path.choices[0].prop, hand_real, hand_virtual,
+        return self._selected(scene, obj, path.choices[0].prop, hand_real, hand_virtual, object_index,
                               extra=_extra(path, ahead))
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None, upcoming=None, reset_point=None):
+              next_from_virtual=None, upcoming=None, reset_point=None, object_index=None):
         real0, virt0 = self._origin(scene, prop, obj, origin_real, origin_virtual)
         target = np.asarray(target, dtype=float)
         up = upcoming or Upcoming.alone(scene, real0, virt0, rest_point=next_from_virtual)
@@ -135,7 +133,7 @@ class _Ahead(_Base):
         objects[obj] = virt0
         first = Step(up.user, obj, target, objects, np.ones(scene.n_objects, dtype=bool), prop=prop)
         path, ahead = self._search(scene, up, first, props, up.hands_real, up.hands_virtual)
-        return self._placed(scene, prop, obj, path.choices[0].location, target, real0, virt0,
+        return self._placed(scene, prop, obj, path.choices[0].location, target, real0, virt0, object_index,
                             candidates=path.candidates, fallback=path.choices[0].fallback,
                             extra=_extra(path, ahead))
 

@@ -16,7 +16,7 @@ METHODS: dict[str, Callable[..., Planner]] = {
     **{f"lookahead{k}": partial(Lookahead, horizon=k) for k in (1, 2, 3)},
 }
 """``lookahead`` looks ``EngineSettings.horizon`` tasks ahead; ``lookahead1``–``lookahead3`` fix k.
-The simulator also knows ``oracle`` (``server.simulator.oracle``), which users never run live."""
+The simulator also knows ``oracle`` (``pihr.server.study.simulator.oracle``), which users never run live."""
 
 
 def make_planner(method: str, thresholds: Thresholds, settings: EngineSettings | None = None) -> Planner:

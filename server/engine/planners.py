@@ -29,6 +29,7 @@ class Decision:
     kind: Literal["select", "place"]
     prop: int
     obj: int
+    """The object, in the caller's numbering (see :class:`Planner`'s ``object_index``)."""
     location: np.ndarray
     """Where the real hand must go: the prop (select) or the placement location (place)."""
     virtual_target: np.ndarray
@@ -61,18 +62,37 @@ class Decision:
 
 
 class Planner(Protocol):
-    """What the session calls. ``reset_point``: the user's, where a redirection that needs a reset
-    starts from (a reset-aware planner judges such a candidate from there; others ignore it)."""
+    """What the session calls, and what it reads of a planner (the common base gives the defaults).
+
+    ``reset_point``: the user's, where a redirection that needs a reset starts from (a reset-aware
+    planner judges such a candidate from there; others ignore it). ``object_index``: when the scene
+    given leaves out some of the caller's objects (the pieces taken off the board), the caller's
+    index of each of its objects; the decision names the object by it, so that nobody renumbers a
+    decision afterwards (None: the scene's own numbering). A planner that ``uses_upcoming`` is also
+    given ``upcoming=`` (:class:`~pihr.server.engine.ahead.Upcoming`), with the next ``horizon``
+    tasks when they are known."""
 
     name: str
+    settings: EngineSettings
+    """Its engine settings: the session sizes the props by ``footprint``; the view says
+    ``reset_aware``."""
+    uses_upcoming: bool
+    """Whether it looks past this move (and takes ``upcoming=``)."""
+    horizon: int
+    """How many known next tasks it looks at (with ``uses_upcoming``)."""
 
     def select(self, scene: Scene, obj: int, hand_real, hand_virtual, *,
                available: np.ndarray | None = None, weights: np.ndarray | None = None,
-               reset_point=None) -> Decision: ...
+               reset_point=None, object_index=None) -> Decision: ...
 
     def place(self, scene: Scene, prop: int, obj: int, target, *, origin_real=None,
               origin_virtual=None, weights: np.ndarray | None = None,
-              next_from_virtual=None, reset_point=None) -> Decision: ...
+              next_from_virtual=None, reset_point=None, object_index=None) -> Decision: ...
+
+
+def _own(obj: int, object_index) -> int:
+    """``obj`` (an index into the scene given) in the caller's numbering."""
+    return int(obj) if object_index is None else int(np.asarray(object_index)[obj])
 
 
 def _available(scene: Scene, available) -> np.ndarray:
@@ -94,7 +114,12 @@ def _others_except(scene: Scene, prop: int, default_size: float) -> tuple[np.nda
 
 
 class _Base:
+    """What every planner shares: thresholds, settings, and the :class:`Planner` defaults (no
+    look-ahead)."""
+
     name = "base"
+    uses_upcoming = False
+    horizon = 0
 
     def __init__(self, thresholds: Thresholds, settings: EngineSettings | None = None) -> None:
         self.thresholds = thresholds
@@ -104,18 +129,20 @@ class _Base:
         theta, g = gains(real0, virtual0, real1, virtual1, self.thresholds.translation_rule)
         return float(theta), float(g), bool(needs_reset(theta, g, self.thresholds))
 
-    def _selected(self, scene: Scene, obj: int, prop: int, hand_real, hand_virtual, **kw) -> Decision:
+    def _selected(self, scene: Scene, obj: int, prop: int, hand_real, hand_virtual, object_index=None,
+                  **kw) -> Decision:
         real = np.asarray(hand_real, dtype=float)
         virt = np.asarray(hand_virtual, dtype=float)
         loc = scene.props[prop].copy()
         target = scene.objects[obj].copy()
         theta, g, needs = self._redirection(real, virt, loc, target)
-        return Decision(self.name, "select", prop, obj, loc, target, real, virt, theta, g, needs, **kw)
+        return Decision(self.name, "select", prop, _own(obj, object_index), loc, target, real, virt, theta, g,
+                        needs, **kw)
 
     def _placed(self, scene: Scene, prop: int, obj: int, location, target, origin_real, origin_virtual,
-                **kw) -> Decision:
+                object_index=None, **kw) -> Decision:
         theta, g, needs = self._redirection(origin_real, origin_virtual, location, target)
-        return Decision(self.name, "place", prop, obj, np.asarray(location, dtype=float),
+        return Decision(self.name, "place", prop, _own(obj, object_index), np.asarray(location, dtype=float),
                         np.asarray(target, dtype=float), np.asarray(origin_real, dtype=float),
                         np.asarray(origin_virtual, dtype=float), theta, g, needs, **kw)
 
@@ -142,9 +169,10 @@ class _Base:
 class _NearestProp(_Base):
     """Both baselines pick the free prop nearest the selected object."""
 
-    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None):
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None,
+               object_index=None):
         return self._selected(scene, obj, _nearest_prop(scene, obj, _available(scene, available)),
-                              hand_real, hand_virtual)
+                              hand_real, hand_virtual, object_index)
 
 
 class CC1(_NearestProp):
@@ -153,11 +181,11 @@ class CC1(_NearestProp):
     name = "cc1"
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None, reset_point=None):
+              next_from_virtual=None, reset_point=None, object_index=None):
         real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
         target = np.asarray(target, dtype=float)
         loc, fallback = self._free_near(scene, prop, scene.props[prop] + (target - scene.objects[obj]))
-        return self._placed(scene, prop, obj, loc, target, real, virt, fallback=fallback)
+        return self._placed(scene, prop, obj, loc, target, real, virt, object_index, fallback=fallback)
 
 
 def geometric_median(points: np.ndarray, iterations: int = 200, tol: float = 1e-9) -> np.ndarray:
@@ -196,14 +224,14 @@ class CC2(_NearestProp):
     name = "cc2"
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None, reset_point=None):
+              next_from_virtual=None, reset_point=None, object_index=None):
         real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
         target = np.asarray(target, dtype=float)
         after = scene.objects.copy()
         after[obj] = target
         median = geometric_median(after, self.settings.median_iterations)
         loc, fallback = self._free_near(scene, prop, median)
-        return self._placed(scene, prop, obj, loc, target, real, virt, fallback=fallback,
+        return self._placed(scene, prop, obj, loc, target, real, virt, object_index, fallback=fallback,
                             extra={"median": median})
 
 
@@ -277,7 +305,8 @@ class PIHR(_Base):
             raise ValueError(f"weights must be {scene.n_objects} finite non-negative numbers")
         return w
 
-    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None):
+    def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, reset_point=None,
+               object_index=None):
         s = self.settings
         mask = _available(scene, available)
         ref = scene.objects[obj].copy()
@@ -302,13 +331,13 @@ class PIHR(_Base):
         pn, theta, g, needs = self._punishment(h_real, h_virt, cands, objects[obj], reset_point, ref)
         imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, +s.weight_pn)
         best = int(np.argmin(imp))
-        return Decision(self.name, "select", int(idx[best]), obj, cands[best] + ref, ref,
+        return Decision(self.name, "select", int(idx[best]), _own(obj, object_index), cands[best] + ref, ref,
                         h_real + ref, h_virt + ref, float(theta[best]), float(g[best]), bool(needs[best]),
                         d_valid=d_valid, r_region=r_region, candidates=cands + ref, candidate_props=idx,
                         pc=pc, pr=pr, pn=pn, importance=imp, chosen=best, fallback=fallback)
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
-              next_from_virtual=None, reset_point=None):
+              next_from_virtual=None, reset_point=None, object_index=None):
         s = self.settings
         ref = np.asarray(target, dtype=float).copy()
         real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
@@ -323,7 +352,7 @@ class PIHR(_Base):
         if cands.shape[0] == 0:
             loc, found = nearest_free_location(tgt, size, table, others, other_sizes, s.free_search_step)
             # gains in the target's frame too, then moved back: exact under translation
-            decision = self._placed(scene, prop, obj, loc, tgt, real, virt, d_valid=d_valid,
+            decision = self._placed(scene, prop, obj, loc, tgt, real, virt, object_index, d_valid=d_valid,
                                     r_region=r_region, fallback="nearest_free_location" if found else "table_full")
             return decision.translated(ref)
         w = self._weights(scene, weights, d_valid, r_region)
@@ -345,7 +374,7 @@ class PIHR(_Base):
             after[obj] = tgt
             imp = imp + s.weight_ready * self._readiness(cands, others, after, w, np.asarray(reset_point) - ref)
         best = int(np.argmax(imp))
-        return Decision(self.name, "place", prop, obj, cands[best] + ref, ref, real + ref, virt + ref,
-                        float(theta[best]), float(g[best]), bool(needs[best]), d_valid=d_valid,
+        return Decision(self.name, "place", prop, _own(obj, object_index), cands[best] + ref, ref, real + ref,
+                        virt + ref, float(theta[best]), float(g[best]), bool(needs[best]), d_valid=d_valid,
                         r_region=r_region, candidates=cands + ref, pc=pc, pr=pr, pn=pn, importance=imp,
                         chosen=best)

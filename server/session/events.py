@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pihr.protocol import PlanPhase
+
 # --- in ---------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -67,7 +69,7 @@ class Task:
 @dataclass(frozen=True)
 class Plan:
     user: str
-    phase: str  # "pick" | "place"
+    phase: PlanPhase
     object: str
     prop: str
     physical_target: np.ndarray

@@ -9,6 +9,9 @@ detection is ignored. A user with a rest point goes back to it after each move (
 within ``reset_radius`` of it, seen from the pose): only then does the script go on, so that the
 next plan of every user starts from a known place (docs/design.md §8).
 
+Every change of phase is one row of :data:`TRANSITIONS`; an event the table does not allow in the
+user's phase is refused (or, for the late duplicate of a detection, ignored).
+
 Pure: no clock, no I/O. Times come in with the events; the only side channel is ``timer``, used
 to measure how long each decision took, which never changes a decision.
 """
@@ -18,10 +21,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Callable
 
 import numpy as np
 
+from pihr.protocol import Phase, PlanPhase
 from pihr.server.engine import Decision, Planner, Redirection, Scene, gains, needs_reset
 from pihr.server.engine.ahead import Task as NextTask
 from pihr.server.engine.ahead import Upcoming
@@ -59,7 +64,7 @@ class Interaction:
 
     user: str
     move: int
-    phase: str
+    phase: PlanPhase
     object: str
     prop: str
     needs_reset: bool
@@ -80,7 +85,7 @@ class UserState:
     rest_point: np.ndarray | None
     hand_real: np.ndarray
     hand_virtual: np.ndarray
-    phase: str = "idle"
+    phase: Phase = Phase.IDLE
     redirection: Redirection | None = None
     obj: int | None = None
     prop: int | None = None
@@ -107,9 +112,71 @@ def _dist(a, b) -> float:
     return math.hypot(float(a[0]) - float(b[0]), float(a[1]) - float(b[1]))
 
 
+class Trigger(StrEnum):
+    """What moves a user on to its next phase: a row of :data:`TRANSITIONS` each."""
+
+    PLAN_PICK = "plan_pick"
+    """A pick planned (the script's task, or the client's ``pick``) whose warp starts now."""
+    PLAN_PICK_RESET = "plan_pick_reset"
+    """A pick planned that needs a reset first."""
+    PLAN_PLACE = "plan_place"
+    """A placement planned (after the grab in script mode, or the client's ``place``)."""
+    PLAN_PLACE_RESET = "plan_place_reset"
+    RESET_DONE = "reset_done"
+    """The hand at the reset point (seen from the pose, or the client says so)."""
+    GRABBED = "grabbed"
+    PLACED = "placed"
+    """Placed, and the user may go on (free mode, or no rest point)."""
+    PLACED_TO_REST = "placed_to_rest"
+    """Placed in script mode by a user with a rest point: back to it before the script goes on."""
+    AT_REST = "at_rest"
+
+    @classmethod
+    def plan(cls, phase: PlanPhase, reset: bool) -> Trigger:
+        """The trigger of a ``phase`` plan (with or without its reset)."""
+        return _PLAN_TRIGGERS[phase, bool(reset)]
+
+
+_PLAN_TRIGGERS = {("pick", False): Trigger.PLAN_PICK, ("pick", True): Trigger.PLAN_PICK_RESET,
+                  ("place", False): Trigger.PLAN_PLACE, ("place", True): Trigger.PLAN_PLACE_RESET}
+
+TRANSITIONS: dict[tuple[Phase, Trigger], Phase] = {
+    (Phase.IDLE, Trigger.PLAN_PICK): Phase.REACHING,
+    (Phase.IDLE, Trigger.PLAN_PICK_RESET): Phase.RESET_PICK,
+    (Phase.RESET_PICK, Trigger.RESET_DONE): Phase.REACHING,
+    (Phase.REACHING, Trigger.GRABBED): Phase.HOLDING,
+    (Phase.HOLDING, Trigger.PLAN_PLACE): Phase.CARRYING,
+    (Phase.HOLDING, Trigger.PLAN_PLACE_RESET): Phase.RESET_PLACE,
+    (Phase.RESET_PLACE, Trigger.RESET_DONE): Phase.CARRYING,
+    (Phase.CARRYING, Trigger.PLACED): Phase.IDLE,
+    (Phase.CARRYING, Trigger.PLACED_TO_REST): Phase.RETURNING,
+    (Phase.RETURNING, Trigger.AT_REST): Phase.IDLE,
+}
+"""(phase, trigger) → the next phase: every change of a user's phase, and nothing else."""
+
+REFUSALS: dict[Trigger, tuple[str, str]] = {
+    Trigger.PLAN_PICK: ("busy", "idle"),
+    Trigger.PLAN_PLACE: ("not_holding", "holding"),
+    Trigger.GRABBED: ("not_reaching", "reaching a prop"),
+    Trigger.PLACED: ("not_carrying", "carrying a prop"),
+}
+"""The error code, and what the user should have been, for a client's request in a phase that
+:data:`TRANSITIONS` has no row for (``user u1 is holding, not idle``)."""
+
+
+def allowed(phase: Phase, trigger: Trigger) -> bool:
+    """Whether :data:`TRANSITIONS` moves a user in ``phase`` on by ``trigger``."""
+    return (phase, trigger) in TRANSITIONS
+
+
 _HANDLERS = {Pose: "_pose", Pick: "_pick", Place: "_place", Grabbed: "_grabbed", Placed: "_placed",
              ResetDone: "_reset_done"}
 """Event type → the Session method that handles it (built once, not per pose)."""
+
+_NO_MOVE = frozenset({Phase.IDLE, Phase.RETURNING})
+"""Phases between moves: the hand's travel is not the move's."""
+_WARPING = frozenset(p for p in Phase if allowed(p, Trigger.GRABBED) or allowed(p, Trigger.PLACED))
+"""Phases whose warp ends at the plan's location: a grab (reaching) or a placement (carrying) there."""
 
 
 class Session:
@@ -119,8 +186,7 @@ class Session:
         self.planner = planner
         self.config = config or SessionConfig()
         self.timer = timer
-        footprint = getattr(getattr(planner, "settings", None), "footprint", 0.10)
-        self.scene: Scene = spec.engine_scene(footprint)
+        self.scene: Scene = spec.engine_scene(planner.settings.footprint)
         self.owners = [o.owner for o in spec.objects]
         self.object_index = {o.id: i for i, o in enumerate(spec.objects)}
         self.prop_index = {p.id: i for i, p in enumerate(spec.props)}
@@ -159,6 +225,23 @@ class Session:
             return [Error(event.user, "bad_event", f"unknown event {type(event).__name__}")]
         return getattr(self, name)(user, event)
 
+    # --- phases ---------------------------------------------------------------------------
+
+    @staticmethod
+    def _refused(user: UserState, trigger: Trigger) -> list[Out] | None:
+        """The error for a client's request (``trigger``) that the table does not allow in the
+        user's phase; None when it does."""
+        if allowed(user.phase, trigger):
+            return None
+        code, wanted = REFUSALS[trigger]
+        return [Error(user.id, code, f"user {user.id} is {user.phase}, not {wanted}")]
+
+    @staticmethod
+    def _advance(user: UserState, trigger: Trigger) -> None:
+        """The user's next phase, by the table (the session moves a user on only where it has
+        checked, or knows, that the table allows it)."""
+        user.phase = TRANSITIONS[user.phase, trigger]
+
     # --- script ---------------------------------------------------------------------------
 
     def _next_task(self, t: float) -> list[Out]:
@@ -182,7 +265,7 @@ class Session:
         keeps."""
         scene = self.scene
         for other in self.users.values():
-            if other is not user and other.phase in ("reset_place", "carrying") and other.plan is not None:
+            if other is not user and other.phase.plan == "place" and other.plan is not None:
                 scene = scene.with_prop(other.prop, other.plan.location)
         if not self.removed:
             return scene, np.arange(scene.n_objects)
@@ -214,7 +297,7 @@ class Session:
         objects each may move (in the view's indices), this move's target when known, and in script
         mode the next ``planner.horizon`` tasks and who plays after this move and each of them (the
         turn order). Other planners get nothing."""
-        if not getattr(self.planner, "uses_upcoming", False):
+        if not self.planner.uses_upcoming:
             return {}
         users = list(self.users.values())
         order = {u.id: i for i, u in enumerate(users)}
@@ -223,7 +306,7 @@ class Session:
         tasks: list[NextTask] = []
         next_users: list[int] = []
         if self.config.mode == "script" and user.move is not None:
-            horizon = int(getattr(self.planner, "horizon", 0))
+            horizon = int(self.planner.horizon)
             view_of = {int(j): i for i, j in enumerate(kept)}
             future = self.spec.script[user.move + 1:user.move + 2 + horizon]
             next_users = [order[m.user] for m in future]
@@ -246,7 +329,7 @@ class Session:
                 mask[prop] = False
         return mask
 
-    def _start_redirection(self, user: UserState, decision: Decision, phase: str, t: float) -> list[Out]:
+    def _start_redirection(self, user: UserState, decision: Decision, phase: PlanPhase, t: float) -> list[Out]:
         """Record the redirection, and start it (or the reset before it)."""
         user.stats["redirections"] += 1
         theta_r = gain_r = over = None
@@ -259,12 +342,11 @@ class Session:
             theta_r, gain_r = float(th), float(g)
             over = bool(needs_reset(th, g, self.spec.thresholds))
             user.stats["post_reset_over"] += over
-            user.phase = f"reset_{phase}"
             user.redirection = Redirection.between(user.hand_real, user.hand_virtual,
                                                    user.reset_point, user.reset_point)
         else:
-            user.phase = "reaching" if phase == "pick" else "carrying"
             user.redirection = Redirection.between(user.hand_real, user.hand_virtual, real1, virt1)
+        self._advance(user, Trigger.plan(phase, decision.needs_reset))
         self.interactions.append(Interaction(
             user.id, -1 if user.move is None else user.move, phase, self.spec.objects[decision.obj].id,
             self.spec.props[decision.prop].id, decision.needs_reset, decision.theta, decision.gain,
@@ -279,8 +361,9 @@ class Session:
         return out
 
     def _plan_pick(self, user: UserState, obj: int, t: float, move: int | None, target=None) -> list[Out]:
-        if user.phase != "idle":
-            return [Error(user.id, "busy", f"user {user.id} is {user.phase}, not idle")]
+        refused = self._refused(user, Trigger.PLAN_PICK)
+        if refused:
+            return refused
         owner = self.owners[obj]
         if owner not in (None, user.id):
             return [Error(user.id, "not_owner", f"object {self.spec.objects[obj].id} belongs to {owner}")]
@@ -297,9 +380,8 @@ class Session:
         ahead = self._upcoming(user, kept, target)
         decision = self.planner.select(view, int(np.searchsorted(kept, obj)), user.hand_real, user.hand_virtual,
                                        available=available, weights=self._weights(user, kept),
-                                       reset_point=user.reset_point, **ahead)
+                                       reset_point=user.reset_point, object_index=kept, **ahead)
         user.plan_ms = (self.timer() - t0) * 1e3
-        decision.obj = obj
         user.obj, user.prop, user.plan, user.target = obj, decision.prop, decision, target
         user.move_start_t, user.move_distance, user.move_resets = t, 0.0, 0
         if user.stats["first_t"] is None:
@@ -315,9 +397,8 @@ class Session:
                                       origin_real=self.scene.props[user.prop],
                                       origin_virtual=self.scene.objects[user.obj],
                                       weights=self._weights(user, kept), next_from_virtual=user.rest_point,
-                                      reset_point=user.reset_point, **ahead)
+                                      reset_point=user.reset_point, object_index=kept, **ahead)
         user.plan_ms = (self.timer() - t0) * 1e3
-        decision.obj = user.obj
         user.plan, user.target = decision, target
         self.last_place, self.last_place_user = decision, user.id
         return self._start_redirection(user, decision, "place", t)
@@ -335,8 +416,9 @@ class Session:
     def _place(self, user: UserState, ev: Place) -> list[Out]:
         if self.config.mode != "free":
             return [Error(user.id, "script_mode", "place is for free mode; follow the task")]
-        if user.phase != "holding":
-            return [Error(user.id, "not_holding", f"user {user.id} is {user.phase}, not holding")]
+        refused = self._refused(user, Trigger.PLAN_PLACE)
+        if refused:
+            return refused
         target = np.asarray(ev.target, dtype=float)
         half = 0.05
         if np.any(target - half < self.scene.table.lo) or np.any(target + half > self.scene.table.hi):
@@ -345,7 +427,7 @@ class Session:
 
     def _move_hand(self, user: UserState, x: float, y: float, t: float) -> None:
         """Plain floats, no numpy call but the two small arrays stored: this runs for every pose."""
-        if user.phase not in ("idle", "returning"):
+        if user.phase not in _NO_MOVE:
             user.move_distance += math.hypot(x - float(user.hand_real[0]), y - float(user.hand_real[1]))
         if user.redirection is None:
             ox, oy = float(user.idle_offset[0]), float(user.idle_offset[1])
@@ -372,15 +454,14 @@ class Session:
                     self.scene = self.scene.with_prop(i, p)
                     changed = True
         after: list[Out] = []
-        if user.phase == "returning":
+        if allowed(user.phase, Trigger.AT_REST):
             if _dist(user.hand_virtual, user.rest_point) <= self.config.reset_radius:
                 after += self._at_rest(user, ev.t)
         elif self.config.detect_from_pose:
-            if user.phase.startswith("reset_") and _dist((x, y), user.reset_point) <= self.config.reset_radius:
+            if allowed(user.phase, Trigger.RESET_DONE) and _dist((x, y), user.reset_point) <= self.config.reset_radius:
                 after += self._finish_reset(user, ev.t)
-            elif user.phase in ("reaching", "carrying") and \
-                    _dist((x, y), user.plan.location) <= self.config.grab_radius:
-                kind = "grabbed" if user.phase == "reaching" else "placed"
+            elif user.phase in _WARPING and _dist((x, y), user.plan.location) <= self.config.grab_radius:
+                kind = "grabbed" if allowed(user.phase, Trigger.GRABBED) else "placed"
                 after += self._grab(user, ev.t) if kind == "grabbed" else self._put(user, ev.t, None)
                 user.late_event_ok = kind
         # The offset answers this pose in the state it left: after a reset, grab or placement.
@@ -391,13 +472,12 @@ class Session:
         return out
 
     def _reset_done(self, user: UserState, ev: ResetDone) -> list[Out]:
-        if not user.phase.startswith("reset_"):
+        if not allowed(user.phase, Trigger.RESET_DONE):
             return []  # already detected from the pose
         return self._finish_reset(user, ev.t)
 
     def _finish_reset(self, user: UserState, t: float) -> list[Out]:
-        phase = user.phase.removeprefix("reset_")
-        user.phase = "reaching" if phase == "pick" else "carrying"
+        self._advance(user, Trigger.RESET_DONE)
         # From the reset point the offset is zero (docs/design.md §4): the redirection starts at (reset, reset).
         user.redirection = Redirection.between(user.reset_point, user.reset_point,
                                                user.plan.location, user.plan.virtual_target)
@@ -408,15 +488,16 @@ class Session:
         if user.late_event_ok == "grabbed":
             user.late_event_ok = None
             return []
-        if user.phase == "holding":
-            return []
-        if user.phase != "reaching":
-            return [Error(user.id, "not_reaching", f"user {user.id} is {user.phase}, not reaching a prop")]
+        if user.phase == Phase.HOLDING:
+            return []  # the grab is done already
+        refused = self._refused(user, Trigger.GRABBED)
+        if refused:
+            return refused
         return self._grab(user, ev.t)
 
     def _grab(self, user: UserState, t: float) -> list[Out]:
         user.late_event_ok = None
-        user.phase = "holding"
+        self._advance(user, Trigger.GRABBED)
         # The redirection ends here: carry its end offset (object − prop) while holding.
         user.idle_offset = self.scene.objects[user.obj] - self.scene.props[user.prop]
         user.hand_virtual = user.hand_real + user.idle_offset
@@ -430,10 +511,11 @@ class Session:
         if user.late_event_ok == "placed":
             user.late_event_ok = None
             return []
-        if user.phase in ("idle", "returning") and user.obj is None:
-            return []
-        if user.phase != "carrying":
-            return [Error(user.id, "not_carrying", f"user {user.id} is {user.phase}, not carrying a prop")]
+        if user.phase in _NO_MOVE and user.obj is None:
+            return []  # the placement is done already
+        refused = self._refused(user, Trigger.PLACED)
+        if refused:
+            return refused
         pos = None if ev.position is None else np.asarray(ev.position, dtype=float)[:2]
         if pos is not None and not np.all(np.isfinite(pos)):
             return [Error(user.id, "bad_position", "placed position must be finite")]
@@ -453,22 +535,23 @@ class Session:
                         self.spec.props[user.prop].id, user.move_resets, user.move_distance,
                         t - (user.move_start_t or t))
         move = user.move
-        user.phase, user.obj, user.prop, user.plan, user.target, user.move = "idle", None, None, None, None, None
+        scripted = self.config.mode == "script" and move is not None
+        # With a rest point the script goes on once the user is back at rest.
+        self._advance(user, Trigger.PLACED_TO_REST if scripted and user.rest_point is not None else Trigger.PLACED)
+        user.obj, user.prop, user.plan, user.target, user.move = None, None, None, None, None
         user.late_event_ok = None
         out: list[Out] = [done, StateChanged()]
-        if self.config.mode == "script" and move is not None:
+        if scripted:
             for idx, oid in self.spec.captures:
                 if idx == move and oid in self.object_index:
                     self.removed.add(self.object_index[oid])
             self.cursor += 1
-            if user.rest_point is not None:
-                user.phase = "returning"  # the script goes on once the user is back at rest
-            else:
+            if user.rest_point is None:
                 out += self._next_task(t)
         return out
 
     def _at_rest(self, user: UserState, t: float) -> list[Out]:
-        user.phase = "idle"
+        self._advance(user, Trigger.AT_REST)
         if self.config.mode == "script" and self.started and not self.done:
             return self._next_task(t)
         return []

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pihr.protocol import Phase
 from pihr.server.engine import Decision, Redirection
 from pihr.server.session.figures import new_stats
 from pihr.server.session.machine import Session
@@ -56,6 +57,7 @@ def snapshot(session: Session) -> dict:
     for uid, u in session.users.items():
         entry = {k: _arr(getattr(u, k)) for k in _USER_ARRAYS}
         entry.update({k: getattr(u, k) for k in _USER_SCALARS})
+        entry["phase"] = u.phase.value  # the wire string: plain JSON data, read back by ``restore``
         entry["redirection"] = None if u.redirection is None else \
             {k: _arr(getattr(u.redirection, k)) for k in _REDIRECTION}
         entry["plan"] = _plan(u.plan)
@@ -93,6 +95,7 @@ def restore(session: Session, data: dict) -> Session:
             setattr(u, k, _np(entry[k]))
         for k in _USER_SCALARS:
             setattr(u, k, entry[k])
+        u.phase = Phase(entry["phase"])  # stored as its wire string
         r = entry["redirection"]
         u.redirection = None if r is None else Redirection(*(_np(r[k]) for k in _REDIRECTION))
         u.plan = _unplan(entry["plan"])

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ValidationError
 
 from pihr.protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg,
                            PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Thresholds,
-                           Welcome, parse_client)
+                           UserStatus, Welcome, parse_client)
 from pihr.server.scenes.scene_file import scene_to_dict
 from pihr.server.session import (Error, Grabbed, Offset, Pick, Place, Placed, Plan, Pose, ResetClear, ResetDone,
                                  ResetPrompt, Session, StateChanged, Task)
@@ -202,8 +202,7 @@ class SyncManager:
             out.append(Outgoing(TaskMsg(object=s.spec.objects[u.obj].id, target=_v3(u.target), move=u.move),
                                 conn=conn))
         if u.plan is not None and u.redirection is not None:  # mid-redirection: its plan again (holding: none)
-            out.append(Outgoing(self._plan(msg.user, u.plan, "pick" if u.phase in ("reset_pick", "reaching") else "place",
-                                           u.phase.startswith("reset_")), conn=conn))
+            out.append(Outgoing(self._plan(msg.user, u.plan, u.phase.plan, u.phase.is_reset), conn=conn))
         if not s.started and all(uid in self.user_conn for uid in s.users):
             out += self._translate(s.start(now))
         return out
@@ -269,8 +268,8 @@ class SyncManager:
         s = self.session
         props = {p.id: _v3(s.scene.props[i]) for i, p in enumerate(s.spec.props)}
         objects = {o.id: _v3(s.scene.objects[i]) for i, o in enumerate(s.spec.objects) if i not in s.removed}
-        users = {uid: {"phase": u.phase, "connected": uid in self.user_conn, "hand_real": list(_v3(u.hand_real)),
-                       "hand_virtual": list(_v3(u.hand_virtual)), "moves": u.stats["moves"],
-                       "resets": u.stats["resets"], "redirections": u.stats["redirections"]}
+        users = {uid: UserStatus(phase=u.phase, connected=uid in self.user_conn, hand_real=_v3(u.hand_real),
+                                 hand_virtual=_v3(u.hand_virtual), moves=u.stats["moves"],
+                                 resets=u.stats["resets"], redirections=u.stats["redirections"])
                  for uid, u in s.users.items()}
         return StateMsg(props=props, objects=objects, users=users)

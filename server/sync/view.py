@@ -1,7 +1,7 @@
 """What the experimenter's live view shows, as plain JSON: read from the session, never written.
 
 Pure: a session in, a dict out. The app sends it to viewer connections whenever it changes
-(``app.create_app``); the page (``server/static/view.html``) draws it to scale.
+(``app.create_app``); the page (``server/net/static/view.html``) draws it to scale.
 """
 
 from __future__ import annotations
@@ -35,14 +35,15 @@ def view_state(session: Session, connected: set[str] | None = None) -> dict:
     th = spec.thresholds
     users = list(session.users.values())
     colour = {u.id: PALETTE[i % len(PALETTE)] for i, u in enumerate(users)}
-    sizes = scene.sizes(getattr(session.planner.settings, "footprint", 0.10))
+    planner = session.planner
+    sizes = scene.sizes(planner.settings.footprint)
     metrics = session.metrics()
     out_users = []
     for u in users:
         plan = None
-        if u.plan is not None and u.phase not in ("idle", "returning", "holding"):
+        if u.plan is not None and u.phase.plan is not None:  # a plan under way (not holding, idle or returning)
             d = u.plan
-            plan = {"phase": d.kind if d.kind != "select" else "pick", "prop": spec.props[d.prop].id,
+            plan = {"phase": u.phase.plan, "prop": spec.props[d.prop].id,
                     "object": spec.objects[d.obj].id, "origin_real": _xy(d.origin_real),
                     "origin_virtual": _xy(d.origin_virtual), "physical_target": _xy(d.location),
                     "virtual_target": _xy(d.virtual_target), "reset": bool(d.needs_reset),
@@ -52,7 +53,7 @@ def view_state(session: Session, connected: set[str] | None = None) -> dict:
             "id": u.id, "colour": colour[u.id], "phase": u.phase, "connected": connected is None or u.id in connected,
             "hand_real": _xy(u.hand_real), "hand_virtual": _xy(u.hand_virtual),
             "reset_point": _xy(u.reset_point), "rest_point": _xy(u.rest_point),
-            "reset_prompt": u.phase.startswith("reset_"), "plan": plan,
+            "reset_prompt": u.phase.is_reset, "plan": plan,
             "figures": {"moves": m["moves"], "redirections": m["redirections"], "resets": m["resets"],
                         "reset_rate": round(m["reset_rate"], 4),
                         "post_reset_over_threshold": m["post_reset_over_threshold"],
@@ -70,8 +71,7 @@ def view_state(session: Session, connected: set[str] | None = None) -> dict:
                       "chosen": _xy(last.location)}
     return {
         "type": "view",
-        "scene": spec.name, "method": getattr(session.planner, "name", "?") + (
-            " (reset-aware)" if getattr(getattr(session.planner, "settings", None), "reset_aware", False) else ""),
+        "scene": spec.name, "method": planner.name + (" (reset-aware)" if planner.settings.reset_aware else ""),
         "table": {"origin": _xy(scene.table.lo), "size": [float(scene.table.size[0]), float(scene.table.size[1])]},
         "props": [{"id": p.id, "position": _xy(scene.props[i]), "size": float(sizes[i]),
                    "held_by": session.held.get(i)} for i, p in enumerate(spec.props)],

@@ -246,6 +246,7 @@ def test_other_planners_are_given_no_future():
         def __init__(self):
             self.p = make_planner("pihr", T2)
             self.settings = self.p.settings
+            self.uses_upcoming, self.horizon = self.p.uses_upcoming, self.p.horizon
 
         def select(self, *a, **k):
             seen.append(k)

@@ -20,10 +20,10 @@ from pihr.protocol.schema import SCHEMA_DIR, render, schemas
 def test_committed_schema_matches_the_models():
     wanted = schemas()
     on_disk = {p.name for p in SCHEMA_DIR.glob("*.json")}
-    assert on_disk == set(wanted), "run `python -m protocol.schema` and commit protocol/schema/"
+    assert on_disk == set(wanted), "run `python -m pihr.protocol.schema` and commit protocol/schema/"
     for name, schema in wanted.items():
         assert (SCHEMA_DIR / name).read_text(encoding="utf-8") == render(schema), \
-            f"protocol/schema/{name} drifted from the models: run `python -m protocol.schema`"
+            f"protocol/schema/{name} drifted from the models: run `python -m pihr.protocol.schema`"
 
 
 def test_every_message_has_a_schema_with_its_type_and_the_version():
@@ -41,10 +41,10 @@ def test_every_message_has_a_schema_with_its_type_and_the_version():
 
 
 def test_protocol_imports_neither_server_nor_clients():
-    code = "import sys, protocol, protocol.schema; " \
-           "bad = [m for m in sys.modules if m.split('.')[0] in ('server', 'clients')]; " \
+    code = "import sys, pihr.protocol, pihr.protocol.schema; " \
+           "bad = [m for m in sys.modules if m.startswith(('pihr.server', 'pihr.clients'))]; " \
            "print(bad); sys.exit(1 if bad else 0)"
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
     assert run.returncode == 0, run.stdout + run.stderr
 
 

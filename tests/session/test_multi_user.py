@@ -9,7 +9,6 @@ import copy
 import io
 import json
 from contextlib import redirect_stdout
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -203,6 +202,7 @@ def test_weights_of_a_decision_see_every_users_real_and_virtual_hands(strategy):
     class Recorder:
         def __init__(self, inner):
             self.inner, self.name, self.settings = inner, inner.name, inner.settings
+            self.uses_upcoming, self.horizon = inner.uses_upcoming, inner.horizon
 
         def select(self, scene, obj, *a, weights=None, **kw):
             log.append(weights)
@@ -327,6 +327,7 @@ class Spy:
     def __init__(self, inner, log):
         self.inner, self.log = inner, log
         self.name, self.settings, self.thresholds = inner.name, inner.settings, inner.thresholds
+        self.uses_upcoming, self.horizon = inner.uses_upcoming, inner.horizon
 
     def select(self, scene, obj, *args, **kw):
         self.log.append(("pick", scene.object_ids, scene.object_ids[obj]))
