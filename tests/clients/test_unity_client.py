@@ -6,7 +6,8 @@ runtime (``Runtime/``, assembly ``Pihr``) alone, with no UnityEngine; the MonoBe
 (``Runtime/Components/``) against stand-ins for the UnityEngine members they use; the editor
 tests (``Tests/Editor/``) against NUnit (Debian's, when installed) or stand-ins for the NUnit
 attributes and asserts they use, run by a small reflection runner (and by ``nunit-console`` with
-the real NUnit); and the sample console client (``Samples~/ConsoleClient``), which plays user u1
+the real NUnit), their sample of every message printed by a small driver and read with the
+server's own models; and the sample console client (``Samples~/ConsoleClient``), which plays user u1
 of a two-user scripted session (u2 is the Python bot) and checks every ``offset`` against its own
 local body warp. Skipped only where Mono cannot be had; in CI (``CI`` set, ``.ci/run`` installs
 mono-mcs) a missing Mono fails.
@@ -120,13 +121,25 @@ def cli(toolchain) -> list[str]:
     return [toolchain.mono, str(exe)]
 
 
-def test_the_runtime_reads_and_writes_every_message_as_the_server_does(cli):
-    selftest = _run([*cli, "--selftest"], timeout=30)
-    assert selftest.returncode == 0 and json.loads(selftest.stdout)["selftest"] == "ok", selftest.stdout + selftest.stderr
-    samples = _run([*cli, "--samples"], timeout=30)
-    assert samples.returncode == 0, samples.stderr
+@pytest.fixture(scope="module")
+def samples(toolchain, tmp_path_factory) -> str:
+    """``MessageTests.Samples()`` (Tests/Editor: the one sample of every message), printed by
+    SAMPLES_DRIVER from the editor tests' assembly (built against the real NUnit when installed):
+    a line per message, its direction then its frame."""
+    out = tmp_path_factory.mktemp("unity-samples")
+    tests = _editor_tests(toolchain, out, "nunit" if _nunit() else "stand-in")
+    driver = toolchain.compile(out / "PrintSamples.exe", [], refs=[toolchain.runtime, tests], library=False,
+                               text=SAMPLES_DRIVER)
+    printed = _run([toolchain.mono, str(driver)], timeout=30, cwd=out)
+    assert printed.returncode == 0 and printed.stdout.strip(), printed.stdout + printed.stderr
+    return printed.stdout
+
+
+def test_the_runtime_reads_and_writes_every_message_as_the_server_does(cli, samples):
+    """Every sample the editor tests read back as written (MessageTests) is what the server's
+    own models read and write; and server frames as pydantic writes them read back the same."""
     seen = {"client": set(), "server": set()}
-    for line in samples.stdout.splitlines():
+    for line in samples.splitlines():
         side, frame = line.split(" ", 1)
         msg = parse_client(frame) if side == "client" else parse_server(frame)  # the server's own models
         seen[side].add(msg.type)
@@ -369,29 +382,34 @@ def _editor_test_count() -> int:
     return len(re.findall(r"^\s*\[Test\]", text, re.MULTILINE)) + len(re.findall(r"^\s*\[TestCase\(", text, re.MULTILINE))
 
 
+def _editor_tests(toolchain: Mono, folder: Path, nunit: str) -> Path:
+    """Tests/Editor as the assembly Pihr.Editor.Tests, in ``folder`` beside what it needs to run:
+    the runtime, Newtonsoft.Json and NUnit (``nunit``: Debian's, or the stand-ins)."""
+    if nunit == "stand-in":
+        framework = toolchain.compile(folder / "nunit.framework.dll", [], text=NUNIT_STAND_INS)
+    else:
+        framework = folder / "nunit.framework.dll"
+        shutil.copy(_nunit(), framework)
+    for dll in (toolchain.runtime, Path(toolchain.newtonsoft)):
+        shutil.copy(dll, folder / dll.name)
+    return toolchain.compile(folder / "Pihr.Editor.Tests.dll", _sources(EDITOR_TESTS),
+                             refs=[toolchain.newtonsoft, toolchain.runtime, framework])
+
+
 @pytest.mark.parametrize("nunit", ["stand-in", "nunit"])
 def test_the_editor_tests_pass(toolchain, tmp_path, nunit):
     """Tests/Editor, as the assembly Pihr.Editor.Tests on the runtime: against stand-ins for the
     NUnit they use, or against Debian's NUnit 2.6 (skipped when not installed; Unity's Test
     Framework has NUnit 3, and the tests keep to what both have), run by a reflection runner and,
     with the real NUnit, by nunit-console too."""
-    if nunit == "stand-in":
-        framework = toolchain.compile(tmp_path / "nunit.framework.dll", [], text=NUNIT_STAND_INS)
-    else:
-        real = _nunit()
-        if not real:
-            pytest.skip("no NUnit (apt-get install libnunit-framework2.6.3-cil nunit-console)")
-        framework = tmp_path / "nunit.framework.dll"
-        shutil.copy(real, framework)
-    for dll in (toolchain.runtime, Path(toolchain.newtonsoft)):
-        shutil.copy(dll, tmp_path / dll.name)
-    tests = toolchain.compile(tmp_path / "Pihr.Editor.Tests.dll", _sources(EDITOR_TESTS),
-                              refs=[toolchain.newtonsoft, toolchain.runtime, framework])
+    if nunit == "nunit" and not _nunit():
+        pytest.skip("no NUnit (apt-get install libnunit-framework2.6.3-cil nunit-console)")
+    tests = _editor_tests(toolchain, tmp_path, nunit)
     runner = toolchain.compile(tmp_path / "TestRunner.exe", [], library=False, text=TEST_RUNNER)
     ran = _run([toolchain.mono, str(runner), str(tests)], timeout=60, cwd=tmp_path)
     print(ran.stdout)
     want = _editor_test_count()
-    assert want >= 35
+    assert want >= 40
     assert ran.returncode == 0 and ran.stdout.strip().splitlines()[-1] == f"{want} passed, 0 failed", \
         ran.stdout + ran.stderr
     console = shutil.which("nunit-console")
@@ -712,6 +730,23 @@ namespace NUnit.Framework
             Fail("expected " + typeof(T).Name + ", nothing thrown", message);
             return null;
         }
+    }
+}
+"""
+
+
+SAMPLES_DRIVER = r"""// Prints MessageTests.Samples(), one line per message: "client " or "server ", then its frame.
+using System;
+using Pihr;
+using Pihr.Tests;
+
+public static class PrintSamples
+{
+    public static int Main()
+    {
+        foreach (Message m in MessageTests.Samples())
+            Console.WriteLine((m.FromClient ? "client " : "server ") + m.ToJson());
+        return 0;
     }
 }
 """

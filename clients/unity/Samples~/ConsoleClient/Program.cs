@@ -9,7 +9,9 @@
 //
 //   mcs -r:Newtonsoft.Json.dll -out:ConsoleClient.exe Runtime/*.cs Samples~/ConsoleClient/Program.cs
 //   mono ConsoleClient.exe --url ws://127.0.0.1:8765/ws --user u1 --token T --moves 2
-//   mono ConsoleClient.exe --selftest | --samples
+//   mono ConsoleClient.exe --parse FRAME   # a server frame, written back as this client reads it
+//
+// The runtime's self-checks and the sample of every message are the editor tests (Tests/Editor).
 using System;
 using System.Collections.Generic;
 using System.Diagnostics;
@@ -390,210 +392,12 @@ namespace Pihr.Samples.ConsoleClient
         }
     }
 
-    internal static class SelfTest
-    {
-        /// <summary>One sample of every message of protocol 1.0, both directions.</summary>
-        public static List<Message> Samples()
-        {
-            var scene = Json.ParseObject("{\"name\": \"t\", \"table\": {\"size\": [2.0, 1.0]}, \"users\": " +
-                                         "[{\"id\": \"u1\", \"reset_point\": [1.9, 0.1], \"rest_point\": [1.0, 0.1]}]}");
-            var state = new StateMessage();
-            state.Props["R1"] = new Vec3(0.5, 0.25, 0.0);
-            state.Objects["V1"] = new Vec3(0.75, 0.3, 0.0);
-            state.Users["u1"] = new UserStatus { Phase = "reaching", Connected = true, HandReal = new Vec3(1, 0.1, 0),
-                                                 HandVirtual = new Vec3(1.05, 0.1, 0),
-                                                 // the counters the server sends too (kept as they came, in Raw)
-                                                 Raw = Json.ParseObject("{\"moves\": 2, \"resets\": 1, \"redirections\": 3}") };
-            return new List<Message>
-            {
-                new HelloMessage { User = "u1", Token = "t0k3n" },
-                new HelloMessage { User = "u1", Token = "t0k3n", Session = "default" },
-                new PoseMessage { Seq = 7, T = 1.25, Hand = new Vec3(0.1, 0.2, 0.3) },
-                new PoseMessage { Seq = 8, T = 0.0, Hand = new Vec3(0.1, 1e-17, 0.0),
-                                  Props = new Dictionary<string, Vec3> { { "R1", new Vec3(0.5, 0.25, 0.0) } } },
-                new PickMessage { Object = "V1" },
-                new PlaceMessage { Target = new Vec3(1.2, 0.8, 0.0) },
-                new GrabbedMessage(),
-                new PlacedMessage(),
-                new PlacedMessage { Position = new Vec3(1.0, 0.5, 0.0) },
-                new ResetDoneMessage(),
-                new ByeMessage(),
-                new WelcomeMessage { Protocol = "1.0", User = "u1", Scene = scene,
-                                     Thresholds = new Thresholds { AngularDeg = 10.0, Translation = 0.2, Name = "T2" } },
-                new WelcomeMessage { Protocol = "1.0", User = "u1", Scene = scene,
-                                     Thresholds = new Thresholds { AngularDeg = 15.0, Translation = 1.2, Name = "T2",
-                                                                   TranslationRule = Thresholds.TwoSided } },
-                new TaskMessage { Object = "V1", Target = new Vec3(1.2, 0.8, 0.0), Move = 3 },
-                new PlanMessage { Phase = "pick", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(0.5, 0.25, 0),
-                                  VirtualTarget = new Vec3(0.75, 0.3, 0), OriginReal = new Vec3(1.9, 0.1, 0),
-                                  OriginVirtual = new Vec3(1.9, 0.1, 0), Reset = true, ResetPoint = new Vec3(1.9, 0.1, 0),
-                                  WarpOriginReal = new Vec3(1.9, 0.1, 0), WarpOriginVirtual = new Vec3(1.9, 0.1, 0) },
-                new PlanMessage { Phase = "place", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(1.5, 0.5, 0),
-                                  VirtualTarget = new Vec3(1.5, 0.8, 0), OriginReal = new Vec3(0.5, 0.25, 0),
-                                  OriginVirtual = new Vec3(0.75, 0.3, 0), Reset = false, ResetPoint = new Vec3(1.9, 0.1, 0) },
-                new OffsetMessage { Seq = 7, Offset = new Vec3(0.01, -0.02, 0), VirtualHand = new Vec3(0.11, 0.18, 0.3) },
-                new ResetPromptMessage { ResetPoint = new Vec3(1.9, 0.1, 0) },
-                new ResetClearMessage(),
-                state,
-                new ErrorMessage { Code = "busy", Message = "user u1 is reaching, not idle" },
-            };
-        }
-
-        public static int Run()
-        {
-            var failures = new List<string>();
-            var types = new HashSet<string>();
-            foreach (Message m in Samples())
-            {
-                string text = m.ToJson();
-                Message back = Protocol.Parse(text);
-                types.Add(m.Type);
-                if (back.GetType() != m.GetType() || back.ToJson() != text)
-                    failures.Add("round trip of " + m.Type + ": " + text + " -> " + back.ToJson());
-            }
-            foreach (string t in Protocol.ClientToServer) if (!types.Contains(t)) failures.Add("no sample of " + t);
-            foreach (string t in Protocol.ServerToClient) if (!types.Contains(t)) failures.Add("no sample of " + t);
-            // server frames may gain fields: ignored
-            var plan = (PlanMessage)Protocol.Parse("{\"type\":\"plan\",\"phase\":\"place\",\"object\":\"V1\",\"prop\":\"R1\"," +
-                "\"physical_target\":[1,0,0],\"virtual_target\":[1,0.2,0],\"origin_real\":[0,0,0],\"origin_virtual\":[0.1,0,0]," +
-                "\"reset\":false,\"reset_point\":[2,0,0],\"new_field\":{\"x\":1}}");
-            if (Protocol.Parse("{\"type\":\"later_type\",\"a\":1}") as UnknownMessage == null)
-                failures.Add("an unknown type must parse as UnknownMessage");
-            try { Protocol.Parse("{\"type\":\"offset\",\"seq\":1}"); failures.Add("a missing field must throw"); }
-            catch (ProtocolException) { }
-            // the warp: exact at both ends, z = 0
-            var r = new Redirection(plan.OriginReal, plan.OriginVirtual - plan.OriginReal, plan.PhysicalTarget, plan.VirtualTarget);
-            Check(failures, "at the origin", r.OffsetAt(new Vec3(0, 0, 0.5)), new Vec3(0.1, 0, 0));
-            Check(failures, "on the target", r.OffsetAt(new Vec3(1, 0, 0.5)), new Vec3(0, 0.2, 0));
-            Check(failures, "half way", r.OffsetAt(new Vec3(0.5, 0, 0)), new Vec3(0.05, 0.1, 0));
-            Check(failures, "beyond the target", r.OffsetAt(new Vec3(2, 0, 0)), new Vec3(0.1 / 3.0, 0.4 / 3.0, 0));  // α = 2/3
-            // the warp through a plan with a reset, then the grab, then a place plan from where the server's warp starts
-            var warp = new BodyWarp();
-            var pick = new PlanMessage { Phase = "pick", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(0.5, 0.5, 0),
-                                         VirtualTarget = new Vec3(0.7, 0.5, 0), OriginReal = new Vec3(1, 0, 0),
-                                         OriginVirtual = new Vec3(1.1, 0, 0), Reset = true, ResetPoint = new Vec3(2, 0, 0),
-                                         WarpOriginReal = new Vec3(1, 0, 0), WarpOriginVirtual = new Vec3(1.1, 0, 0) };
-            warp.ApplyPlan(pick);
-            Check(failures, "reset: at the origin", warp.Offset(new Vec3(1, 0, 0)), new Vec3(0.1, 0, 0));
-            Check(failures, "reset: at the reset point", warp.Offset(new Vec3(2, 0, 0)), Vec3.Zero);
-            warp.ApplyResetClear();
-            Check(failures, "from the reset point", warp.Offset(new Vec3(2, 0, 0)), Vec3.Zero);
-            Check(failures, "on the prop", warp.Offset(new Vec3(0.5, 0.5, 0)), new Vec3(0.2, 0, 0));
-            if (warp.ApplyPlan(pick)) { } else failures.Add("the same plan again must be recognised");
-            if (warp.Stage != WarpStage.ToReset) failures.Add("a plan sent again with reset true goes back to the reset");
-            // sent again once the reset is done: reset false, the warp from the reset point (a restarted app too)
-            var resent = (PlanMessage)Protocol.Parse(pick.ToJson());
-            resent.Reset = false;
-            resent.WarpOriginReal = resent.WarpOriginVirtual = new Vec3(2, 0, 0);
-            foreach (BodyWarp w in new[] { warp, new BodyWarp() })
-            {
-                w.ApplyPlan(resent);
-                Check(failures, "sent again after the reset", w.Offset(new Vec3(2, 0, 0)), Vec3.Zero);
-                Check(failures, "sent again: half way", w.Offset(new Vec3(1.25, 0.25, 0)), new Vec3(0.1, 0, 0));
-            }
-            warp.Grabbed();
-            Check(failures, "holding", warp.Offset(new Vec3(0.3, 0.3, 0)), new Vec3(0.2, 0, 0));
-            var place = new PlanMessage { Phase = "place", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(1.5, 0.5, 0),
-                                          VirtualTarget = new Vec3(1.5, 0.8, 0), OriginReal = new Vec3(0.5, 0.5, 0),
-                                          OriginVirtual = new Vec3(0.7, 0.5, 0), Reset = false, ResetPoint = new Vec3(2, 0, 0),
-                                          WarpOriginReal = new Vec3(0.51, 0.5, 0), WarpOriginVirtual = new Vec3(0.71, 0.5, 0) };
-            warp.ApplyPlan(place);
-            if (warp.Active.Origin != new Vec3(0.51, 0.5, 0)) failures.Add("a place plan starts at its warp origin");
-            Check(failures, "place: at the origin", warp.Offset(new Vec3(0.51, 0.5, 0)), new Vec3(0.2, 0, 0));
-            warp.Placed(new Vec3(1.5, 0.45, 0));
-            Check(failures, "placed", warp.Offset(new Vec3(0, 0, 0)), new Vec3(0, 0.35, 0));
-            // without the warp origin (an older server): from origin_real, origin_virtual
-            place.WarpOriginReal = place.WarpOriginVirtual = null;
-            warp.ApplyPlan(place);
-            if (warp.Active.Origin != new Vec3(0.5, 0.5, 0)) failures.Add("without a warp origin, a plan starts at origin_real");
-            // between plans the state says the carried offset: virtual hand − real hand
-            var held = new StateMessage();
-            held.Users["u1"] = new UserStatus { Phase = "holding", Connected = true, HandReal = new Vec3(0.4, 0.3, 0),
-                                                HandVirtual = new Vec3(0.45, 0.2, 0) };
-            var fresh = new BodyWarp();
-            fresh.ApplyState(held, "u1");
-            if (fresh.Stage != WarpStage.Holding) failures.Add("a holding state: stage Holding");
-            Check(failures, "holding, from the state", fresh.Offset(Vec3.Zero), new Vec3(0.05, -0.1, 0));
-            held.Users["u1"].Phase = "carrying";
-            warp.ApplyState(held, "u1");
-            if (warp.Stage != WarpStage.ToTarget) failures.Add("a carrying state leaves the warp to the plan");
-            // the thresholds: the welcome's translation rule (one-sided when it says none), and the reset test under it
-            const string welcome = "{\"type\":\"welcome\",\"protocol\":\"1.0\",\"user\":\"u1\",\"scene\":{}," +
-                                   "\"thresholds\":{\"angular_deg\":15.0,\"translation\":1.2,\"name\":\"T2\"";
-            var oneSided = ((WelcomeMessage)Protocol.Parse(welcome + "}}")).Thresholds;
-            if (oneSided.TranslationRule != Thresholds.OneSided) failures.Add("a welcome without translation_rule: one-sided");
-            var twoSided = ((WelcomeMessage)Protocol.Parse(welcome + ",\"translation_rule\":\"two-sided\"}}")).Thresholds;
-            if (twoSided.TranslationRule != Thresholds.TwoSided) failures.Add("translation_rule two-sided read");
-            try { Protocol.Parse(welcome + ",\"translation_rule\":\"sideways\"}}"); failures.Add("an unknown translation_rule must throw"); }
-            catch (ProtocolException) { }
-            try { Protocol.Parse(welcome + ",\"translation_rule\":2}}"); failures.Add("a translation_rule not a string must throw"); }
-            catch (ProtocolException) { }
-            var x1 = new Vec3(1, 0, 0);
-            double c20 = Math.Cos(20 * Math.PI / 180), s20 = Math.Sin(20 * Math.PI / 180);
-            double c10 = Math.Cos(10 * Math.PI / 180), s10 = Math.Sin(10 * Math.PI / 180);
-            // real move, virtual move, θ, g one-sided, g two-sided, reset one-sided, reset two-sided (T2: 15°, 1.2)
-            var cases = new[]
-            {
-                Tuple.Create(x1, new Vec3(0.7, 0, 0), 0.0, 0.7, 1 / 0.7, false, true),  // shorter: only two-sided limits it
-                Tuple.Create(x1, new Vec3(1.3, 0, 0), 0.0, 1.3, 1.3, true, true),
-                Tuple.Create(x1, new Vec3(1.2, 0, 0), 0.0, 1.2, 1.2, false, false),   // on the threshold: no reset
-                Tuple.Create(x1, new Vec3(c20, s20, 0), 20.0, 1.0, 1.0, true, true),
-                Tuple.Create(x1, new Vec3(c10, -s10, 0), 10.0, 1.0, 1.0, false, false),
-                Tuple.Create(new Vec3(1, 0, 5), new Vec3(0.5, 0, -2), 0.0, 0.5, 2.0, false, true),  // x, y only
-                Tuple.Create(new Vec3(0.0005, 0, 0), new Vec3(0, 0.0009, 0), 0.0, 1.0, 1.0, false, false),  // both < 1 mm
-                Tuple.Create(new Vec3(0.0005, 0, 0), new Vec3(0.5, 0, 0), 0.0, double.PositiveInfinity, double.PositiveInfinity, true, true),
-                Tuple.Create(new Vec3(0.5, 0, 0), new Vec3(0, 0.0009, 0), 0.0, double.PositiveInfinity, double.PositiveInfinity, true, true),
-            };
-            foreach (var c in cases)
-            {
-                string what = "gains of p " + c.Item1 + ", v " + c.Item2;
-                double theta1, g1, theta2, g2;
-                oneSided.Gains(c.Item1, c.Item2, out theta1, out g1);
-                twoSided.Gains(c.Item1, c.Item2, out theta2, out g2);
-                if (!Near(theta1, c.Item3) || !Near(theta2, c.Item3)) failures.Add(what + ": θ " + theta1 + ", " + theta2 + " != " + c.Item3);
-                if (!Near(g1, c.Item4)) failures.Add(what + ": one-sided g " + g1 + " != " + c.Item4);
-                if (!Near(g2, c.Item5)) failures.Add(what + ": two-sided g " + g2 + " != " + c.Item5);
-                if (oneSided.NeedsReset(c.Item1, c.Item2) != c.Item6) failures.Add(what + ": one-sided reset should be " + c.Item6);
-                if (twoSided.NeedsReset(c.Item1, c.Item2) != c.Item7) failures.Add(what + ": two-sided reset should be " + c.Item7);
-            }
-            // the table frame
-            Vec3 tp = TableFrame.FromUnityLocal(1, 2, 3);
-            double ux, uy, uz;
-            TableFrame.ToUnityLocal(tp, out ux, out uy, out uz);
-            if (tp != new Vec3(1, 3, 2) || ux != 1 || uy != 2 || uz != 3) failures.Add("table frame conversion");
-            var result = new JObject { { "selftest", failures.Count == 0 ? "ok" : "failed" }, { "message_types", types.Count },
-                                       { "failures", new JArray(failures.ToArray()) } };
-            Console.WriteLine(result.ToString(Newtonsoft.Json.Formatting.None));
-            return failures.Count == 0 ? 0 : 1;
-        }
-
-        private static bool Near(double got, double want)
-        {
-            return double.IsInfinity(want) ? got == want : Math.Abs(got - want) <= 1e-9;
-        }
-
-        private static void Check(List<string> failures, string what, Vec3 got, Vec3 want)
-        {
-            if (Vec3.Distance(got, want) > 1e-12 || got.Z != 0.0)
-                failures.Add(what + ": " + got + " != " + want);
-        }
-    }
-
     public static class Program
     {
         public static int Main(string[] args)
         {
             try
             {
-                if (args.Length == 1 && args[0] == "--selftest")
-                    return SelfTest.Run();
-                if (args.Length == 1 && args[0] == "--samples")
-                {
-                    // one line per message: direction, then the frame (for the server's own parser)
-                    foreach (Message m in SelfTest.Samples())
-                        Console.WriteLine((m.FromClient ? "client " : "server ") + m.ToJson());
-                    return 0;
-                }
                 if (args.Length == 2 && args[0] == "--parse")
                 {
                     // a server frame (as the server wrote it) back out as this client reads it

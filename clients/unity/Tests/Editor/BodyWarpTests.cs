@@ -16,26 +16,30 @@ namespace Pihr.Tests
             Assert.AreEqual(0.0, got.Z, 0.0, what + " (z): " + got);
         }
 
-        private static PlanMessage Pick()
+        /// <summary>A plan for V1 on R1 (reset point (2, 0)): from its origins (real, virtual), the
+        /// warp from its warp origins, to its targets (physical, virtual).</summary>
+        private static PlanMessage Plan(string phase, bool reset, Vec3 originReal, Vec3 originVirtual,
+                                        Vec3 warpOriginReal, Vec3 warpOriginVirtual, Vec3 physical, Vec3 @virtual)
         {
             return new PlanMessage
             {
-                Phase = "pick", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(0.5, 0.5, 0),
-                VirtualTarget = new Vec3(0.7, 0.5, 0), OriginReal = new Vec3(1, 0, 0), OriginVirtual = new Vec3(1.1, 0, 0),
-                Reset = true, ResetPoint = new Vec3(2, 0, 0), WarpOriginReal = new Vec3(1, 0, 0),
-                WarpOriginVirtual = new Vec3(1.1, 0, 0)
+                Phase = phase, Object = "V1", Prop = "R1", Reset = reset, ResetPoint = new Vec3(2, 0, 0),
+                OriginReal = originReal, OriginVirtual = originVirtual, WarpOriginReal = warpOriginReal,
+                WarpOriginVirtual = warpOriginVirtual, PhysicalTarget = physical, VirtualTarget = @virtual
             };
         }
 
+        private static PlanMessage Pick()
+        {
+            Vec3 real = new Vec3(1, 0, 0), shown = new Vec3(1.1, 0, 0);
+            return Plan("pick", true, real, shown, real, shown, new Vec3(0.5, 0.5, 0), new Vec3(0.7, 0.5, 0));
+        }
+
+        /// <summary>The place after <see cref="Pick"/>, its warp from 1 cm past the prop (a grab seen early).</summary>
         private static PlanMessage Place()
         {
-            return new PlanMessage
-            {
-                Phase = "place", Object = "V1", Prop = "R1", PhysicalTarget = new Vec3(1.5, 0.5, 0),
-                VirtualTarget = new Vec3(1.5, 0.8, 0), OriginReal = new Vec3(0.5, 0.5, 0), OriginVirtual = new Vec3(0.7, 0.5, 0),
-                Reset = false, ResetPoint = new Vec3(2, 0, 0), WarpOriginReal = new Vec3(0.51, 0.5, 0),
-                WarpOriginVirtual = new Vec3(0.71, 0.5, 0)
-            };
+            return Plan("place", false, new Vec3(0.5, 0.5, 0), new Vec3(0.7, 0.5, 0), new Vec3(0.51, 0.5, 0),
+                        new Vec3(0.71, 0.5, 0), new Vec3(1.5, 0.5, 0), new Vec3(1.5, 0.8, 0));
         }
 
         /// <summary>From (0, 0) carrying (0.1, 0) to the real target (1, 0), virtual (1, 0.2).</summary>
@@ -114,10 +118,15 @@ namespace Pihr.Tests
         {
             var place = Place();
             place.WarpOriginReal = place.WarpOriginVirtual = null;  // an older server
-            var warp = new BodyWarp();
-            warp.ApplyPlan(place);
-            Assert.AreEqual(new Vec3(0.5, 0.5, 0), warp.Active.Origin);
-            AssertOffset(new Vec3(0.2, 0, 0), warp.Offset(new Vec3(0.5, 0.5, 0)), "at origin_real");
+            var placed = new BodyWarp();  // a warp that has just placed (its own carried offset)
+            placed.ApplyPlan(Place());
+            placed.Placed(new Vec3(1.5, 0.45, 0));
+            foreach (BodyWarp warp in new[] { new BodyWarp(), placed })
+            {
+                warp.ApplyPlan(place);
+                Assert.AreEqual(new Vec3(0.5, 0.5, 0), warp.Active.Origin);
+                AssertOffset(new Vec3(0.2, 0, 0), warp.Offset(new Vec3(0.5, 0.5, 0)), "at origin_real");
+            }
         }
 
         [Test]

@@ -10,8 +10,9 @@ namespace Pihr.Tests
     [TestFixture]
     public class MessageTests
     {
-        /// <summary>One sample of every message of protocol 1.0, both directions (the console
-        /// client's --samples list, which the Python tests read with the server's own models).</summary>
+        /// <summary>One sample of every message of protocol 1.0, both directions: the package's one
+        /// list of them (tests/clients/test_unity_client.py prints it and reads every frame with
+        /// the server's own models).</summary>
         public static List<Message> Samples()
         {
             var scene = Json.ParseObject("{\"name\": \"t\", \"table\": {\"size\": [2.0, 1.0]}, \"users\": " +
