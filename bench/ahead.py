@@ -117,8 +117,8 @@ class _Recorder:
 
     def __init__(self, planner, calls: list) -> None:
         self.planner, self.calls = planner, calls
-        self.uses_upcoming = getattr(planner, "uses_upcoming", False)
-        self.horizon = getattr(planner, "horizon", 0)
+        self.uses_upcoming = planner.uses_upcoming
+        self.horizon = planner.horizon
         self.settings, self.name = planner.settings, planner.name
 
     def select(self, *a, **k):

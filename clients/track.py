@@ -34,7 +34,7 @@ FATAL = {"auth", "protocol", "unknown_session"}
 
 
 class RoleMap(Protocol):
-    """Which tracker is what, and where the table is (``clients.calibration.Roles``)."""
+    """Which tracker is what, and where the table is (``clients.calibration.roles.Roles``)."""
 
     def hand_serial(self, user: str) -> str: ...
     def prop_of(self, serial: str) -> str | None: ...

@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         if args.roles is not None:
-            from pihr.clients.calibration import CalibrationError, load_roles
+            from pihr.clients.calibration.checks import CalibrationError
+            from pihr.clients.calibration.roles import load_roles
             try:
                 roles = load_roles(args.roles)
             except CalibrationError as e:

@@ -1,4 +1,5 @@
-"""clients.calibration and fit_rigid: the tracking → table transform, the roles file, `pihr calibrate`."""
+"""clients.calibration and fit_rigid: the tracking → table transform, the roles file, `pihr calibrate`
+(clients/cli/calibrate.py). Writing roles files in detail: test_calibration_writer.py."""
 
 from __future__ import annotations
 
@@ -11,8 +12,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pihr.clients.calibration import (CalibrationError, Device, Roles, calibrate, load_roles, main, parse_roles,
-                                      update_transform, write_roles)
+from pihr.clients.calibration.checks import CalibrationError
+from pihr.clients.calibration.fit import calibrate
+from pihr.clients.calibration.roles import Device, Roles, load_roles, parse_roles
+from pihr.clients.calibration.writer import update_transform, write_roles
+from pihr.clients.cli.calibrate import main
 from pihr.clients.trackers.transform import Rigid, fit_rigid
 from tests.support import REPO
 
@@ -186,12 +190,12 @@ def test_update_transform_keeps_the_rest_of_the_file(tmp_path):
     assert "uncalibrated starting point" in EXAMPLE.read_text(encoding="utf-8")
     assert "uncalibrated starting point" not in text  # the old section's comments went with it
     assert text.splitlines().count("[table_from_tracking]") == 1
-    # a file whose table is not the last one, and one without a table at all
+    # a file whose table is not the last one (rewritten whole), and one without a table at all
     other = tmp_path / "b.toml"
     other.write_text('[table_from_tracking]\nrotation = [[1,0,0],[0,1,0],[0,0,1]]\ntranslation = [0,0,0]\n\n'
                      '# the hand\n[[devices]]\nserial = "S1"\nrole = "hand"\nuser = "u1"\n', encoding="utf-8")
     update_transform(other, new)
-    assert load_roles(other).transform == new and "# the hand" in other.read_text()
+    assert load_roles(other).transform == new and load_roles(other).hand_serial("u1") == "S1"
     bare = tmp_path / "c.toml"
     bare.write_text('devices = []\n', encoding="utf-8")
     update_transform(bare, new)
@@ -382,12 +386,9 @@ def test_main_bad_roles_file_and_arguments(tmp_path, capsys):
 def test_mounts_as_a_subcommand():
     import argparse
 
-    from pihr.clients import calibration
+    from pihr.clients.cli import calibrate as command
 
     parser = argparse.ArgumentParser(prog="pihr")
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("calibrate")
-    calibration.add_arguments(p)
-    p.set_defaults(func=calibration.run)
+    command.add(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["calibrate", "--roles", "r.toml", "--points", "p.csv"])
-    assert args.func is calibration.run and args.roles == Path("r.toml") and args.max_residual == 5.0
+    assert args.func is command.run and args.roles == Path("r.toml") and args.max_residual == 5.0

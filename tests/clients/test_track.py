@@ -9,7 +9,6 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -340,8 +339,9 @@ def test_recorded_points_from_a_tracker_give_back_the_calibration(tmp_path):
     jitter of 1 mm, a dropout now and then; the points recorded and fitted give it back."""
     from scipy.spatial.transform import Rotation
 
-    from pihr.clients.calibration import calibrate, load_points
-    from pihr.clients.record_points import record, write_points
+    from pihr.clients.calibration.fit import calibrate
+    from pihr.clients.calibration.points import load_points, write_points
+    from pihr.clients.calibration.record import record
     from pihr.clients.trackers.transform import Rigid
 
     table_from_tracking = Rigid(Rotation.from_rotvec([0.2, -1.1, 0.3]).as_matrix(), np.array([1.0, -0.3, -0.75]))

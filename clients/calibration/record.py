@@ -3,14 +3,13 @@
 For each table point the user is asked to put the tracker there and confirm; the tracker's
 position is then averaged over ``samples`` valid frames (invalid frames are waited out), and the
 spread of those samples is reported so that a tracker that moved while recording is seen. The
-pairs go to a CSV that ``pihr calibrate --points`` reads.
+pairs go to a CSV (:func:`pihr.clients.calibration.points.write_points`) that
+``pihr calibrate --points`` reads.
 """
 
 from __future__ import annotations
 
-import csv
 import time
-from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -41,31 +40,3 @@ def record(backend: TrackerBackend, serial: str, table_points: Sequence[Sequence
         spread = float(np.sqrt(((arr - mean) ** 2).sum(axis=1).mean()))
         out.append((tuple(float(v) for v in mean), tuple(float(v) for v in point), spread))
     return out
-
-
-def load_table_points(path: Path) -> list[tuple[float, float, float]]:
-    """A CSV of table points, x, y, z in metres per row (a header row and # comments allowed)."""
-    rows = []
-    for n, row in enumerate(csv.reader(Path(path).read_text().splitlines()), start=1):
-        if not row or row[0].strip().startswith("#"):
-            continue
-        try:
-            values = [float(c) for c in row]
-        except ValueError:
-            if not rows and n == 1:
-                continue  # a header
-            raise ValueError(f"{path}: line {n}: not three numbers: {','.join(row)}") from None
-        if len(values) != 3 or not all(np.isfinite(values)):
-            raise ValueError(f"{path}: line {n}: want x, y, z (finite, metres), got {','.join(row)}")
-        rows.append(tuple(values))
-    if len(rows) < 3:
-        raise ValueError(f"{path}: {len(rows)} table points; calibration needs at least 3, not all on a line")
-    return rows
-
-
-def write_points(path: Path, recorded: list[tuple[tuple, tuple, float]]) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["tracking_x", "tracking_y", "tracking_z", "table_x", "table_y", "table_z"])
-        for trk, tab, _ in recorded:
-            w.writerow([f"{v:.6f}" for v in (*trk, *tab)])
