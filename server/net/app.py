@@ -13,13 +13,16 @@ import asyncio
 import hmac
 import itertools
 import json
+import re
 import secrets
 import time
 from collections import deque
 from pathlib import Path
+from typing import Annotated
 
 from fastapi import FastAPI, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse
+from pydantic import BeforeValidator
 
 from pihr.server.store.eventlog import EventLog
 from pihr.server.store.journal import Journal
@@ -40,6 +43,17 @@ UVICORN_WS_SETTINGS = Limits().uvicorn_settings()
 COALESCED = ("offset", "state")
 """Frames a newer one of the same kind makes stale (an offset answers an old pose; a state is
 replaced by the next): dropped from a slow reader's queue, never plans, tasks or prompts."""
+
+
+def _digits(value: object) -> object:
+    """A query's integer as decimal digits only: ``1.0`` or ``1e3`` is refused (pydantic would take
+    ``0.0`` as 0), so what is accepted is what the schema says."""
+    if isinstance(value, str) and not re.fullmatch(r"[+-]?[0-9]+", value):
+        raise ValueError("an integer in decimal digits")
+    return value
+
+
+WholeNumber = Annotated[int, BeforeValidator(_digits)]
 
 
 class TooSlow(Exception):
@@ -210,7 +224,7 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
         return sync.session.metrics()
 
     @app.get("/events")
-    def events(after: int = 0, limit: int = 100, kind: str | None = None) -> dict:
+    def events(after: WholeNumber = 0, limit: WholeNumber = 100, kind: str | None = None) -> dict:
         """The session log, oldest first; page with ``after`` = the last id you have."""
         if log is None:
             return {"events": [], "logging": False}
