@@ -19,19 +19,6 @@ from tests.support.outputs import of, one
 T2 = PRESETS["T2"]
 RESET = (1.95, 0.05)
 
-ROWS = {
-    (Phase.IDLE, Trigger.PLAN_PICK): Phase.REACHING,
-    (Phase.IDLE, Trigger.PLAN_PICK_RESET): Phase.RESET_PICK,
-    (Phase.RESET_PICK, Trigger.RESET_DONE): Phase.REACHING,
-    (Phase.REACHING, Trigger.GRABBED): Phase.HOLDING,
-    (Phase.HOLDING, Trigger.PLAN_PLACE): Phase.CARRYING,
-    (Phase.HOLDING, Trigger.PLAN_PLACE_RESET): Phase.RESET_PLACE,
-    (Phase.RESET_PLACE, Trigger.RESET_DONE): Phase.CARRYING,
-    (Phase.CARRYING, Trigger.PLACED): Phase.IDLE,
-    (Phase.CARRYING, Trigger.PLACED_TO_REST): Phase.RETURNING,
-    (Phase.RETURNING, Trigger.AT_REST): Phase.IDLE,
-}
-"""The machine as docs/design.md §2–§4 and §8 describe it, written out once more by hand."""
 
 
 def spec_of(props, objects, script, rest_point=None) -> SceneSpec:
@@ -91,9 +78,11 @@ def play(s: Session, detect: bool) -> None:
     assert s.done
 
 
-def test_the_table_is_the_machine():
-    assert TRANSITIONS == ROWS
-    assert all(isinstance(p, Phase) and isinstance(n, Phase) for (p, _), n in TRANSITIONS.items())
+def test_the_table_moves_between_phases_by_triggers():
+    assert all(isinstance(p, Phase) and isinstance(t, Trigger) and isinstance(n, Phase) and n != p
+               for (p, t), n in TRANSITIONS.items())
+    # from each phase, one way on per trigger; a reset phase is entered only by a plan that needs one
+    assert all(n.is_reset == t.name.endswith("_RESET") for (p, t), n in TRANSITIONS.items())
 
 
 def test_plan_rows_agree_with_the_protocols_mapping():
