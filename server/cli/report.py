@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from pihr.server.study.report import ReportError, report
     try:
         report(args.inputs, args.out, args.title)
-    except (ReportError, ExportError) as e:
+    except (ReportError, ExportError, OSError) as e:  # a bad input is a one-line error, never a traceback
         print(f"pihr report: {e}", file=sys.stderr)
         return 2
     print((args.out / "report.md").read_text())

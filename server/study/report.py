@@ -46,32 +46,87 @@ def effect_label(d: float) -> str:
     return "Negligible"
 
 
+MAX_CONDITIONS = 32
+"""Most conditions a report takes: its tables grow with their square (every ordered pair)."""
+TEXT_MAX = 256
+"""Longest condition, subject or user name (characters) a run may give."""
+
+
+def _where(p: Path, i: int) -> str:
+    return f"{p}: runs[{i}]"
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_run(r, where: str) -> dict:
+    """A run record as the report reads it, or a ``ReportError`` naming ``where`` and the key:
+    an object with a ``method`` string, a ``seed`` (integer or string), finite numbers for the
+    metrics it has, and ``users`` (if any) an object of objects of finite numbers."""
+    if not isinstance(r, dict):
+        raise ReportError(f"{where}: a JSON {type(r).__name__}, not an object")
+    for key in ("method", "seed"):
+        if key not in r:
+            raise ReportError(f"{where}: no '{key}'")
+    if not isinstance(r["method"], str) or not r["method"] or len(r["method"]) > TEXT_MAX:
+        raise ReportError(f"{where}.method: not a name of 1 to {TEXT_MAX} characters")
+    seed = r["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, (int, str)) or len(str(seed)) > TEXT_MAX:
+        raise ReportError(f"{where}.seed: not an integer or a name of at most {TEXT_MAX} characters")
+    for m in METRICS:
+        if m in r and not _number(r[m]):
+            raise ReportError(f"{where}.{m}: {json.dumps(r[m])[:40]} is not a finite number")
+    users = r.get("users")
+    if users is not None:
+        if not isinstance(users, dict):
+            raise ReportError(f"{where}.users: not an object")
+        for uid, u in users.items():
+            if len(uid) > TEXT_MAX or not isinstance(u, dict):
+                raise ReportError(f"{where}.users.{uid[:40]}: not an object under a name of at most "
+                                  f"{TEXT_MAX} characters")
+            for k in USER_FIGURES:
+                if k in u and not _number(u[k]):
+                    raise ReportError(f"{where}.users.{uid}.{k}: {json.dumps(u[k])[:40]} is not a finite number")
+    return r
+
+
 def load_runs(paths) -> list[dict]:
-    """Run records from ``pihr simulate`` / ``pihr demo`` JSON files and session logs (.db)."""
+    """Run records from ``pihr simulate`` / ``pihr demo`` JSON files and session logs (.db), each
+    checked (``check_run``): a file is untrusted input, and a bad one is a one-line error."""
     from pihr.server.study.export import log_run
     runs = []
     for p in map(Path, paths):
         if p.suffix == ".db":
-            runs.append(log_run(p))
+            runs.append(check_run(log_run(p), str(p)))
             continue
         try:
-            doc = json.loads(p.read_text())
-        except (OSError, ValueError) as e:
-            raise ReportError(f"{p}: not a pihr JSON file ({e})") from None
+            doc = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, ValueError, RecursionError) as e:
+            raise ReportError(f"{p}: not a pihr JSON file ({str(e)[:120]})") from None
         if not isinstance(doc, dict) or not isinstance(doc.get("runs"), list):
             raise ReportError(f"{p}: no 'runs' list (write it with pihr simulate --json)")
-        for r in doc["runs"]:
-            runs.append({**r, "source": str(p)})
+        for i, r in enumerate(doc["runs"]):
+            runs.append({**check_run(r, _where(p, i)), "source": str(p)})
     if not runs:
         raise ReportError("no runs given")
+    conditions = {r["method"] for r in runs}
+    if len(conditions) > MAX_CONDITIONS:
+        raise ReportError(f"{len(conditions)} conditions: at most {MAX_CONDITIONS} in one report")
     return runs
+
+
+def left_out(runs: list[dict]) -> list[str]:
+    """The metrics some runs have and others lack (an older file beside a newer one): left out of
+    the report, and named in it, rather than paired against missing values."""
+    return [m for m in METRICS if any(m in r for r in runs) and not all(m in r for r in runs)]
 
 
 def frame(runs: list[dict]):
     import pandas as pd
     several = any(len(r.get("users") or ()) > 1 for r in runs)  # the gap is a figure of shared sessions only
-    rows = [{"condition": r["method"], "subject": str(r["seed"]),
-             **{m: float(r[m]) for m in METRICS if m in r and (several or m != "reset_rate_gap")}}
+    metrics = [m for m in METRICS if m not in left_out(runs) and (several or m != "reset_rate_gap")]
+    rows = [{"condition": r["method"], "subject": str(r["seed"]), **{m: float(r[m]) for m in metrics if m in r}}
             for r in runs]
     df = pd.DataFrame(rows)
     dup = df.duplicated(["condition", "subject"])
@@ -83,11 +138,14 @@ def frame(runs: list[dict]):
 
 def analyse(runs: list[dict], df=None) -> dict:
     """Every figure of the report, as plain data (``df``: ``frame(runs)``, when already made)."""
+    import numpy as np
     import pingouin as pg
     df = frame(runs) if df is None else df
     conditions = list(dict.fromkeys(df["condition"]))
     subjects = sorted(set.intersection(*(set(df.loc[df.condition == c, "subject"]) for c in conditions)))
     out = {"conditions": conditions, "subjects": len(subjects), "metrics": {}, "per_user": per_user(runs)}
+    if left_out(runs):
+        out["left_out"] = left_out(runs)
     paired = df[df.subject.isin(subjects)]
     for metric, title in METRICS.items():
         if metric not in df:
@@ -121,10 +179,14 @@ def analyse(runs: list[dict], df=None) -> dict:
                         row.update(t=0.0, p=float("nan"), d=0.0, effect=effect_label(0.0))
                 m["pairs"].append(row)
         if len(conditions) >= 3 and len(subjects) > 1:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                a = pg.rm_anova(data=paired, dv=metric, within="condition", subject="subject", correction=True,
-                                detailed=True)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    a = pg.rm_anova(data=paired, dv=metric, within="condition", subject="subject",
+                                    correction=True, detailed=True)
+            except (ArithmeticError, ValueError, np.linalg.LinAlgError):  # too few subjects for Mauchly's test
+                out["metrics"][metric] = m
+                continue
             r = a.iloc[0]
             col = lambda *names: next((float(r[n]) for n in names if n in r and r[n] is not None), float("nan"))  # noqa: E731
             m["anova"] = {"F": col("F"), "df1": col("DF"), "df2": float(a.iloc[1]["DF"]), "p": col("p_unc", "p-unc"),
@@ -151,27 +213,34 @@ def per_user(runs: list[dict]) -> list[dict]:
     return out
 
 
+def _md(v) -> str:
+    """A name as a Markdown table cell: no ``|`` or line break to end the cell or the row."""
+    return str(v).replace("\\", "\\\\").replace("|", "\\|").replace("\r", " ").replace("\n", " ")
+
+
 def _fmt_p(p: float) -> str:
     return "n/a" if p is None or math.isnan(p) else ("< 0.001" if p < 0.001 else f"{p:.3f}")
 
 
 def markdown(result: dict, title: str = "Study report") -> str:
-    lines = [f"# {title}", "", f"Conditions: {', '.join(result['conditions'])}; {result['subjects']} paired "
+    lines = [f"# {title}", "", f"Conditions: {', '.join(map(_md, result['conditions']))}; {result['subjects']} paired "
              "subjects (seeds or sessions). Paired t-tests over subjects; Cohen's d with the paper's labels "
              "(Huge > 2.0, Very Large > 1.2, Large > 0.8, Medium > 0.5, Small > 0.2, Very Small > 0.01); "
              "reduction of A against B = (B − A) / B. Statistics: pingouin.", ""]
+    if result.get("left_out"):
+        lines += [f"Left out, as not every run has them: {', '.join(result['left_out'])}.", ""]
     for metric, m in result["metrics"].items():
         digits = 3 if metric in RATES else (1 if metric == "completion_time_s" else 2)
         lines += [f"## {m['title']}", "", "| condition | n | mean ± sd |", "|---|---:|---:|"]
         for s in m["summary"]:
-            lines.append(f"| {s['condition']} | {s['n']} | {s['mean']:.{digits}f} ± {s['sd']:.{digits}f} |")
+            lines.append(f"| {_md(s['condition'])} | {s['n']} | {s['mean']:.{digits}f} ± {s['sd']:.{digits}f} |")
         lines += ["", "| A | against B | reduction | t | p | Cohen's d | effect |", "|---|---|---:|---:|---:|---:|---|"]
         for p in m["pairs"]:
             if "p" in p:
-                lines.append(f"| {p['condition']} | {p['against']} | {p['reduction'] * 100:.1f}% | {p['t']:.2f} | "
+                lines.append(f"| {_md(p['condition'])} | {_md(p['against'])} | {p['reduction'] * 100:.1f}% | {p['t']:.2f} | "
                              f"{_fmt_p(p['p'])} | {p['d']:.2f} | {p['effect']} |")
             else:
-                lines.append(f"| {p['condition']} | {p['against']} | {p['reduction'] * 100:.1f}% | | | | |")
+                lines.append(f"| {_md(p['condition'])} | {_md(p['against'])} | {p['reduction'] * 100:.1f}% | | | | |")
         a = m["anova"]
         if a:
             sph = "holds" if a["sphericity"] else "violated"
@@ -184,26 +253,29 @@ def markdown(result: dict, title: str = "Study report") -> str:
         lines += ["## Per user", "", "| condition | user | n | reset rate | hand distance per move (m) | "
                   "post-reset over-threshold rate |", "|---|---|---:|---:|---:|---:|"]
         for u in result["per_user"]:
-            lines.append(f"| {u['condition']} | {u['user']} | {u['n']} | {u['reset_rate']:.3f} | "
+            lines.append(f"| {_md(u['condition'])} | {_md(u['user'])} | {u['n']} | {u['reset_rate']:.3f} | "
                          f"{u['hand_distance_per_move_m']:.2f} | {u['post_reset_over_threshold_rate']:.3f} |")
         lines.append("")
     return "\n".join(lines)
 
 
 def write_csv(result: dict, out: Path) -> None:
+    """The tables as CSV; condition names are escaped as the export's cells are (``cell``)."""
     import csv
+
+    from pihr.server.study.export import cell
     with (out / "summary.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["metric", "condition", "n", "mean", "sd"])
         for metric, m in result["metrics"].items():
             for s in m["summary"]:
-                w.writerow([metric, s["condition"], s["n"], s["mean"], s["sd"]])
+                w.writerow([metric, cell(s["condition"]), s["n"], s["mean"], s["sd"]])
     with (out / "pairs.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["metric", "condition", "against", "reduction", "t", "p", "cohen_d", "effect"])
         for metric, m in result["metrics"].items():
             for p in m["pairs"]:
-                w.writerow([metric, p["condition"], p["against"], p["reduction"], p.get("t", ""), p.get("p", ""),
+                w.writerow([metric, cell(p["condition"]), cell(p["against"]), p["reduction"], p.get("t", ""), p.get("p", ""),
                             p.get("d", ""), p.get("effect", "")])
     with (out / "anova.csv").open("w", newline="") as f:
         w = csv.writer(f)

@@ -55,7 +55,7 @@ def test_export_writes_every_record_with_its_documented_columns(demo_log, tmp_pa
     assert sum(int(r[3]) for r in rows) == live["resets"] and sum(int(r[2]) for r in rows) == live["redirections"]
     header, rows = _csv(tmp_path / "meta.csv")
     keys = {r[0] for r in rows}
-    assert {"scene", "method", "strategy", "mode"} <= keys and "tokens" not in keys  # never the secrets
+    assert {"scene", "method", "strategy", "mode"} <= keys and not any("token" in k for k in keys)  # never the secrets
     assert not any("token" in v.lower() for r in rows for v in r[1:])
     # a pandas user reads them as they are
     pd = pytest.importorskip("pandas")
