@@ -19,6 +19,7 @@ import asyncio
 import json
 import os
 import platform
+import secrets
 import socket
 import subprocess
 import sys
@@ -43,15 +44,22 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+ADMIN_TOKEN = secrets.token_urlsafe(16)
+"""The experimenter's token of the servers this benchmark starts (``/session`` needs it)."""
+
+
 def _session(port: int) -> dict:
-    return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/session", timeout=5).read())
+    request = urllib.request.Request(f"http://127.0.0.1:{port}/session",
+                                     headers={"Authorization": f"Bearer {ADMIN_TOKEN}"})
+    return json.loads(urllib.request.urlopen(request, timeout=5).read())
 
 
 async def one_run(scene: Path, latency: float, speed: float, moves: int, rate: float, timeout: float) -> dict:
     port = _free_port()
     with tempfile.TemporaryDirectory() as tmp:
         proc = subprocess.Popen([sys.executable, "-m", "pihr.server.cli", "serve", "--scene", str(scene), "--port",
-                                 str(port), "--db", str(Path(tmp) / "s.db"), "--strategy", "equivalent"],
+                                 str(port), "--db", str(Path(tmp) / "s.db"), "--strategy", "equivalent",
+                                 "--admin-token", ADMIN_TOKEN],
                                 cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             deadline = time.monotonic() + 30
@@ -64,7 +72,7 @@ async def one_run(scene: Path, latency: float, speed: float, moves: int, rate: f
                         raise SystemExit(f"pihr serve did not start: {proc.stderr.read() if proc.poll() else ''}")
                     await asyncio.sleep(0.05)
             mock = MockTracker("u1", MockConfig(rate_hz=rate, speed=speed, dwell=0.15))
-            streamer = Streamer(f"ws://127.0.0.1:{port}/ws", "u1", "token-u1", mock, MockRoles(),
+            streamer = Streamer(f"ws://127.0.0.1:{port}/ws", "u1", "token-u1-0123456789", mock, MockRoles(),
                                 net_delay=latency, trace=True)
             stop = asyncio.Event()
             task = asyncio.create_task(streamer.run(stop))
@@ -141,7 +149,7 @@ def main(argv=None) -> int:
     p.add_argument("--png", type=Path, default=None)
     args = p.parse_args(argv)
     spec = generate("U", args.seed, args.moves)
-    text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "token-u1"\n', 1)
+    text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "token-u1-0123456789"\n', 1)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         scene = Path(tmp) / "scene.toml"

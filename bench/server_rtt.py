@@ -45,7 +45,7 @@ def scene_for(n_users: int) -> str:
     for i in range(n_users):
         a = 2 * np.pi * i / n_users
         corner = (float(np.clip(1.0 + 0.95 * np.cos(a), 0.05, 1.95)), float(np.clip(1.0 + 0.95 * np.sin(a), 0.05, 1.95)))
-        users.append(UserSpec(f"u{i + 1}", corner, token=f"token-u{i + 1}"))
+        users.append(UserSpec(f"u{i + 1}", corner, token=f"token-u{i + 1}-0123456789"))
     objects = tuple(ObjectSpec(o.id, o.position, None) for o in base.objects)
     return dump_scene(replace(base, name=f"rtt-{n_users}-users", users=tuple(users), objects=objects, script=()))
 
@@ -90,7 +90,7 @@ class User:
     async def connect(self, port: int) -> None:
         self.ws = await websockets.connect(f"ws://127.0.0.1:{port}/ws", max_size=2 ** 20)
         await self.ws.send(json.dumps({"type": "hello", "protocol": "1.0", "user": self.uid,
-                                       "token": f"token-{self.uid}"}))
+                                       "token": f"token-{self.uid}-0123456789"}))
         self.echo = await websockets.connect(f"ws://127.0.0.1:{port}/echo", max_size=2 ** 20)
 
     async def pick(self, obj: str) -> bool:

@@ -8,12 +8,14 @@ it answers with; the writer sends them, sleeping each step's delay divided by ``
 from __future__ import annotations
 
 import asyncio
+import ssl as _ssl
 from typing import Callable
 
 import websockets
 from pydantic import BaseModel
 
 from pihr.clients.bot import ScriptedUser
+from pihr.clients.tls import check_pin
 from pihr.protocol import ErrorMsg, OffsetMsg, parse_server
 
 
@@ -24,8 +26,11 @@ class ServerError(RuntimeError):
 class NetBot:
     def __init__(self, url: str, bot: ScriptedUser, speed: float = 1.0,
                  on_message: Callable[[ScriptedUser, BaseModel], None] | None = None,
-                 tolerate: frozenset[str] = frozenset()) -> None:
+                 tolerate: frozenset[str] = frozenset(), ssl: _ssl.SSLContext | None = None,
+                 tls_fingerprint: str | None = None) -> None:
         self.url, self.bot, self.speed, self.on_message = url, bot, speed, on_message
+        self.ssl, self.tls_fingerprint = ssl, tls_fingerprint
+        """``wss://``: the context (``clients.tls.client_context``) and the pinned certificate's SHA-256."""
         self.tolerate = tolerate
         """Error codes that are not a failure (e.g. ``replaced`` in a reconnection test)."""
         self.offsets: list[OffsetMsg] = []
@@ -43,7 +48,10 @@ class NetBot:
         dropped without a close right after a message that makes it true (returns False)."""
         self.bot.connection_lost()  # nothing of an earlier connection is still to be sent
         self._steps = asyncio.Queue()
-        async with websockets.connect(self.url, open_timeout=10, close_timeout=2) as ws:
+        tls = {"ssl": self.ssl} if self.ssl is not None else {}
+        async with websockets.connect(self.url, open_timeout=10, close_timeout=2, **tls) as ws:
+            if self.tls_fingerprint is not None:
+                check_pin(ws, self.tls_fingerprint)  # raises PinMismatch before the token is sent
             self._steps.put_nowait(self.bot.hello())
             reader = asyncio.create_task(self._read(ws, drop_after))
             writer = asyncio.create_task(self._write(ws))
@@ -86,10 +94,11 @@ class NetBot:
 
 
 async def play(url: str, bots: list[ScriptedUser], finished: Callable[[], bool], speed: float = 1.0,
-               on_message=None, timeout: float = 600.0, poll: float = 0.05) -> list[NetBot]:
+               on_message=None, timeout: float = 600.0, poll: float = 0.05, ssl: _ssl.SSLContext | None = None,
+               tls_fingerprint: str | None = None) -> list[NetBot]:
     """All ``bots`` over WebSockets until ``finished()``; raises what any of them raised."""
     stop = asyncio.Event()
-    nets = [NetBot(url, b, speed, on_message) for b in bots]
+    nets = [NetBot(url, b, speed, on_message, ssl=ssl, tls_fingerprint=tls_fingerprint) for b in bots]
     tasks = [asyncio.create_task(n.run(stop)) for n in nets]
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout

@@ -17,6 +17,7 @@ one that warps locally from ``plan`` (``clients.local_warp``) would render.
 from __future__ import annotations
 
 import asyncio
+import ssl
 import sys
 import time
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from typing import Callable, Protocol
 import websockets
 
 from pihr.clients.local_warp import LocalWarp
+from pihr.clients.tls import PinMismatch, check_pin
 from pihr.clients.trackers.base import TrackerBackend
 from pihr.protocol import (PROTOCOL_VERSION, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg,
                            PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, Welcome, parse_server)
@@ -75,8 +77,11 @@ class Streamer:
     def __init__(self, url: str, user: str, token: str, backend: TrackerBackend, roles: RoleMap, *,
                  session: str | None = None, net_delay: float = 0.0, max_attempts: int = 8,
                  backoff: tuple[float, float] = (0.5, 8.0), status: Callable[[str], None] | None = None,
-                 trace: bool = False) -> None:
+                 trace: bool = False, ssl_context: ssl.SSLContext | None = None,
+                 tls_fingerprint: str | None = None) -> None:
         self.url, self.user, self.token, self.session = url, user, token, session
+        self.ssl_context, self.tls_fingerprint = ssl_context, tls_fingerprint
+        """``wss://``: the context (``clients.tls.client_context``) and the pinned certificate's SHA-256."""
         self.backend, self.roles = backend, roles
         self.net_delay, self.max_attempts, self.backoff = net_delay, max_attempts, backoff
         self.status = status
@@ -125,7 +130,17 @@ class Streamer:
         return "stopped"
 
     async def _connection(self, stop: asyncio.Event) -> None:
-        async with websockets.connect(self.url, open_timeout=5, close_timeout=2, max_size=2 ** 20) as ws:
+        tls = {"ssl": self.ssl_context} if self.ssl_context is not None else {}
+        try:
+            ws = await websockets.connect(self.url, open_timeout=5, close_timeout=2, max_size=2 ** 20, **tls)
+        except ssl.SSLCertVerificationError as e:  # the wrong server, or a wrong CA file: retrying cannot help
+            raise GiveUp(f"the server's certificate is not trusted ({self.url}): {e.verify_message or e}") from e
+        async with ws:
+            if self.tls_fingerprint is not None:
+                try:
+                    check_pin(ws, self.tls_fingerprint)  # before the token is sent
+                except PinMismatch as e:
+                    raise GiveUp(f"refused {self.url}: {e}") from e
             self.connections += 1
             self.phase = "joining"
             outbox: asyncio.Queue = asyncio.Queue()

@@ -66,7 +66,8 @@ async def _demo(spec, args) -> int:
     from pihr.clients.bot import ScriptedUser
     from pihr.clients.netbot import play
     from pihr.protocol import PlanMsg, TaskMsg
-    from pihr.server.net.app import UVICORN_WS_SETTINGS, create_app
+    from pihr.server.net.app import create_app
+    from pihr.server.net.guard import uvicorn_settings
     from pihr.server.store.eventlog import EventLog
     from pihr.server.store.journal import identity, open_log
     from pihr.server.study.simulator import RunConfig, UserModel, run_one
@@ -80,7 +81,7 @@ async def _demo(spec, args) -> int:
     open_log(log, sync, identity(sync, args.method, args.strategy, "script"))
     viewer = args.viewer_token or secrets.token_urlsafe(12)
     config = uvicorn.Config(create_app(sync, log, viewer_token=viewer), host="127.0.0.1", port=args.port,
-                            log_level="warning", **UVICORN_WS_SETTINGS)
+                            log_level="warning", **uvicorn_settings(sync.limits))
     server = uvicorn.Server(config)
     serving = asyncio.create_task(server.serve())
     while not server.started:

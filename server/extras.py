@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 
-EXTRAS = {"study": ("pandas", "pingouin", "matplotlib"), "tracker": ("openvr",)}
+EXTRAS = {"study": ("pandas", "pingouin", "matplotlib"), "tracker": ("openvr",), "tls": ("cryptography",)}
 """Each extra of pyproject.toml and the modules a command needs it for."""
 
 

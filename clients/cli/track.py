@@ -12,7 +12,7 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Stream the hand and prop trackers of one user to a pihr server at the "
                                    "tracker rate, show the offsets and prompts that come back, and reconnect "
                                    "with backoff when the server goes away.")
-    p.add_argument("--server", required=True, help="ws://HOST:PORT/ws")
+    p.add_argument("--server", required=True, help="ws://HOST:PORT/ws, or wss://… for a server started with --tls-cert")
     p.add_argument("--user", required=True)
     p.add_argument("--token", required=True)
     p.add_argument("--session", default=None)
@@ -23,6 +23,11 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--app-type", choices=["background", "other"], default="background",
                    help="OpenVR application type (default background: no compositor)")
     p.add_argument("--max-attempts", type=int, default=8, help="failed connections in a row before giving up")
+    t = p.add_argument_group("TLS (wss://)").add_mutually_exclusive_group()
+    t.add_argument("--tls-fingerprint", metavar="SHA256", default=None,
+                   help="trust exactly the certificate with this SHA-256 (what `pihr cert` printed); no hostname check")
+    t.add_argument("--tls-ca", metavar="FILE", type=Path, default=None,
+                   help="trust certificates signed by this CA file (e.g. the server's cert.pem); hostname checked")
     m = p.add_argument_group("mock backend")
     m.add_argument("--speed", type=float, default=1.0, help="hand speed (m/s)")
     m.add_argument("--latency", type=float, default=0.0, help="tracker latency (s)")
@@ -69,8 +74,15 @@ def run(args: argparse.Namespace) -> int:
     except TrackerError as e:
         print(f"pihr track: {e}", file=sys.stderr)
         return 2
+    try:
+        ssl_context = _tls(args)
+    except (ValueError, OSError) as e:
+        backend.close()
+        print(f"pihr track: {e}", file=sys.stderr)
+        return 2
     streamer = Streamer(args.server, args.user, args.token, backend, roles, session=args.session,
-                        max_attempts=args.max_attempts, status=print_status)
+                        max_attempts=args.max_attempts, status=print_status, ssl_context=ssl_context,
+                        tls_fingerprint=args.tls_fingerprint)
 
     async def go() -> str:
         stop = asyncio.Event()
@@ -88,3 +100,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"\npihr track: stopped after {streamer.seq} poses, {len(streamer.offsets)} offsets, "
           f"{streamer.skipped} frames without a valid hand pose")
     return 0
+
+
+def _tls(args: argparse.Namespace):
+    """The SSL context of ``--tls-fingerprint`` / ``--tls-ca``; ValueError when they do not fit the URL."""
+    from pihr.clients.tls import client_context
+    wss = args.server.startswith("wss://")
+    if (args.tls_fingerprint or args.tls_ca) and not wss:
+        raise ValueError("--tls-fingerprint and --tls-ca need a wss:// --server")
+    if args.tls_ca is not None and not args.tls_ca.is_file():
+        raise ValueError(f"--tls-ca: no such file: {args.tls_ca}")
+    return client_context(fingerprint=args.tls_fingerprint, ca_file=args.tls_ca) if wss else None

@@ -12,7 +12,7 @@ import argparse
 import sys
 from importlib.metadata import entry_points
 
-ORDER = ("simulate", "serve", "demo", "track", "calibrate", "bench", "export", "report")
+ORDER = ("simulate", "serve", "demo", "track", "calibrate", "bench", "export", "report", "cert")
 """The order ``pihr --help`` lists the commands in; others follow by name."""
 
 

@@ -58,9 +58,23 @@ def add_limits(p: argparse.ArgumentParser) -> None:
     lim.add_argument("--idle-timeout", type=float, default=d.idle_timeout_s, help="s of silence before being closed")
     lim.add_argument("--ping-interval", type=float, default=d.ping_interval_s, help="s between WebSocket pings")
     lim.add_argument("--ping-timeout", type=float, default=d.ping_timeout_s, help="s to answer a ping")
+    http = p.add_argument_group("HTTP limits (docs/reliability.md, Security)")
+    http.add_argument("--header-timeout", type=float, default=d.header_timeout_s,
+                      help="s for a connection to finish its request headers (slowloris)")
+    http.add_argument("--max-pending-http", type=int, default=d.max_pending_http,
+                      help="connections still sending headers; one more closes the oldest")
+    http.add_argument("--keep-alive", type=float, default=d.keep_alive_s, help="s an idle HTTP keep-alive stays open")
+    http.add_argument("--http-concurrency", type=int, default=d.http_concurrency,
+                      help="connections and tasks beyond which an HTTP request gets 503")
+
+
+HTTP_FLAGS = {"header_timeout": "header_timeout_s", "max_pending_http": "max_pending_http",
+              "keep_alive": "keep_alive_s", "http_concurrency": "http_concurrency"}
+"""Flag → ``Limits`` field of the HTTP limits (absent from a namespace: the default)."""
 
 
 def limits_from(args: argparse.Namespace) -> Limits:
-    return Limits(messages_per_second=args.rate_limit, burst=args.burst, max_connections=args.max_connections,
+    http = {field: getattr(args, flag) for flag, field in HTTP_FLAGS.items() if hasattr(args, flag)}
+    return Limits(**http, messages_per_second=args.rate_limit, burst=args.burst, max_connections=args.max_connections,
                   hello_timeout_s=args.hello_timeout, idle_timeout_s=args.idle_timeout,
                   ping_interval_s=args.ping_interval, ping_timeout_s=args.ping_timeout)

@@ -17,16 +17,19 @@ import re
 import secrets
 import time
 from collections import deque
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated
 
-from fastapi import FastAPI, WebSocket, WebSocketDisconnect
-from fastapi.responses import HTMLResponse
+from fastapi import Depends, FastAPI, WebSocket, WebSocketDisconnect
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BeforeValidator
 
+from pihr.server.net.guard import HostOriginGuard, admin_guard, default_hosts
 from pihr.server.store.eventlog import EventLog
 from pihr.server.store.journal import Journal
-from pihr.server.sync.limits import CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
+from pihr.server.sync.limits import CLOSE_BACKOFF, CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
 from pihr.server.sync.manager import Outgoing, SyncManager
 from pihr.server.sync.view import view_state
 
@@ -80,6 +83,8 @@ class Outbox:
         self.too_slow = False
         self.last = time.monotonic()
         """When the connection last sent something (the watchdog's clock)."""
+        self.end = None
+        """The handler's ``end(code, reason)``: how another connection's admission closes this one."""
 
     def put(self, kind: str, text: str) -> None:
         if self.too_slow:
@@ -124,13 +129,26 @@ class Outbox:
 
 
 def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = False,
-               viewer_token: str | None = None) -> FastAPI:
+               viewer_token: str | None = None, admin_token: str | None = None,
+               allow_hosts: Iterable[str] | None = None, allow_origins: Iterable[str] = ()) -> FastAPI:
     """The app around ``sync`` (already resumed from ``log`` when it is a restart, see
     ``journal.open_log``). ``echo`` adds ``/echo``, a bare echo WebSocket on the same stack, the
     baseline of ``bench/server_rtt.py``. The live view (``/`` and ``/view``) reads the session over
     ``/view/ws?token=…`` with ``viewer_token`` (made at random when None: ``app.state.viewer_token``);
-    a viewer can never change the scene: what it sends is dropped."""
-    app = FastAPI(title="pihr", description="Proxy-importance haptic retargeting server")
+    a viewer can never change the scene: what it sends is dropped.
+
+    The experimenter's API (``/session``, ``/metrics``, ``/events``, ``/docs``, ``/openapi.json``)
+    needs ``Authorization: Bearer <admin_token>`` (made at random when None:
+    ``app.state.admin_token``); ``/health`` and the view page are open. Requests must name one of
+    ``allow_hosts`` in ``Host`` (default: ``guard.default_hosts()``), and a browser's WebSocket
+    must come from the server's own origin or one of ``allow_origins`` (``guard.HostOriginGuard``).
+    No CORS: no other origin may read the API."""
+    app = FastAPI(title="pihr", description="Proxy-importance haptic retargeting server",
+                  docs_url=None, redoc_url=None, openapi_url=None)  # served below, behind the token
+    app.state.admin_token = admin_token = admin_token or secrets.token_urlsafe(16)
+    app.add_middleware(HostOriginGuard, hosts=default_hosts() if allow_hosts is None else allow_hosts,
+                       origins=allow_origins)
+    admin = [Depends(admin_guard(admin_token))]
     app.state.viewer_token = viewer_token = viewer_token or secrets.token_urlsafe(12)
     page = VIEW_PAGE.read_text(encoding="utf-8")
     viewers: set[int] = set()
@@ -207,36 +225,56 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
             viewers.discard(me)
 
     @app.get("/health")
-    def health() -> dict:
-        """Up, who is connected, and whether the log is being written (``log``: ``ok``, ``off``,
-        or what went wrong while the session goes on in memory)."""
-        return {"status": "ok", "users_connected": sorted(sync.user_conn), "connections": len(outboxes),
+    async def health() -> dict:
+        """Up, how many are connected, and whether the log is being written (``log``: ``ok``,
+        ``off``, or what went wrong while the session goes on in memory). Open to anyone (a
+        container's health check has no token), so it says no user ids: who is in the session
+        is ``/session``'s, behind the token."""
+        return {"status": "ok", "users": len(sync.user_conn), "connections": len(outboxes),
                 "log": "off" if journal is None else journal.status,
                 "coalesced_frames": sum(b.coalesced for b in outboxes.values())}
 
-    @app.get("/session")
-    def session_state() -> dict:
+    @app.get("/session", dependencies=admin)
+    async def session_state() -> dict:
+        """The whole session (hands included): read on the event loop, which owns it."""
         return {**sync.state().model_dump(), "cursor": sync.session.cursor, "started": sync.session.started,
                 "done": sync.session.done}
 
-    @app.get("/metrics")
-    def metrics() -> dict:
+    @app.get("/metrics", dependencies=admin)
+    async def metrics() -> dict:
         return sync.session.metrics()
 
-    @app.get("/events")
-    def events(after: WholeNumber = 0, limit: WholeNumber = 100, kind: str | None = None) -> dict:
-        """The session log, oldest first; page with ``after`` = the last id you have."""
+    @app.get("/events", dependencies=admin)
+    def events(after: WholeNumber = 0, limit: WholeNumber = 100, kind: str | None = None) -> Response:
+        """The session log, oldest first; page with ``after`` = the last id you have. A plain
+        ``def``: FastAPI runs it in its threadpool, ``EventLog.events_json`` reads on a read-only
+        connection of its own and gives the JSON text itself, so neither the read nor encoding the
+        page happens on the event loop, where the poses are answered."""
         if log is None:
-            return {"events": [], "logging": False}
-        return {"events": log.events(after, limit, kind), "logging": True}
+            return Response('{"events":[],"logging":false}', media_type="application/json")
+        return Response(log.events_json(after, limit, kind), media_type="application/json")
+
+    @app.get("/openapi.json", include_in_schema=False, dependencies=admin)
+    async def openapi() -> JSONResponse:
+        return JSONResponse(app.openapi())
+
+    @app.get("/docs", include_in_schema=False, dependencies=admin)
+    async def docs() -> HTMLResponse:
+        """Swagger UI (it fetches /openapi.json, which needs the token too: use it with a client
+        that sends the header, or read /openapi.json itself)."""
+        return get_swagger_ui_html(openapi_url="/openapi.json", title="pihr API")
 
     @app.websocket("/ws")
     async def ws(websocket: WebSocket) -> None:
         await websocket.accept()
-        if len(outboxes) >= limits.max_connections:
-            await websocket.close(code=CLOSE_FULL, reason=f"the server has {limits.max_connections} connections")
-            return
         conn = f"c{next(ids)}"
+        admit = sync.connect(conn, websocket.client.host if websocket.client else None, time.monotonic() - t0)
+        if admit.close is not None:
+            await websocket.close(code=admit.close[0], reason=admit.close[1])
+            return
+        for old in admit.evict:  # room made for this one: the oldest that have not joined go
+            if outboxes.get(old) is not None and outboxes[old].end is not None:
+                await outboxes[old].end(CLOSE_BACKOFF, "closed to make room: say hello sooner")
         handler = asyncio.current_task()
         ended: list[str] = []
 
@@ -255,6 +293,7 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                 await end(CLOSE_TOO_SLOW, f"too slow: over {limits.queue_hard} frames waiting")
 
         box = outboxes[conn] = Outbox(websocket, limits, too_slow)
+        box.end = end
 
         async def sender() -> None:
             try:
@@ -268,7 +307,11 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
             while True:
                 joined = conn in sync.conn_user
                 limit = limits.idle_timeout_s if joined else limits.hello_timeout_s
-                left = box.last + limit - time.monotonic()
+                deadline = sync.hello_deadline(conn)  # counted from the opening, whatever was sent
+                if joined or deadline is None:
+                    left = box.last + limit - time.monotonic()
+                else:
+                    left = deadline - (time.monotonic() - t0)
                 if left <= 0:
                     await end(CLOSE_TIMEOUT, f"idle for {limit:g} s" if joined else f"no hello within {limit:g} s")
                     return
@@ -287,6 +330,8 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                 if journal is not None and received.record is not None:  # committed before any answer goes out
                     frames = frames + journal.commit(received.record)
                 await dispatch(frames, conn)
+                if received.close is not None:  # a failed hello: one guess per connection
+                    await end(*received.close)
         except WebSocketDisconnect:
             pass
         except asyncio.CancelledError:
@@ -298,6 +343,8 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
             user = sync.conn_user.get(conn)
             if journal is not None and user is not None:
                 journal.leave(time.monotonic() - t0, user, conn, ended[0] if ended else "closed")
+            if journal is not None:
+                journal.closed(time.monotonic() - t0, conn)
             outboxes.pop(conn, None)
             await dispatch(sync.disconnect(conn))
 

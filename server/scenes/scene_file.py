@@ -62,12 +62,16 @@ class ThresholdsModel(_Strict):
         return Thresholds(self.angular_deg, self.translation, "custom", self.translation_rule)
 
 
+MIN_TOKEN_CHARS = 16
+"""A scene file's token shorter than this is refused: it must resist guessing over the network."""
+
+
 class UserModel(_Strict):
     id: Id
     reset_point: Point
     rest_point: Point | None = None
     hand: Point | None = None
-    token: Annotated[str, Field(min_length=8, max_length=256)] | None = None
+    token: Annotated[str, Field(min_length=MIN_TOKEN_CHARS, max_length=256)] | None = None
 
 
 class PropModel(_Strict):
@@ -134,6 +138,12 @@ def _semantic_checks(m: SceneModel) -> list[tuple[str, str]]:
             if it.id in seen:
                 errs.append((f"{group}[{i}].id", f"duplicate id {it.id!r} (also {group}[{seen[it.id]}])"))
             seen.setdefault(it.id, i)
+    tokens: dict[str, int] = {}
+    for i, u in enumerate(m.users):
+        if u.token is not None and u.token in tokens:
+            errs.append((f"users[{i}].token", f"the same token as users[{tokens[u.token]}]: each user needs its own"))
+        if u.token is not None:
+            tokens.setdefault(u.token, i)
     users = {u.id for u in m.users}
     objects = {o.id: o for o in m.objects}
     for i, u in enumerate(m.users):

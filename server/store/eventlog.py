@@ -12,6 +12,7 @@ most those unwritten poses, never an event.
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import threading
 from pathlib import Path
@@ -63,11 +64,14 @@ class EventLog:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        _private(self.path)
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None,
                                    timeout=BUSY_TIMEOUT_MS / 1000)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(SCHEMA)
+        for side in ("-wal", "-shm"):  # SQLite gives them the main file's mode; made sure of here
+            _private(self.path.with_name(self.path.name + side))
         self._poses: list[tuple] = []
         self._oldest_pose_t = 0.0
         self._lock = threading.Lock()
@@ -131,6 +135,10 @@ class EventLog:
         with self._lock:
             return dict(self._db.execute("SELECT key, value FROM meta").fetchall())
 
+    def delete_meta(self, keys: list[str]) -> None:
+        with self._lock:
+            self._db.executemany("DELETE FROM meta WHERE key = ?", [(k,) for k in keys])
+
     def set_meta(self, values: dict[str, str]) -> None:
         with self._lock:
             cur = self._db.cursor()
@@ -162,7 +170,23 @@ class EventLog:
             self._transaction(self._write_poses)
 
     def events(self, after: int = 0, limit: int = 100, kind: str | None = None) -> list[dict]:
-        """Events with id > ``after``, oldest first (a page of at most ``limit``)."""
+        """Events with id > ``after``, oldest first (a page of at most ``limit``), as dicts."""
+        return [{"id": i, "t": t, "user": u, "kind": k, "data": json.loads(d)}
+                for i, t, u, k, d in self._page(after, limit, kind)]
+
+    def events_json(self, after: int = 0, limit: int = 100, kind: str | None = None) -> str:
+        """The same page as JSON text, ``{"events": [...], "logging": true}``, each event's data
+        spliced in as stored (the server wrote it as JSON): no parsing and encoding again of up to
+        a thousand events, which would hold the interpreter while poses wait."""
+        rows = self._page(after, limit, kind)
+        items = ",".join(f'{{"id":{i},"t":{json.dumps(t)},"user":{json.dumps(u)},"kind":{json.dumps(k)},"data":{d}}}'
+                         for i, t, u, k, d in rows)
+        return f'{{"events":[{items}],"logging":true}}'
+
+    def _page(self, after: int, limit: int, kind: str | None) -> list[tuple]:
+        """Read on a read-only connection of its own, opened for the call (WAL lets readers run
+        beside the writer): a reader never holds ``_lock``, so the writes on the event loop never
+        wait for it; call it from a thread (the app's ``/events`` runs in FastAPI's threadpool)."""
         limit = max(1, min(int(limit), 1000))
         after = max(0, min(int(after), 2**63 - 1))  # ids are SQLite's signed 64-bit integers
         sql = "SELECT id, t, user, kind, data FROM events WHERE id > ?"
@@ -172,9 +196,11 @@ class EventLog:
             args.append(kind)
         sql += " ORDER BY id LIMIT ?"
         args.append(limit)
-        with self._lock:
-            rows = self._db.execute(sql, args).fetchall()
-        return [{"id": r[0], "t": r[1], "user": r[2], "kind": r[3], "data": json.loads(r[4])} for r in rows]
+        reader = sqlite3.connect(self.path.resolve().as_uri() + "?mode=ro", uri=True, timeout=BUSY_TIMEOUT_MS / 1000)
+        try:
+            return reader.execute(sql, args).fetchall()
+        finally:
+            reader.close()
 
     def pose_count(self) -> int:
         with self._lock:
@@ -191,6 +217,14 @@ class EventLog:
             pass
         with self._lock:
             self._db.close()
+
+
+def _private(path: Path) -> None:
+    """``path`` readable and writable by its owner only (0600), created so if missing: the log
+    holds the session's data and the tokens' hashes."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+    os.close(fd)
+    os.chmod(path, 0o600)
 
 
 def _json(data) -> str:

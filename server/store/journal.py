@@ -21,7 +21,7 @@ from pihr.protocol import ErrorMsg
 from pihr.server.session.machine import Interaction
 from pihr.server.session.snapshot import SnapshotMismatch, restore, snapshot
 from pihr.server.store.eventlog import EventLog
-from pihr.server.sync.manager import Outgoing, Record, SyncManager, public_scene
+from pihr.server.sync.manager import _echo, Outgoing, Record, SyncManager, public_scene, token_hash
 
 LOGGED_OUT = {"welcome": "join", "task": "task", "plan": "plan", "reset_prompt": "reset_prompt",
               "reset_clear": "reset_done", "error": "error"}
@@ -45,9 +45,12 @@ def identity(sync: SyncManager, method: str, strategy: str, mode: str) -> dict[s
             "reset_aware": str(sync.session.planner.settings.reset_aware).lower()}
 
 
-def stored_tokens(log: EventLog) -> dict[str, str]:
-    """The tokens the server made for this log's users the first time (users keep them)."""
-    return json.loads(log.meta().get("tokens", "{}"))
+def stored_token_hashes(log: EventLog) -> dict[str, str]:
+    """The hashes of the tokens this log's users had the first time (users keep their tokens;
+    the log keeps only ``token_hash``es). An old log's plain tokens are hashed on read."""
+    meta = log.meta()
+    hashes = {u: token_hash(t) for u, t in json.loads(meta.get("tokens", "{}")).items()}
+    return {**hashes, **json.loads(meta.get("token_hashes", "{}"))}
 
 
 def open_log(log: EventLog, sync: SyncManager, ident: dict[str, str]) -> bool:
@@ -58,7 +61,8 @@ def open_log(log: EventLog, sync: SyncManager, ident: dict[str, str]) -> bool:
     if clash:
         what = ", ".join(f"{k} {a!r} in the log, {b!r} now" for k, (a, b) in clash.items())
         raise LogMismatch(f"{log.path} is the log of another session ({what}); use another --db")
-    log.set_meta({**ident, "tokens": json.dumps(sync.tokens)})
+    log.set_meta({**ident, "token_hashes": json.dumps(sync.token_hashes, sort_keys=True)})
+    log.delete_meta(["tokens"])  # an old log's plain tokens: hashed now, gone from the file
     saved = log.state()
     if saved is None:
         return False
@@ -94,11 +98,17 @@ class Journal:
         self.dropped = 0
         self.notices: list[tuple[str, str]] = []
         """(code, message) for every user, when the log fails or comes back; the app sends them."""
+        self._refused: dict[str, dict] = {}
+        """conn → its refused frames not written yet: counts by code, the last message, who, and
+        when its last ``refused`` row was written."""
 
     def commit(self, record: Record) -> list[Outgoing]:
         """Log one frame's record (``SyncManager.receive``): the message, if it parsed, and its
         answers. Returns what everybody must be told besides: that the log failed, or is back."""
-        self._commit(record.now, record.user, record.message, record.frames)
+        if record.refused:
+            self._refuse(record)
+        else:
+            self._commit(record.now, record.user, record.message, record.frames)
         notices = [Outgoing(ErrorMsg(code=c, message=m)) for c, m in self.notices]
         self.notices.clear()
         return notices
@@ -176,6 +186,38 @@ class Journal:
             self.status = f"not written: {error}"
             self.notices.append(("log_unavailable", f"the session log {self.log.path} cannot be written ({error}); "
                                                     f"the session goes on in memory and is written when it can be"))
+
+    # --- refused frames: counted, one row per connection per interval ----------------------------
+
+    def _refuse(self, record: Record) -> None:
+        """A frame refused at the edge: counted; a ``refused`` row is written for the connection
+        when its last one is ``refused_log_interval_s`` old (so the first at once), else later."""
+        conn = record.conn or "?"
+        r = self._refused.setdefault(conn, {"counts": {}, "written": float("-inf"), "user": record.user})
+        if r["user"] != record.user:  # the connection joined since: what came before is not the user's
+            self._write_refused(record.now, conn)
+            r["user"], r["written"] = record.user, float("-inf")
+        for f in record.frames:
+            if f.message.type == "error":
+                r["counts"][f.message.code] = r["counts"].get(f.message.code, 0) + 1
+                r["message"] = _echo(f.message.message)
+        if record.now - r["written"] >= self.sync.limits.refused_log_interval_s:
+            self._write_refused(record.now, conn)
+
+    def _write_refused(self, now: float, conn: str) -> None:
+        r = self._refused[conn]
+        if not r["counts"]:
+            return
+        r["written"] = now
+        data = {"conn": conn, "counts": r["counts"], "last": r.get("message", "")}
+        r["counts"] = {}
+        self._write(now, [(r["user"], "refused", data)], None, [])
+
+    def closed(self, now: float, conn: str) -> None:
+        """``conn`` closed: its refused frames not written yet go in one last row."""
+        if conn in self._refused:
+            self._write_refused(now, conn)
+            del self._refused[conn]
 
     def leave(self, now: float, user: str, conn: str, why: str = "closed") -> None:
         self._write(now, [(user, "leave", {"conn": conn, "why": why})], None, [])

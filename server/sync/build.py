@@ -14,11 +14,25 @@ from pihr.server.sync.manager import SyncManager
 
 def build_sync(spec: SceneSpec, method: str, strategy: str, mode: str, token_factory: Callable[[], str] | None = None,
                known_tokens: dict[str, str] | None = None, limits: Limits | None = None,
-               settings: EngineSettings | None = None) -> tuple[SyncManager, dict[str, str]]:
+               settings: EngineSettings | None = None,
+               known_hashes: dict[str, str] | None = None) -> tuple[SyncManager, dict[str, str | None]]:
     """The SyncManager for ``spec`` and the users' tokens: each from the scene file, else the one the
-    log remembers (``known_tokens``), else a new random one."""
-    make = token_factory or (lambda: secrets.token_urlsafe(12))
+    log remembers (``known_tokens``; or only its hash, ``known_hashes``: then None, as the token
+    cannot be shown again), else a new random one (never the same as another user's)."""
+    make = token_factory or (lambda: secrets.token_urlsafe(18))
     known = known_tokens or {}
-    tokens = {u.id: u.token or known.get(u.id) or make() for u in spec.users}
+    hashes = known_hashes or {}
+    tokens: dict[str, str | None] = {}
+    for u in spec.users:
+        token = u.token or known.get(u.id)
+        if token is None and u.id in hashes:
+            tokens[u.id] = None
+            continue
+        token = token or make()
+        if token in tokens.values():  # a scene file's duplicates are refused when it is read
+            raise ValueError(f"the token made for user {u.id!r} is another user's")
+        tokens[u.id] = token
     session = Session(spec, make_planner(method, spec.thresholds, settings), SessionConfig(strategy=strategy, mode=mode))
-    return SyncManager(session, tokens, limits=limits), tokens
+    plain = {u: t for u, t in tokens.items() if t is not None}
+    sync = SyncManager(session, plain, limits=limits, token_hashes={u: hashes[u] for u in tokens if tokens[u] is None})
+    return sync, tokens

@@ -14,6 +14,15 @@ CLOSE_TOO_SLOW = 1013
 """Close code ("try again later") for a connection that stopped reading: its queue is full."""
 CLOSE_FULL = 1013
 """Close code when the server already has ``max_connections``."""
+CLOSE_AUTH = 4401
+"""Close code after a failed ``hello`` (wrong token, unknown user, other protocol or session, a
+hello that does not parse): one guess per connection (like HTTP 401)."""
+CLOSE_BACKOFF = 4429
+"""Close code for a new connection from an address in back-off (too many failed hellos lately),
+and for the oldest not-joined connection closed to make room (like HTTP 429)."""
+MAX_ECHO_BYTES = 200
+"""At most this much of a client's input is quoted in an error message or a log row: a 60 KB
+bad tag must not become 60 KB of log."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +57,43 @@ class Limits:
     queue_hard: int = 1024
     """Frames still waiting after coalescing beyond which the connection is closed (1013): the
     client stopped reading; its user's state is kept for its return."""
+    max_unjoined: int = 16
+    """Open connections that have not joined (no successful ``hello`` yet), apart from the joined
+    users' ``max_connections``. One more closes the oldest not-joined one (4429) rather than
+    refusing the newcomer: a user with a valid token always gets in, whatever strangers hold."""
+    max_unjoined_per_address: int = 4
+    """The same, per client address: the newcomer closes that address's oldest not-joined one."""
+    auth_failures: int = 8
+    """Failed hellos from one address within ``auth_window_s`` that put it in back-off: while so
+    many are in the window, new connections from the address are closed at once (4429). Each
+    failed hello closes its connection (4401), so an address gets at most this many token guesses
+    per window."""
+    auth_window_s: float = 10.0
+    refused_log_interval_s: float = 1.0
+    """Refused frames (unparseable, over the flood limit, before hello, failed hellos) are not
+    written one row each: per connection they are counted by code and written as one ``refused``
+    row at most this often, and when the connection closes."""
+    header_timeout_s: float = 5.0
+    """HTTP: a connection must finish its request headers (a WebSocket handshake's too) within
+    this, from its accept or its last response; else it is closed. uvicorn has no such timeout,
+    so half-open requests (slowloris) would hold their file descriptors for ever."""
+    max_pending_http: int = 256
+    """HTTP connections still sending their request headers; one more closes the oldest of them,
+    so they never take all the process's descriptors (1 024 by default) and a real handshake,
+    which sends its headers at once, always gets through."""
+    keep_alive_s: float = 5.0
+    """An idle HTTP keep-alive connection is closed after this (uvicorn's ``timeout_keep_alive``)."""
+    http_concurrency: int = 512
+    """uvicorn's ``limit_concurrency``: with this many connections and tasks, an HTTP request is
+    answered 503 (uvicorn does not count WebSocket upgrades against it)."""
+    max_header_bytes: int = 16 * 1024
+    """Request line and headers larger than this are refused (400; h11's
+    ``max_incomplete_event_size``)."""
+    backlog: int = 128
+    """Connections the kernel holds for ``accept`` (uvicorn's ``backlog``, 2 048 by default). asyncio
+    also accepts up to this many in one go before any of them is handled, so it bounds the
+    descriptors a burst of connections takes at once: with ``max_pending_http`` well under the
+    1 024 a process gets."""
 
     def __post_init__(self) -> None:
         bad = [f.name for f in fields(self) if not getattr(self, f.name) > 0]
@@ -58,6 +104,10 @@ class Limits:
 
     def uvicorn_settings(self) -> dict:
         """For ``uvicorn.Config``: the frame limit, the keep-alive ping, no per-message deflate
-        (frames are a few hundred bytes; deflating each costs more time than it saves)."""
+        (frames are a few hundred bytes; deflating each costs more time than it saves), and the
+        HTTP limits (the header timeout is in ``pihr.server.net.guard.uvicorn_settings``, which
+        adds its protocol to these)."""
         return {"ws_max_size": self.max_frame_bytes, "ws_ping_interval": self.ping_interval_s,
-                "ws_ping_timeout": self.ping_timeout_s, "ws_per_message_deflate": False}
+                "ws_ping_timeout": self.ping_timeout_s, "ws_per_message_deflate": False,
+                "timeout_keep_alive": self.keep_alive_s, "limit_concurrency": self.http_concurrency,
+                "h11_max_incomplete_event_size": self.max_header_bytes, "backlog": self.backlog}

@@ -10,6 +10,7 @@ an ``error`` and changes nothing else.
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 from dataclasses import dataclass
 from typing import Iterable
@@ -23,7 +24,8 @@ from pihr.protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, O
 from pihr.server.scenes.scene_file import scene_to_dict
 from pihr.server.session import (Error, Grabbed, Offset, Pick, Place, Placed, Plan, Pose, ResetClear, ResetDone,
                                  ResetPrompt, Session, StateChanged, Task)
-from pihr.server.sync.limits import Limits
+from pihr.server.sync.admission import Admission, Admit
+from pihr.server.sync.limits import CLOSE_AUTH, CLOSE_FULL, MAX_ECHO_BYTES, Limits
 
 MAX_FRAME_BYTES = Limits.max_frame_bytes
 """Frames larger than this are refused (the app closes the connection with code 1009)."""
@@ -50,15 +52,43 @@ class Record:
     message: BaseModel | None
     """None: refused before it parsed (too large, not JSON, binary, over the flood limit)."""
     frames: list[Outgoing]
+    conn: str | None = None
+    """The connection it came on."""
+    refused: bool = False
+    """Refused at the edge (unparseable, too large, over the flood limit, before hello, a failed
+    or replayed hello): it reached nothing, so the journal counts it instead of a row each."""
 
 
 @dataclass(frozen=True)
 class Received:
     """What the edge does with one frame: commit ``record`` (None: nothing to log, a dropped
-    frame), then send ``frames``."""
+    frame), then send ``frames``, then close the connection when ``close`` (code, reason) says so
+    (a failed hello: one guess per connection)."""
 
     frames: list[Outgoing]
     record: Record | None
+    close: tuple[int, str] | None = None
+
+
+HELLO_REFUSALS = frozenset({"auth", "protocol", "unknown_session", "full"})
+"""Codes of a failed hello on a connection that has not joined: answered, then closed (4401)."""
+EDGE_REFUSALS = frozenset({"bad_message", "too_large", "rate_limited", "hello_first", "already_joined"}) | HELLO_REFUSALS
+"""Codes the SyncManager answers without the session: the frame reached nothing."""
+
+
+def token_hash(token: str) -> str:
+    """What is kept of a token (SHA-256, hex): the log and the SyncManager hold no token itself.
+    Tokens are random (16+ characters), so an unsalted hash cannot be reversed by guessing."""
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def _echo(text: object) -> str:
+    """Client input as it may be quoted: at most ``MAX_ECHO_BYTES`` of it."""
+    text = str(text)
+    raw = text.encode("utf-8", "replace")
+    if len(raw) <= MAX_ECHO_BYTES:
+        return text
+    return raw[:MAX_ECHO_BYTES].decode("utf-8", "ignore") + f"… ({len(raw)} bytes)"
 
 
 def public_scene(spec) -> dict:
@@ -76,7 +106,10 @@ def _v3(p, z: float = 0.0) -> tuple[float, float, float]:
 
 class SyncManager:
     def __init__(self, session: Session, tokens: dict[str, str], session_id: str = "default",
-                 limits: Limits | None = None) -> None:
+                 limits: Limits | None = None, token_hashes: dict[str, str] | None = None) -> None:
+        """``tokens``: user → token; or, for users whose token is only known hashed (a resumed
+        log), ``token_hashes``: user → ``token_hash(token)``. Only the hashes are kept."""
+        tokens = {**(token_hashes or {}), **{u: token_hash(t) for u, t in tokens.items()}}
         missing = [u for u in session.users if u not in tokens]
         if missing:
             raise ValueError(f"no token for users {missing}")
@@ -85,7 +118,9 @@ class SyncManager:
             raise ValueError(f"{len(session.users)} users in the scene; this server takes at most "
                              f"{limits.max_users_per_session} per session")
         self.session = session
-        self.tokens = dict(tokens)
+        self.token_hashes = tokens
+        """user → SHA-256 hex of its token (the token itself is never kept)."""
+        self.admission = Admission(limits)
         self.session_id = session_id
         self.conn_user: dict[str, str] = {}
         self.user_conn: dict[str, str] = {}
@@ -99,10 +134,20 @@ class SyncManager:
 
     # --- connections ------------------------------------------------------------------------
 
+    def connect(self, conn: str, address: str | None, now: float) -> Admit:
+        """A new connection from ``address``: whether to keep it, and which older not-joined
+        connections to close to make room (``admission``)."""
+        return self.admission.open(conn, address, now, len(self.conn_user))
+
+    def hello_deadline(self, conn: str) -> float | None:
+        """When ``conn`` must have joined (from its opening), or None once joined."""
+        return self.admission.hello_deadline(conn)
+
     def disconnect(self, conn: str) -> list[Outgoing]:
         """A connection went away (closed or vanished): the user's state is kept for its return,
         and everybody else is told (``state``, the user no longer ``connected``)."""
         self._buckets.pop(conn, None)
+        self.admission.closed(conn)
         self.version += 1
         user = self.conn_user.pop(conn, None)
         if user is not None and self.user_conn.get(user) == conn:
@@ -118,15 +163,29 @@ class SyncManager:
         not parse, or is too large, gets its error and reaches nothing else."""
         user = self.conn_user.get(conn)  # before the frame: a bye unbinds the connection
         refused = self._throttle(conn, now)
+        bad_hello = False
         if refused is None:
             parsed = self._parse(conn, frame)
             if isinstance(parsed, Outgoing):
                 refused = [parsed]
+                bad_hello = user is None and parsed.message.message.startswith("hello.")
         if refused is not None:
-            return Received(refused, Record(now, user, None, refused) if refused else None)
+            close = self._failed_hello(conn, now) if bad_hello else None
+            return Received(refused, Record(now, user, None, refused, conn, True) if refused else None, close)
         frames = self._handle(conn, parsed, now)
         self.version += 1
-        return Received(frames, Record(now, user, parsed, frames))
+        codes = [f.message.code for f in frames if f.message.type == "error"]
+        edge = len(frames) == 1 and bool(codes) and codes[0] in EDGE_REFUSALS
+        close = None
+        if user is None and isinstance(parsed, Hello) and edge and codes[0] in HELLO_REFUSALS:
+            close = (CLOSE_FULL, "the server is full") if codes[0] == "full" else self._failed_hello(conn, now)
+        return Received(frames, Record(now, user, parsed, frames, conn, edge), close)
+
+    def _failed_hello(self, conn: str, now: float) -> tuple[int, str]:
+        """A hello that failed on a connection not joined: counted against its address, and the
+        connection is to be closed (one guess per connection)."""
+        self.admission.failed(conn, now)
+        return (CLOSE_AUTH, "hello refused")
 
     def _throttle(self, conn: str, now: float) -> list[Outgoing] | None:
         """None when ``conn`` may send this message; else what to answer (an error at most once a
@@ -155,10 +214,12 @@ class SyncManager:
                                f"frame of {len(frame)} bytes; the limit is {self.limits.max_frame_bytes}")
         try:
             return parse_client(frame)
-        except ValidationError as e:
-            first = e.errors()[0] if e.errors() else {"loc": (), "msg": "invalid"}
-            where = ".".join(str(x) for x in first.get("loc", ()))
-            return self._error(conn, "bad_message", f"{where}: {first.get('msg')}" if where else first.get("msg"))
+        except ValidationError as e:  # pydantic's messages may quote the input: quoted in part only
+            errors = e.errors(include_input=False, include_url=False)
+            first = errors[0] if errors else {"loc": (), "msg": "invalid"}
+            where = _echo(".".join(str(x) for x in first.get("loc", ())))
+            what = _echo(first.get("msg", "invalid"))
+            return self._error(conn, "bad_message", f"{where}: {what}" if where else what)
 
     def _handle(self, conn: str, msg: BaseModel, now: float) -> list[Outgoing]:
         """A parsed message from ``conn``."""
@@ -176,16 +237,20 @@ class SyncManager:
 
     def _hello(self, conn: str, msg: Hello, now: float) -> list[Outgoing]:
         if msg.protocol.split(".")[0] != PROTOCOL_VERSION.split(".")[0]:
-            return [self._error(conn, "protocol", f"this server speaks protocol {PROTOCOL_VERSION}, not {msg.protocol}")]
+            return [self._error(conn, "protocol",
+                                f"this server speaks protocol {PROTOCOL_VERSION}, not {_echo(msg.protocol)}")]
         if msg.session not in (None, self.session_id):
-            return [self._error(conn, "unknown_session", f"no session {msg.session!r} here")]
+            return [self._error(conn, "unknown_session", f"no session {_echo(repr(msg.session))} here")]
         if conn in self.conn_user:
             return [self._error(conn, "already_joined", f"this connection is already {self.conn_user[conn]}")]
-        expected = self.tokens.get(msg.user)
-        if expected is None or not hmac.compare_digest(expected.encode(), msg.token.encode()):
+        expected = self.token_hashes.get(msg.user)
+        if expected is None or not hmac.compare_digest(expected.encode(), token_hash(msg.token).encode()):
             return [self._error(conn, "auth", "unknown user or wrong token")]
         out: list[Outgoing] = []
         old = self.user_conn.get(msg.user)
+        if old is None and len(self.user_conn) >= self.limits.max_connections:
+            return [self._error(conn, "full", f"the server has {self.limits.max_connections} users connected")]
+        self.admission.joined(conn)
         if old is not None:  # the user is back on a new connection: the old one is dropped
             out.append(self._error(old, "replaced", "this user connected again elsewhere"))
             self.conn_user.pop(old, None)

@@ -289,6 +289,59 @@ def test_the_csharp_client_plays_u1_and_its_local_warp_equals_the_servers_offset
     assert [[i.phase, i.object, i.prop, bool(i.needs_reset)] for i in sync.session.interactions] == sim["decisions"]
 
 
+@pytest.mark.parametrize("right", [True, False], ids=["pinned", "wrong-pin"])
+def test_the_csharp_client_connects_to_wss_with_the_pinned_fingerprint(cli, tmp_path, right):
+    """wss:// to a server with a ``pihr cert`` certificate: the right pin is welcomed, a wrong one is
+    fatal ("tls_pin", no retry). Mono 6.8's ClientWebSocket ignores the validation callbacks (its
+    BoringSSL handshake fails with CERTIFICATE_VERIFY_FAILED before calling any): then xfail, saying so."""
+    pytest.importorskip("cryptography")
+    import hashlib
+    import ssl
+
+    import uvicorn
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    from pihr.server.cli.cert import make
+    from pihr.server.net.app import create_app
+
+    cert_pem, key_pem = make(["127.0.0.1"], 30)
+    (tmp_path / "cert.pem").write_bytes(cert_pem)
+    (tmp_path / "key.pem").write_bytes(key_pem)
+    der = x509.load_pem_x509_certificate(cert_pem).public_bytes(serialization.Encoding.DER)
+    pin = hashlib.sha256(der).hexdigest() if right else "00" * 32
+    spec = generate("two-user", SEED, MOVES)
+    tokens = {u.id: f"token-{u.id}" for u in spec.users}
+    sync = SyncManager(Session(spec, make_planner("pihr", spec.thresholds), SessionConfig()), tokens)
+    server = uvicorn.Server(uvicorn.Config(create_app(sync, None), host="127.0.0.1", port=0, log_level="warning",
+                                           ssl_certfile=str(tmp_path / "cert.pem"),
+                                           ssl_keyfile=str(tmp_path / "key.pem")))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 30
+        while not server.started:
+            assert time.monotonic() < deadline and thread.is_alive(), "the TLS server did not start"
+            time.sleep(0.02)
+        port = server.servers[0].sockets[0].getsockname()[1]
+        assert ssl.get_server_certificate(("127.0.0.1", port)).strip() == cert_pem.decode().strip()
+        proc = _run([*cli, "--url", f"wss://127.0.0.1:{port}/ws", "--user", "u1", "--token", tokens["u1"],
+                     "--moves", "1", "--timeout", "8", "--tls-fingerprint", pin], timeout=45)
+    finally:
+        server.should_exit = True
+        thread.join(10)
+    assert proc.stdout.strip(), f"no summary (rc {proc.returncode}): {proc.stderr}"
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    if summary["connections"] == 0 and summary["fatal"] is None:
+        pytest.xfail("this Mono's ClientWebSocket ignores Options.RemoteCertificateValidationCallback (and "
+                     "ServicePointManager's): its TLS handshake fails with CERTIFICATE_VERIFY_FAILED, so it "
+                     "cannot reach a self-signed wss:// server, pinned or not")
+    if right:
+        assert summary["welcomes"] >= 1 and summary["fatal"] != "tls_pin", summary
+    else:
+        assert summary["fatal"] == "tls_pin" and summary["connections"] == 0 and summary["welcomes"] == 0, summary
+
+
 # --- the package's layout, the components, the editor tests ------------------------------------
 
 

@@ -20,7 +20,7 @@ from pihr.server.session import Session, SessionConfig
 from pihr.server.store.eventlog import EventLog
 from pihr.server.study.simulator import RunConfig, run_one
 from pihr.server.sync.manager import MAX_FRAME_BYTES, SyncManager
-from tests.support.servers import serve_in_thread
+from tests.support.servers import ADMIN, api, serve_in_thread
 
 
 def _serve(sync, log=None):
@@ -54,7 +54,7 @@ def test_two_bots_over_websockets_decide_as_the_simulator(served):
     assert heard["plan"] == 2 * len(spec.script) and heard["task"] == len(spec.script)
     health = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=5).read())
     assert health["status"] == "ok"
-    metrics = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read())
+    metrics = api(port, "/metrics")
     assert metrics["redirections"] == 2 * len(spec.script) and metrics["resets"] == sim["resets"]
     # the log: every plan, reset, grab and placement, committed; poses batched; pages by id
     log.flush()
@@ -65,9 +65,8 @@ def test_two_bots_over_websockets_decide_as_the_simulator(served):
     assert len(log.events(kind="placed", limit=1000)) == len(spec.script)
     assert len(log.events(kind="join", limit=1000)) == 2 and log.pose_count() > 0
     assert log.integrity() == "ok"
-    page1 = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/events?limit=5", timeout=5).read())["events"]
-    page2 = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/events?limit=5&after={page1[-1]['id']}",
-                                              timeout=5).read())["events"]
+    page1 = api(port, "/events?limit=5")["events"]
+    page2 = api(port, f"/events?limit=5&after={page1[-1]['id']}")["events"]
     assert len(page1) == 5 and page2[0]["id"] > page1[-1]["id"]
     again = EventLog(log.path)  # a second reader sees every committed event
     assert [e["id"] for e in again.events(limit=1000)] == [e["id"] for e in log.events(limit=1000)]
@@ -97,18 +96,18 @@ def test_serve_takes_tokens_from_the_scene_file_or_makes_new_ones(tmp_path):
     from pihr.server.sync.build import build_sync
 
     spec = generate("two-user", 0, 1)
-    text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "u1-secret-token"\n', 1)
+    text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "u1-secret-token-0123"\n', 1)
     path = tmp_path / "scene.toml"
     path.write_text(text)
     made = iter(["fresh-token-1", "fresh-token-2"])
     sync, tokens = build_sync(load_scene(path), "pihr", "weighted", "script", lambda: next(made))
-    assert tokens == {"u1": "u1-secret-token", "u2": "fresh-token-1"}
-    ok = sync.receive("c", json.dumps({"type": "hello", "protocol": "1.0", "user": "u1", "token": "u1-secret-token"}), 0.0).frames
+    assert tokens == {"u1": "u1-secret-token-0123", "u2": "fresh-token-1"}
+    ok = sync.receive("c", json.dumps({"type": "hello", "protocol": "1.0", "user": "u1", "token": "u1-secret-token-0123"}), 0.0).frames
     assert ok[0].message.type == "welcome"
 
 
 def _session_json(port):
-    return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/session", timeout=5).read())
+    return api(port, "/session")
 
 
 async def _wait(pred, timeout=20.0):
@@ -225,10 +224,10 @@ def test_the_round_trip_benchmark_runs_and_every_pose_is_answered(tmp_path):
 
 def test_openapi_lists_the_rest_api_and_docs_are_served(served):
     spec, sync, port, log = served
-    api = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/openapi.json", timeout=5).read())
-    assert {"/health", "/session", "/metrics", "/events"} <= set(api["paths"])
-    assert {p["name"] for p in api["paths"]["/events"]["get"]["parameters"]} == {"after", "limit", "kind"}
-    page = urllib.request.urlopen(f"http://127.0.0.1:{port}/docs", timeout=5)
+    doc = api(port, "/openapi.json")
+    assert {"/health", "/session", "/metrics", "/events"} <= set(doc["paths"])
+    assert {p["name"] for p in doc["paths"]["/events"]["get"]["parameters"]} == {"after", "limit", "kind"}
+    page = urllib.request.urlopen(urllib.request.Request(f"http://127.0.0.1:{port}/docs", headers=ADMIN), timeout=5)
     assert page.status == 200 and b"swagger" in page.read().lower()
-    state = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/session", timeout=5).read())
+    state = api(port, "/session")
     assert state["started"] is False and state["cursor"] == 0 and set(state["users"]) == {"u1", "u2"}

@@ -26,8 +26,11 @@ from pihr.server.scenes.scenario import generate
 from pihr.server.session import Session, SessionConfig
 from pihr.server.store.eventlog import EventLog
 from pihr.server.sync.manager import MAX_FRAME_BYTES, Limits, SyncManager
-from tests.support.bad_input import FRESH, JOINED, SCRIPT, pose
-from tests.support.servers import serve_in_thread
+from collections import Counter
+
+from pihr.server.sync.limits import CLOSE_AUTH
+from tests.support.bad_input import FRESH, JOINED, SCRIPT, is_hello, pose
+from tests.support.servers import api, connected, serve_in_thread
 
 TIMEOUT = 5.0
 """Seconds any single socket operation may take before the test fails (nothing may hang)."""
@@ -47,8 +50,7 @@ class Served:
         return f"ws://127.0.0.1:{self.port}/ws"
 
     def get(self, path: str) -> dict:
-        with urllib.request.urlopen(f"http://127.0.0.1:{self.port}{path}", timeout=TIMEOUT) as r:
-            return json.loads(r.read())
+        return api(self.port, path, TIMEOUT)
 
     async def aget(self, path: str) -> dict:
         return await asyncio.wait_for(asyncio.to_thread(self.get, path), TIMEOUT + 1)
@@ -56,9 +58,26 @@ class Served:
     def error_rows(self) -> list[dict]:
         return self.log.events(kind="error", limit=1000)
 
+    def logged(self, after: int = 0) -> Counter:
+        """(code, user) of every error frame the log accounts for: an ``error`` row each (the
+        session's refusals), or counted in a connection's ``refused`` row (the edge's)."""
+        out: Counter = Counter()
+        for r in self.log.events(after=after, limit=1000):
+            if r["kind"] == "error":
+                out[(r["data"]["code"], r["user"])] += 1
+            elif r["kind"] == "refused":
+                for code, n in r["data"]["counts"].items():
+                    out[(code, r["user"])] += n
+        return out
+
+    def last_id(self) -> int:
+        rows = self.log.events(after=0, limit=100000)
+        return rows[-1]["id"] if rows else 0
+
 
 @contextlib.contextmanager
 def serving(tmp_path, mode: str = "free", limits: Limits | None = None):
+    limits = limits or Limits(auth_failures=10_000)  # here every failed hello is a test case (back-off: tests/security)
     spec = generate("two-user", 3, 3)
     session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig(mode=mode))
     sync = SyncManager(session, {u.id: f"token-{u.id}" for u in spec.users}, limits=limits)
@@ -241,7 +260,7 @@ def shared(tmp_path_factory):
 
 async def nobody_connected(s: Served) -> None:
     deadline = time.monotonic() + TIMEOUT
-    while (await s.aget("/health"))["users_connected"]:
+    while connected(await s.aget("/session")):
         assert time.monotonic() < deadline, "a closed connection still holds its user"
         await asyncio.sleep(0.01)
 
@@ -259,6 +278,11 @@ def test_a_bad_frame_gets_one_error_is_logged_and_the_connection_stays_usable(sh
                 await c.answered_pose()
             await c.send(frame)
             await c.expect_error(code)
+            if not joined and is_hello(frame):  # a failed hello: one guess, then closed
+                with pytest.raises(websockets.ConnectionClosed) as closed:
+                    await c.recv()
+                assert closed.value.rcvd.code == CLOSE_AUTH
+                return before, await s.aget("/session"), c.errors
             if not joined:
                 await c.hello()  # the same connection can still join...
             await c.answered_pose()  # ...and is answered, seq for seq
@@ -266,14 +290,16 @@ def test_a_bad_frame_gets_one_error_is_logged_and_the_connection_stays_usable(sh
         await nobody_connected(s)
         return before, await s.aget("/session"), c.errors
 
-    last = max([r["id"] for r in s.error_rows()], default=0)
+    last = s.last_id()
     before, after, errors = run(main())
     assert after == before  # the refused frame changed nothing in the session
     assert [e["code"] for e in errors] == [code]
-    rows = s.log.events(after=last, kind="error")
-    assert [(r["data"]["code"], r["data"]["message"]) for r in rows] == [(code, errors[0]["message"])]
-    assert rows[0]["user"] == ("u1" if joined else None)
-    assert s.get(f"/events?kind=error&after={last}")["events"] == rows
+    deadline = time.monotonic() + TIMEOUT
+    while not s.logged(last) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert s.logged(last) == Counter({(code, "u1" if joined else None): 1})
+    rows = s.log.events(after=last)
+    assert any(r["data"].get("message", r["data"].get("last")) == errors[0]["message"] for r in rows)
 
 
 def test_a_binary_frame_gets_bad_message_and_the_connection_stays_usable(served):
@@ -285,7 +311,7 @@ def test_a_binary_frame_gets_bad_message_and_the_connection_stays_usable(served)
             await c.answered_pose()
 
     run(main())
-    assert [r["data"]["code"] for r in served.error_rows()] == ["bad_message"]
+    assert served.logged() == Counter({("bad_message", "u1"): 1})
 
 
 # --- nobody else is disturbed -----------------------------------------------------------------
@@ -301,6 +327,8 @@ def test_garbage_from_one_user_disturbs_neither_the_other_user_nor_the_scene_and
             expected: list[tuple[str, str | None]] = []  # (code, user) of every error frame sent
             # before hello, on the connection that will then join as u1
             for _, frame, code in FRESH:
+                if is_hello(frame):  # a failed hello closes its connection: on strangers below
+                    continue
                 await bad.send(frame)
                 await bad.expect_error(code)
                 expected.append((code, None))
@@ -318,10 +346,15 @@ def test_garbage_from_one_user_disturbs_neither_the_other_user_nor_the_scene_and
                 async with Client.connect(s) as stranger:
                     await stranger.send(frame)
                     await stranger.expect_error(code)
-                    await stranger.send(pose())  # still not joined: still answered
-                    await stranger.expect_error("hello_first")
+                    expected.append((code, None))
+                    if is_hello(frame):  # a failed hello: closed
+                        with pytest.raises(websockets.ConnectionClosed):
+                            await stranger.recv()
+                    else:
+                        await stranger.send(pose())  # still not joined: still answered
+                        await stranger.expect_error("hello_first")
+                        expected.append(("hello_first", None))
                     bad.errors += stranger.errors
-                    expected += [(code, None), ("hello_first", None)]
                 await steady.answered_again()
             after = await s.aget("/session")
             await steady.stop()
@@ -334,12 +367,14 @@ def test_garbage_from_one_user_disturbs_neither_the_other_user_nor_the_scene_and
     assert all(u["phase"] == "idle" and u["connected"] for u in after["users"].values())
     assert good_errors == []
     assert [e["code"] for e in errors] == [c for c, _ in expected]
-    assert len(errors) == len(FRESH) * 3 + len(JOINED)
-    # the log: one error row per error frame that went out, in order, with its code, message and user
-    rows = s.error_rows()
-    assert [(r["data"]["code"], r["data"]["message"]) for r in rows] == [(e["code"], e["message"]) for e in errors]
-    assert [(r["data"]["code"], r["user"]) for r in rows] == expected
-    assert s.get("/events?kind=error&limit=1000")["events"] == rows
+    hellos = sum(is_hello(f) for _, f, _ in FRESH)
+    assert len(errors) == (len(FRESH) - hellos) * 3 + hellos + len(JOINED)
+    # the log accounts for every error frame that went out, with its code and user: the session's
+    # refusals a row each, the edge's counted in one ``refused`` row per connection and second
+    deadline = time.monotonic() + TIMEOUT
+    while s.logged() != Counter(expected) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert s.logged() == Counter(expected)
 
 
 def test_refused_free_mode_moves_change_nothing_and_the_user_can_go_on(served):
@@ -396,8 +431,12 @@ def test_refused_free_mode_moves_change_nothing_and_the_user_can_go_on(served):
     before, after, errors = run(main())
     assert after == before
     assert len(errors) == 9
-    assert [(r["data"]["code"], r["user"]) for r in s.error_rows()] == \
-        [(e["code"], "u1") for e in errors[:7]] + [("not_owner", "u2")] * 2
+    session_refusals = [(e["code"], "u1") for e in errors[:7] if e["code"] != "bad_message"] + [("not_owner", "u2")] * 2
+    assert [(r["data"]["code"], r["user"]) for r in s.error_rows()] == session_refusals
+    deadline = time.monotonic() + TIMEOUT
+    while s.logged()[("bad_message", "u1")] < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert s.logged()[("bad_message", "u1")] == 1  # an edge refusal: counted in a ``refused`` row
 
 
 # --- frames over 64 KiB -----------------------------------------------------------------------
@@ -423,10 +462,10 @@ def test_a_frame_over_64_kib_closes_that_connection_with_1009_only(served):
             assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009, closed.value
             # the server stays up and u1's seat is freed...
             deadline = time.monotonic() + TIMEOUT
-            while (health := await s.aget("/health"))["users_connected"] != ["u2"]:
+            while connected(health := await s.aget("/session")) != ["u2"]:
                 assert time.monotonic() < deadline, health
                 await asyncio.sleep(0.02)
-            assert health["status"] == "ok"
+            assert s.get("/health")["status"] == "ok"
             await asyncio.sleep(0.1)
             await steady.stop()  # ...u2 was answered all along
             # ...and u1 can come back
@@ -448,7 +487,7 @@ FLOOD = 3000
 def test_a_flood_is_throttled_without_starving_the_other_user(served):
     s = served
     limits = s.sync.limits
-    assert limits == Limits()
+    assert limits == Limits(auth_failures=10_000)
 
     async def main():
         async with Client.connect(s, "u1") as u1, Client.connect(s, "u2") as u2:
@@ -506,5 +545,8 @@ def test_a_flood_is_throttled_without_starving_the_other_user(served):
     assert steady.others == []
     # the flood moved nothing and every error frame is logged
     assert all(u["phase"] == "idle" for u in after_flood["users"].values())
-    assert [(r["data"]["code"], r["user"]) for r in s.error_rows()] == [("rate_limited", "u1")] * len(errors)
+    deadline = time.monotonic() + TIMEOUT
+    while s.logged() != Counter({("rate_limited", "u1"): len(errors)}) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert s.logged() == Counter({("rate_limited", "u1"): len(errors)})  # counted, not a row each
     assert s.get("/health")["status"] == "ok"

@@ -33,7 +33,7 @@ hand = [1.9, 0.1]
 [[users]]
 id = "u2"
 reset_point = [0.05, 1.95]
-token = "secret-token-u2"
+token = "secret-token-u2-0123"
 
 [[props]]
 id = "R1"
@@ -113,7 +113,7 @@ def test_good_file_loads_with_every_field(tmp_path):
     u1, u2 = spec.users
     assert (u1.id, u1.reset_point, u1.rest_point, u1.hand) == ("u1", (1.95, 0.05), (1.0, 0.2), (1.9, 0.1))
     assert u1.start_hand == (1.9, 0.1)
-    assert (u2.rest_point, u2.hand, u2.token) == (None, None, "secret-token-u2")
+    assert (u2.rest_point, u2.hand, u2.token) == (None, None, "secret-token-u2-0123")
     assert u2.start_hand == u2.reset_point  # no hand given: the hand starts at the reset point
     assert [(p.id, p.position, p.size) for p in spec.props] == [("R1", (0.5, 0.5), 0.12), ("R2", (1.5, 1.5), None)]
     assert [(o.id, o.owner) for o in spec.objects] == [("V1", "u1"), ("V2", "u2"), ("V3", None)]

@@ -39,3 +39,17 @@ def test_poses_are_batched_and_written_with_the_next_event(tmp_path):
     log.pose(3.0, "u2", 999, (0, 0, 0))
     log.close()  # close flushes
     assert EventLog(tmp_path / "p.db").pose_count() == 11 + POSE_BATCH
+
+
+def test_the_rest_pages_json_text_is_the_events_as_read(tmp_path):
+    """``/events`` sends ``events_json`` as it is: the same page as ``events``, every filter."""
+    import json
+
+    log = EventLog(tmp_path / "s.db")
+    log.commit(0.5, [(None, "error", {"code": "x", "message": 'quote " and ü'}), ("u1", "plan", {"v": [1.5, 2]})])
+    log.commit(1.25, [("u2", "join", {"n": None})])
+    for after, limit, kind in ((0, 10, None), (1, 1, None), (0, 10, "join"), (3, 10, None)):
+        assert json.loads(log.events_json(after, limit, kind)) == {"events": log.events(after, limit, kind),
+                                                                   "logging": True}
+    assert len(log.events(0, 10)) == 3
+    log.close()

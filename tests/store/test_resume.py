@@ -138,19 +138,20 @@ def test_a_log_of_another_session_is_refused(tmp_path):
 
 def test_sigkill_mid_session_resumes_from_the_log_and_loses_no_acknowledged_event(tmp_path):
     spec = generate("two-user", 3, 6)
-    text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "token-u1"\n', 1)
+    text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "token-u1-0123456789"\n', 1)
     scene = tmp_path / "scene.toml"
     scene.write_text(text)
     db = tmp_path / "session.db"
     server = Server(scene, db)
     tokens = server.start()
-    assert tokens["u1"] == "token-u1" and tokens["u2"]  # u2's token made by the server
+    assert tokens["u1"] == "token-u1-0123456789" and tokens["u2"]  # u2's token made by the server
     pause = lambda d: 0.01  # noqa: E731 - a quick but not instant bot
     bots = [ScriptedUser(u, tokens[u], movement_time=pause) for u in ("u1", "u2")]
     try:
         heard = asyncio.run(play_through_crashes(server, bots, [3, 6, 9], len(spec.script)))
         again = server.lines
-        assert any(f"user u2 token {tokens['u2']}" in line for line in again), "u2 keeps its token"
+        assert any("user u2 keeps the token issued at first start" in line for line in again), "u2 keeps its token"
+        assert not any(tokens["u2"] in line for line in again), "a token is printed once, at the first start"
         assert any("resumed" in line for line in again)
         final = get(server.port, "/session")
         assert final["done"]

@@ -106,7 +106,8 @@ def test_the_app_takes_frames_only_through_receive():
     calls = {n.func.attr for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)
              and isinstance(n.func.value, ast.Name) and n.func.value.id == "sync"}
     assert "receive" in calls
-    assert calls <= {"receive", "disconnect", "state", "metrics"}, calls
+    # besides frames: a connection's opening (admission), its hello deadline, and its end
+    assert calls <= {"receive", "connect", "hello_deadline", "disconnect", "state", "metrics"}, calls
 
 
 def test_every_package_folder_is_in_pyproject():

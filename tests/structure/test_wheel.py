@@ -56,4 +56,4 @@ def test_every_command_is_registered(wheel):
     assert "pihr = pihr.server.cli:main" in text
     commands = text.split("[pihr.commands]")[1].split("[")[0]
     assert {line.split("=")[0].strip() for line in commands.splitlines() if "=" in line} == \
-        {"simulate", "serve", "demo", "track", "calibrate", "bench", "export", "report"}
+        {"simulate", "serve", "demo", "track", "calibrate", "bench", "export", "report", "cert"}

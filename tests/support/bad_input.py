@@ -92,6 +92,13 @@ FRESH = [  # sent on a new connection, before any hello: (id, frame, error code)
     ("hello-extra-field", hello(admin=True), "bad_message"),
 ]
 
+
+
+def is_hello(frame: str) -> bool:
+    """A FRESH case that is a hello: it fails, so its connection is closed (4401) after the error."""
+    return '"type": "hello"' in frame
+
+
 SCRIPT = [  # script mode, after hello
     ("pick-in-script-mode", json.dumps({"type": "pick", "object": "V1"}), "script_mode"),
     ("place-in-script-mode", json.dumps({"type": "place", "target": [1.0, 1.0, 0.0]}), "script_mode"),

@@ -19,6 +19,7 @@ from pathlib import Path
 from pihr.clients.bot import ScriptedUser
 from pihr.clients.netbot import NetBot
 from tests.support import REPO
+from tests.support.servers import ADMIN_TOKEN, api
 
 
 def free_port() -> int:
@@ -28,7 +29,7 @@ def free_port() -> int:
 
 
 def get(port: int, path: str):
-    return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=5).read())
+    return api(port, path)
 
 
 class Server:
@@ -37,7 +38,8 @@ class Server:
 
     def start(self) -> dict[str, str]:
         self.proc = subprocess.Popen([sys.executable, "-m", "pihr.server.cli", "serve", "--scene", str(self.scene),
-                                      "--port", str(self.port), "--db", str(self.db), "--strategy", "weighted"],
+                                      "--port", str(self.port), "--db", str(self.db), "--strategy", "weighted",
+                                      "--admin-token", ADMIN_TOKEN],
                                      cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         tokens, lines = {}, []
         deadline = time.monotonic() + 30

@@ -4,17 +4,37 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import threading
 import time
+import urllib.request
 
 import uvicorn
 
 from pihr.server.net.app import create_app
+from pihr.server.net.guard import uvicorn_settings
+
+ADMIN_TOKEN = "admin-token-of-the-tests"
+"""The experimenter's token of every test server (``pihr serve --admin-token`` in subprocesses)."""
+ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
+
+
+def api(port: int, path: str, timeout: float = 5.0, token: str = ADMIN_TOKEN):
+    """GET ``path`` of the REST API on loopback with the experimenter's token; the JSON it answers."""
+    request = urllib.request.Request(f"http://127.0.0.1:{port}{path}", headers={"Authorization": f"Bearer {token}"})
+    with urllib.request.urlopen(request, timeout=timeout) as r:
+        return json.loads(r.read())
+
+
+def connected(state: dict) -> list[str]:
+    """The users ``/session`` says are connected (``/health`` gives only their number)."""
+    return sorted(u for u, s in state["users"].items() if s["connected"])
 
 
 def _server(sync, log, port: int, log_level: str, viewer_token: str | None = None) -> uvicorn.Server:
-    return uvicorn.Server(uvicorn.Config(create_app(sync, log, viewer_token=viewer_token), host="127.0.0.1", port=port,
-                                         log_level=log_level, **sync.limits.uvicorn_settings()))
+    app = create_app(sync, log, viewer_token=viewer_token, admin_token=ADMIN_TOKEN)
+    return uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level=log_level,
+                                         **uvicorn_settings(sync.limits)))
 
 
 def serve_in_thread(sync, log=None, log_level: str = "warning", viewer_token: str | None = None):

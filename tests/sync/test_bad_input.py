@@ -17,7 +17,8 @@ from pihr.server.session import Session, SessionConfig
 from pihr.server.session.snapshot import snapshot
 from pihr.server.sync.limits import Limits
 from pihr.server.sync.manager import MAX_FRAME_BYTES, SyncManager
-from tests.support.bad_input import FRESH, JOINED, SCRIPT, hello, pose
+from pihr.server.sync.limits import CLOSE_AUTH
+from tests.support.bad_input import FRESH, JOINED, SCRIPT, hello, is_hello, pose
 
 
 def make(mode: str = "free", limits: Limits | None = None) -> SyncManager:
@@ -64,6 +65,10 @@ def test_a_bad_frame_gets_its_error_a_record_and_changes_nothing(mode, is_joined
     if code in ("bad_message", "too_large"):
         assert received.record.message is None  # refused before it parsed
     assert (snapshot(m.session), m.state().model_dump(), dict(m.conn_user)) == before
+    failed_hello = not is_joined and is_hello(frame)
+    assert (received.close is not None and received.close[0]) == (failed_hello and CLOSE_AUTH)
+    if failed_hello:  # one guess per connection: closed; a new connection can join
+        conn = "newcomer"
     # the connection goes on: a stranger can still join, a user is answered
     if not is_joined:
         assert m.receive(conn, hello(), 2.0).frames[0].message.type == "welcome"

@@ -6,6 +6,8 @@ using System;
 using System.Collections.Concurrent;
 using System.IO;
 using System.Net.WebSockets;
+using System.Security.Cryptography;
+using System.Security.Cryptography.X509Certificates;
 using System.Text;
 using System.Threading;
 using System.Threading.Tasks;
@@ -47,6 +49,12 @@ namespace Pihr
         public int MaxAttempts = 0;
         /// <summary>Raise events right on the receive thread instead of from <see cref="Poll"/>.</summary>
         public bool DispatchOnReceiveThread = false;
+        /// <summary>wss:// to a lab server with a self-signed certificate (<c>pihr cert</c>): the SHA-256 of
+        /// the one certificate to trust (hex, colons optional), checked in the TLS handshake instead of a CA
+        /// and the hostname. A mismatch is fatal (<see cref="FatalError"/> "tls_pin"), never retried.
+        /// Needs a runtime whose ClientWebSocket honours Options.RemoteCertificateValidationCallback
+        /// (.NET Core 2.1+, .NET 5+); Mono 6.8's ignores it (docs/unity.md).</summary>
+        public string TlsFingerprint = null;
 
         /// <summary>Every server message, in order (raised by <see cref="Poll"/>).</summary>
         public event Action<Message> MessageReceived;
@@ -114,6 +122,8 @@ namespace Pihr
 
         public void Start()
         {
+            if (!string.IsNullOrEmpty(TlsFingerprint))
+                NormalizeFingerprint(TlsFingerprint);  // a malformed pin throws here, not on the loop's thread
             lock (_lock)
             {
                 if (_loop != null)
@@ -226,6 +236,29 @@ namespace Pihr
             Stop(TimeSpan.FromSeconds(2));
         }
 
+        /// <summary>A SHA-256 fingerprint as 64 lowercase hex digits (colons, spaces, "sha256:" dropped).</summary>
+        public static string NormalizeFingerprint(string text)
+        {
+            string t = text.Trim().ToLowerInvariant();
+            if (t.StartsWith("sha256:")) t = t.Substring(7);
+            var sb = new StringBuilder();
+            foreach (char c in t)
+            {
+                if (c == ':' || char.IsWhiteSpace(c)) continue;
+                if (!Uri.IsHexDigit(c)) throw new ArgumentException("not a SHA-256 fingerprint: " + text);
+                sb.Append(c);
+            }
+            if (sb.Length != 64) throw new ArgumentException("not a SHA-256 fingerprint (64 hex digits): " + text);
+            return sb.ToString();
+        }
+
+        /// <summary>The SHA-256 of a certificate's DER bytes, lowercase hex (what <c>pihr cert</c> prints).</summary>
+        public static string Sha256Hex(X509Certificate cert)
+        {
+            using (var sha = SHA256.Create())
+                return BitConverter.ToString(sha.ComputeHash(cert.GetRawCertData())).Replace("-", "").ToLowerInvariant();
+        }
+
         // --- the loop -------------------------------------------------------------------------
 
         private async Task Run(CancellationToken stop)
@@ -239,6 +272,17 @@ namespace Pihr
                 _attempts++;
                 string reason = "closed";
                 var socket = new ClientWebSocket();
+                bool pinRefused = false;
+                if (!string.IsNullOrEmpty(TlsFingerprint))
+                {
+                    string want = NormalizeFingerprint(TlsFingerprint);
+                    socket.Options.RemoteCertificateValidationCallback = (origin, cert, chain, errors) =>
+                    {
+                        bool ok = cert != null && Sha256Hex(cert) == want;  // the pin, whatever the CA and name
+                        if (!ok) pinRefused = true;
+                        return ok;
+                    };
+                }
                 bool opened = false;
                 CancellationTokenSource connStop = CancellationTokenSource.CreateLinkedTokenSource(stop);
                 Task sender = null;
@@ -280,6 +324,12 @@ namespace Pihr
                 catch (Exception e)
                 {
                     reason = Describe(e);
+                    if (pinRefused)
+                    {
+                        _fatal = "tls_pin";
+                        reason = "the server's certificate is not the pinned one (TlsFingerprint): " + reason;
+                        Enqueue(new Note { Up = false, Reason = reason });
+                    }
                 }
                 finally
                 {

@@ -27,7 +27,7 @@ from pihr.server.study.simulator import RunConfig, run_one
 from pihr.server.sync.limits import Limits
 from pihr.server.sync.manager import SyncManager
 from tests.support.crashes import ACKNOWLEDGED, Server, check_log_after_kills, get, play_through_crashes
-from tests.support.servers import served_in_thread
+from tests.support.servers import api, served_in_thread
 
 NOTICES = frozenset({"log_unavailable", "log_restored"})
 
@@ -38,7 +38,7 @@ def _sync(spec, limits=None, **config):
 
 
 def _get(port, path):
-    return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=5).read())
+    return api(port, path)
 
 
 def _decisions(session):
@@ -252,14 +252,14 @@ def test_a_connection_that_stops_reading_does_not_hold_up_the_others():
 def test_twenty_sigkills_mid_move_each_resumed_from_the_log(tmp_path, report_figures):
     """pihr serve killed with SIGKILL 20 times mid-session and started again on the same --db."""
     spec = generate("two-user", 3, 12)
-    text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "token-u1"\n', 1) \
-        .replace('id = "u2"\n', 'id = "u2"\ntoken = "token-u2"\n', 1)
+    text = dump_scene(spec).replace('id = "u1"\n', 'id = "u1"\ntoken = "token-u1-0123456789"\n', 1) \
+        .replace('id = "u2"\n', 'id = "u2"\ntoken = "token-u2-0123456789"\n', 1)
     scene = tmp_path / "scene.toml"
     scene.write_text(text)
     db = tmp_path / "session.db"
     server = Server(scene, db)
     server.start()
-    bots = [ScriptedUser(u, f"token-{u}", movement_time=lambda d: 0.02) for u in ("u1", "u2")]
+    bots = [ScriptedUser(u, f"token-{u}-0123456789", movement_time=lambda d: 0.02) for u in ("u1", "u2")]
     kills = list(range(1, 21))
     try:
         heard = asyncio.run(play_through_crashes(server, bots, kills, len(spec.script)))

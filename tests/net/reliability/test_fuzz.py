@@ -60,7 +60,7 @@ from pihr.server.scenes.scenario import generate
 from pihr.server.session import Session, SessionConfig
 from pihr.server.store.eventlog import EventLog
 from pihr.server.sync.manager import MAX_FRAME_BYTES, Limits, SyncManager
-from tests.support.servers import serve_in_thread
+from tests.support.servers import api, connected, serve_in_thread
 
 TIMEOUT = 10.0
 """Seconds a burst's answers (or a close) may take: nothing may hang."""
@@ -79,6 +79,7 @@ TOKENS = {u: f"token-{u}" for u in USERS}
 OBJECT_IDS = [o.id for o in SCENE.objects]
 PROP_IDS = [p.id for p in SCENE.props]
 
+FAILED_HELLO = "a failed hello on a connection not joined (it closes: tests/security/test_admission.py)"
 DETERMINISTIC_CODES = {"bad_message", "hello_first", "auth", "protocol", "unknown_session", "already_joined"}
 """Errors a frame gets from the protocol edge, predictable from the frame and the connection."""
 SESSION_CODES = {"busy", "not_owner", "unknown_object", "removed", "object_busy", "no_free_prop", "script_mode",
@@ -502,6 +503,8 @@ class Figures:
     closes: Counter = field(default_factory=Counter)
     skipped: Counter = field(default_factory=Counter)
     invalid: int = 0
+    bad_tag_markers: int = 0
+    """Burst markers on connections not joined (a bad tag: ``bad_message``; a failed hello would close)."""
     violations: list = field(default_factory=list)
 
     @property
@@ -541,15 +544,18 @@ class Served:
         return f"ws://127.0.0.1:{self.port}/ws"
 
     def get(self, path: str) -> dict:
-        with urllib.request.urlopen(f"http://127.0.0.1:{self.port}{path}", timeout=TIMEOUT) as r:
-            return json.loads(r.read())
+        return api(self.port, path, TIMEOUT)
 
-    def error_rows(self) -> list[dict]:
+    def error_rows(self, kind: str = "error") -> list[dict]:
         rows, after = [], 0
-        while page := self.log.events(after=after, limit=1000, kind="error"):
+        while page := self.log.events(after=after, limit=1000, kind=kind):
             rows += page
             after = page[-1]["id"]
         return rows
+
+    def logged_errors(self) -> int:
+        """Error frames the log accounts for: a row each, or counted in a ``refused`` row."""
+        return len(self.error_rows()) + sum(sum(r["data"]["counts"].values()) for r in self.error_rows("refused"))
 
 
 @contextlib.contextmanager
@@ -606,9 +612,14 @@ class Conn:
             return [("error", "bad_message")]
         try:
             msg = parse_client(frame.payload)
-        except ValidationError:
+        except ValidationError as e:
+            if not self.joined and e.errors()[0].get("loc", ())[:1] == ("hello",):
+                return FAILED_HELLO
             return [("error", "bad_message")]
         if isinstance(msg, Hello):
+            if not self.joined and (msg.protocol.split(".")[0] != PROTOCOL_VERSION.split(".")[0]
+                                    or msg.session not in (None, SESSION_ID) or TOKENS.get(msg.user) != msg.token):
+                return FAILED_HELLO
             if msg.protocol.split(".")[0] != PROTOCOL_VERSION.split(".")[0]:
                 return [("error", "protocol")]
             if msg.session not in (None, SESSION_ID):
@@ -726,8 +737,12 @@ class Conn:
                                                     "hand": [1.0, 1.0, 0.0]}), "probe"), control=True)
         self.markers += 1
         marker = f"~{self.name}.{self.markers}~"
-        owed += await self.send(Frame("text", dump({"type": "hello", "protocol": marker, "user": "u1",
-                                                    "token": "x"}), "marker"), control=True)
+        if self.joined:  # a failed hello closes a connection that has not joined: there, a bad tag
+            owed += await self.send(Frame("text", dump({"type": "hello", "protocol": marker, "user": "u1",
+                                                        "token": "x"}), "marker"), control=True)
+        else:
+            owed += await self.send(Frame("text", dump({"type": marker}), "marker"), control=True)
+            self.fig.bad_tag_markers += 1
         got: list[tuple] = []
         session_errors: list[str] = []
         deadline = time.monotonic() + TIMEOUT
@@ -748,7 +763,8 @@ class Conn:
                 session_errors.append(item[1])
                 continue
             if item[0] == "error":
-                done = item[1] == "protocol" and item[2].endswith(f"not {marker}")
+                done = (item[1] == "protocol" and item[2].endswith(f"not {marker}")) or \
+                    (item[1] == "bad_message" and f"'{marker}'" in item[2])
                 item = item[:2]
             else:
                 done = False
@@ -788,8 +804,8 @@ class Conn:
             if code != want:
                 raise self.violation(f"closed with {code}, not {want}", repr(e)) from None
         self.joined = False
-        while self.user is not None and self.user in (await asyncio.to_thread(self.served.get, "/health"))[
-                "users_connected"]:  # the seat is freed (before the user comes back)
+        while self.user is not None and self.user in connected(await asyncio.to_thread(self.served.get, "/session")):
+            # the seat is freed (before the user comes back)
             if time.monotonic() > deadline:
                 raise self.violation(f"{self.user} still connected after its connection closed")
             await asyncio.sleep(0.005)
@@ -829,7 +845,7 @@ def test_fuzzing_the_protocol_on_a_live_server(tmp_path, report_figures):
     assert not figures.violations, figures.violations[0]
     assert figures.fuzz >= MIN_MESSAGES, figures.fuzz
     assert figures.invalid >= MIN_MESSAGES // 3, figures.invalid  # the fuzz is mostly garbage
-    assert figures.errors["bad_message"] == figures.invalid
+    assert figures.errors["bad_message"] == figures.invalid + figures.bad_tag_markers
     assert set(figures.closes) <= {CLOSE_OVERSIZE, CLOSE_BAD_UTF8} and figures.closes[CLOSE_OVERSIZE] > 0
     assert figures.received["offset"] > 0 and figures.received["welcome"] > 0
 
@@ -871,9 +887,9 @@ def fuzz_one_server(loop, served: Served, rounds: int, figures: Figures) -> None
         alive(served)
         received = sum(figures.errors.values()) - errors_before
         deadline = time.monotonic() + TIMEOUT
-        while len(rows := served.error_rows()) < received and time.monotonic() < deadline:
+        while (rows := served.logged_errors()) < received and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert len(rows) == received, f"{len(rows)} error events logged for {received} error frames sent"
+        assert rows == received, f"{rows} error frames logged for {received} error frames sent"
     finally:
         with contextlib.suppress(Exception):
             run(*(c.close() for c in conns))
@@ -1031,7 +1047,7 @@ def test_a_user_who_left_while_holding_a_prop_can_join_again(tmp_path):
         _steps(served, [{"type": "pick", "object": "V1"}, {"type": "reset_done"}, {"type": "grabbed"}])
         assert served.sync.session.users["u1"].phase == "holding"
         deadline = time.monotonic() + TIMEOUT
-        while served.get("/health")["users_connected"]:
+        while connected(served.get("/session")):
             assert time.monotonic() < deadline
             time.sleep(0.01)
         again = _steps(served, [{"type": "pose", "seq": 1, "t": 0.0, "hand": [1.0, 1.0, 0.0]}])

@@ -110,8 +110,8 @@ def test_limits_are_checked_and_reach_uvicorn_and_the_cli():
     with pytest.raises(ValueError, match="queue_hard < queue_soft"):
         Limits(queue_soft=10, queue_hard=5)
     settings = Limits(max_frame_bytes=1000, ping_interval_s=3, ping_timeout_s=4).uvicorn_settings()
-    assert settings == {"ws_max_size": 1000, "ws_ping_interval": 3, "ws_ping_timeout": 4,
-                        "ws_per_message_deflate": False}
+    assert settings.items() >= {"ws_max_size": 1000, "ws_ping_interval": 3, "ws_ping_timeout": 4,
+                                "ws_per_message_deflate": False, "timeout_keep_alive": 5.0}.items()
     import argparse
 
     from pihr.server.cli.options import limits_from

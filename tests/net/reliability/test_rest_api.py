@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import time
 import re
 import urllib.error
 import urllib.parse
@@ -29,6 +30,8 @@ from dataclasses import dataclass
 import pytest
 import schemathesis
 import websockets
+
+from pihr.server.sync.limits import CLOSE_AUTH
 from hypothesis import HealthCheck, given, settings
 
 from pihr.protocol import PROTOCOL_VERSION
@@ -38,7 +41,7 @@ from pihr.server.scenes.scenario import generate
 from pihr.server.session import Session, SessionConfig
 from pihr.server.store.eventlog import EventLog
 from pihr.server.sync.manager import Limits, SyncManager
-from tests.support.servers import serve_in_thread
+from tests.support.servers import ADMIN, connected, serve_in_thread
 
 TIMEOUT = 10.0
 SCENE = generate("two-user", 3, 3)
@@ -69,9 +72,10 @@ class Live:
         return f"http://127.0.0.1:{self.port}"
 
     def get(self, path: str, **query) -> tuple[int, bytes]:
+        """With the experimenter's token, as every client of the API must send it."""
         url = self.base + path + ("?" + urllib.parse.urlencode(query) if query else "")
         try:
-            with urllib.request.urlopen(url, timeout=TIMEOUT) as r:
+            with urllib.request.urlopen(urllib.request.Request(url, headers=ADMIN), timeout=TIMEOUT) as r:
                 return r.status, r.read()
         except urllib.error.HTTPError as e:
             return e.code, e.read()
@@ -90,12 +94,16 @@ class Live:
 
 
 async def _fill(url: str) -> None:
-    """Log FILL real error events: garbage on a connection that never joins."""
+    """Log FILL real error events: the session's refusals (a pick of an unknown object) for a
+    joined user (the edge's refusals, such as garbage, are counted in ``refused`` rows instead)."""
+    user, token = next(iter(TOKENS.items()))
     async with websockets.connect(url, open_timeout=TIMEOUT, max_queue=None) as ws:
+        await ws.send(json.dumps({"type": "hello", "protocol": "1.0", "user": user, "token": token}))
         for i in range(FILL):
-            await ws.send("{" if i % 2 else json.dumps({"type": "pose", "seq": i, "t": 0.0, "hand": [1, 1, 0]}))
-        for _ in range(FILL):
-            assert json.loads(await asyncio.wait_for(ws.recv(), TIMEOUT))["type"] == "error"
+            await ws.send(json.dumps({"type": "pick", "object": "V999"}))
+        errors = 0
+        while errors < FILL:
+            errors += json.loads(await asyncio.wait_for(ws.recv(), TIMEOUT))["type"] == "error"
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +123,7 @@ def live(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def api(live):
-    return schemathesis.openapi.from_url(f"{live.base}/openapi.json", timeout=TIMEOUT)
+    return schemathesis.openapi.from_url(f"{live.base}/openapi.json", timeout=TIMEOUT, headers=ADMIN)
 
 
 def _as_int(value) -> int | None:
@@ -175,7 +183,7 @@ def test_an_operation_conforms_to_its_openapi(live, api, path, method, mode, rep
     @settings(max_examples=150 if path == "/events" else 10, derandomize=True, database=None, deadline=None,
               suppress_health_check=list(HealthCheck))
     def check(case):
-        response = case.call_and_validate(timeout=TIMEOUT)  # schemathesis' checks, 5xx included
+        response = case.call_and_validate(headers=ADMIN, timeout=TIMEOUT)  # schemathesis' checks, 5xx included
         statuses[response.status_code] += 1
         assert response.status_code < 500, (case.query, response.status_code)
         if mode == "positive":
@@ -266,8 +274,16 @@ def test_refused_logins_and_moves_are_logged_with_their_code_and_user_and_no_tok
             errors, seen = [], []
             for frame in [hello("u1", "token-wrong"),      # a wrong token
                           hello("u1", TOKENS["u2"]),       # another user's token
-                          hello("u2", TOKENS["u1"]),       # ...the other way round, for a connected user
-                          hello("u1", TOKENS["u1"]),       # right: joins
+                          hello("u2", TOKENS["u1"])]:      # ...the other way round, for a connected user
+                async with websockets.connect(url, open_timeout=TIMEOUT) as guess:  # one guess a connection
+                    await guess.send(frame)
+                    msg = await answer(guess)
+                    seen.append(msg)
+                    errors.append(msg)
+                    with pytest.raises(websockets.ConnectionClosed) as closed:
+                        await answer(guess)
+                    assert closed.value.rcvd.code == CLOSE_AUTH
+            for frame in [hello("u1", TOKENS["u1"]),       # right: joins
                           hello("u1", TOKENS["u1"]),       # replayed on the same connection
                           json.dumps({"type": "pick", "object": "V6"})]:  # u2's object
                 await x.send(frame)
@@ -275,17 +291,24 @@ def test_refused_logins_and_moves_are_logged_with_their_code_and_user_and_no_tok
                 seen.append(msg)
                 if msg["type"] == "error":
                     errors.append(msg)
-            health = await asyncio.to_thread(live.json, "/health")
+            health = await asyncio.to_thread(live.json, "/session")
             return errors, seen, health
 
     errors, seen, health = asyncio.run(asyncio.wait_for(main(), 30))
     assert [m["type"] for m in seen] == ["error"] * 3 + ["welcome"] + ["error"] * 2
     assert [e["code"] for e in errors] == ["auth", "auth", "auth", "already_joined", "not_owner"]
-    assert health["users_connected"] == ["u1", "u2"]  # the refused hellos took nobody's seat
+    assert connected(health) == ["u1", "u2"]  # the refused hellos took nobody's seat
+    # the session's refusal is a row; the edge's are counted in ``refused`` rows, failed logins
+    # nobody's (not the user they tried to be), the replayed hello u1's
     rows = live.all_events(kind="error", after=last)
-    assert [(r["data"]["code"], r["data"]["message"]) for r in rows] == [(e["code"], e["message"]) for e in errors]
-    # failed logins are nobody's (not the user they tried to be); the rest are u1's
-    assert [r["user"] for r in rows] == [None, None, None, "u1", "u1"]
+    assert [(r["data"]["code"], r["data"]["message"], r["user"]) for r in rows] == \
+        [(errors[-1]["code"], errors[-1]["message"], "u1")]
+    deadline = time.monotonic() + TIMEOUT
+    while len(live.all_events(kind="refused", after=last)) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    refused = sorted((code, n, r["user"] or "") for r in live.all_events(kind="refused", after=last)
+                     for code, n in r["data"]["counts"].items())
+    assert refused == [("already_joined", 1, "u1"), ("auth", 1, ""), ("auth", 1, ""), ("auth", 1, "")]
     everything = json.dumps([live.all_events(), live.json("/session"), live.json("/health"), live.json("/metrics"),
                              seen])
     for token in [*TOKENS.values(), "token-wrong"]:

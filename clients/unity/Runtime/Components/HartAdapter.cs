@@ -41,6 +41,8 @@ namespace Pihr.Components
         public string token = "";
         [Tooltip("Leave empty when the server runs one session")]
         public string session = "";
+        [Tooltip("wss:// only: the SHA-256 fingerprint pihr cert printed (the one server certificate to trust)")]
+        public string tlsFingerprint = "";
         public bool connectOnEnable = true;
 
         [Header("Table calibration")]
@@ -125,6 +127,7 @@ namespace Pihr.Components
         {
             Disconnect();
             Client = new Client(serverUrl, user, token, string.IsNullOrEmpty(session) ? null : session);
+            Client.Connection.TlsFingerprint = string.IsNullOrEmpty(tlsFingerprint) ? null : tlsFingerprint;
             Client.Connected += n => onConnected.Invoke();
             Client.Disconnected += why =>
             {

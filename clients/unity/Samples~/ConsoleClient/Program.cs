@@ -47,6 +47,8 @@ namespace Pihr.Samples.ConsoleClient
         /// detection; the local warp then follows reset_clear, the place plan and state alone).</summary>
         public bool SendEvents = true;
         public double Tolerance = 1e-6;
+        /// <summary>wss:// only: the SHA-256 of the server's certificate to trust (what `pihr cert` printed).</summary>
+        public string TlsFingerprint;
 
         public static Options Parse(string[] args)
         {
@@ -76,6 +78,7 @@ namespace Pihr.Samples.ConsoleClient
                     case "--no-idle-poses": o.StreamIdle = false; break;
                     case "--no-events": o.SendEvents = false; break;
                     case "--restart-warp": o.RestartWarp = true; break;
+                    case "--tls-fingerprint": o.TlsFingerprint = next(); break;
                     default: throw new ArgumentException("unknown option " + a);
                 }
             }
@@ -131,6 +134,7 @@ namespace Pihr.Samples.ConsoleClient
             _client = new Client(o.Url, o.User, o.Token, o.Session);
             _client.Connection.InitialBackoff = TimeSpan.FromSeconds(0.1);
             _client.Connection.MaxBackoff = TimeSpan.FromSeconds(2);
+            _client.Connection.TlsFingerprint = o.TlsFingerprint;
             _client.MessageReceived += m => { if (_firstMessage == null) _firstMessage = m.Type; };
             _client.Welcomed += OnWelcome;
             _client.TaskReceived += t => _tasks++;
