@@ -329,6 +329,8 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                 frames = received.frames
                 if journal is not None and received.record is not None:  # committed before any answer goes out
                     frames = frames + journal.commit(received.record)
+                if received.delay_s:  # a wrong token from an address in back-off: known wrong only late
+                    await asyncio.sleep(received.delay_s)
                 await dispatch(frames, conn)
                 if received.close is not None:  # a failed hello: one guess per connection
                     await end(*received.close)

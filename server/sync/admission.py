@@ -9,8 +9,11 @@ consults it, the app closes what it is told to. The rules (numbers in ``limits.L
   can never keep a user with a valid token out, even from the same address (NAT, loopback);
 - a connection's hello deadline counts from its opening, whatever it sends meanwhile;
 - each failed hello closes its connection (one guess per connection), and an address with
-  ``auth_failures`` failed hellos within ``auth_window_s`` is in back-off: its new connections
-  are closed at once until the window has passed.
+  ``auth_failures`` failed hellos within ``auth_window_s`` is in back-off: a failed hello from it
+  is answered (error, close) only ``backoff_delay_s`` later, while the connection keeps its place
+  in the address's pool of ``max_unjoined_per_address``. So a guesser gets at most that many
+  answers per delay, and a valid hello from the same address (NAT, loopback) is still let in at
+  once: back-off slows the wrong tokens, never the right one.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-from pihr.server.sync.limits import CLOSE_BACKOFF, CLOSE_FULL, Limits
+from pihr.server.sync.limits import CLOSE_FULL, Limits
 
 
 @dataclass(frozen=True)
@@ -42,9 +45,6 @@ class Admission:
     def open(self, conn: str, address: str | None, now: float, joined: int) -> Admit:
         """A new connection from ``address``, with ``joined`` connections holding users."""
         lim = self.limits
-        if self.backed_off(address, now):
-            left = self._failures[address][0] + lim.auth_window_s - now
-            return Admit(close=(CLOSE_BACKOFF, f"too many failed hellos from this address; try again in {left:.0f} s"))
         if joined >= lim.max_connections:
             return Admit(close=(CLOSE_FULL, f"the server has {lim.max_connections} connections"))
         evict: list[str] = []
@@ -67,12 +67,15 @@ class Admission:
     def joined(self, conn: str) -> None:
         self.pending.pop(conn, None)
 
-    def failed(self, conn: str, now: float) -> None:
-        """A failed hello on ``conn``: counted against its address."""
+    def failed(self, conn: str, now: float) -> float:
+        """A failed hello on ``conn``: counted against its address. Returns how long to wait before
+        answering it: 0, or ``backoff_delay_s`` while the address is in back-off."""
         address = self.addresses.get(conn)
+        late = self.backed_off(address, now)
         q = self._failures.setdefault(address, deque())
         q.append(now)
         self._expire(address, now)
+        return self.limits.backoff_delay_s if late else 0.0
 
     def backed_off(self, address: str | None, now: float) -> bool:
         self._expire(address, now)

@@ -18,8 +18,7 @@ CLOSE_AUTH = 4401
 """Close code after a failed ``hello`` (wrong token, unknown user, other protocol or session, a
 hello that does not parse): one guess per connection (like HTTP 401)."""
 CLOSE_BACKOFF = 4429
-"""Close code for a new connection from an address in back-off (too many failed hellos lately),
-and for the oldest not-joined connection closed to make room (like HTTP 429)."""
+"""Close code for the oldest not-joined connection, closed to make room (like HTTP 429)."""
 MAX_ECHO_BYTES = 200
 """At most this much of a client's input is quoted in an error message or a log row: a 60 KB
 bad tag must not become 60 KB of log."""
@@ -65,10 +64,12 @@ class Limits:
     """The same, per client address: the newcomer closes that address's oldest not-joined one."""
     auth_failures: int = 8
     """Failed hellos from one address within ``auth_window_s`` that put it in back-off: while so
-    many are in the window, new connections from the address are closed at once (4429). Each
-    failed hello closes its connection (4401), so an address gets at most this many token guesses
-    per window."""
+    many are in the window, each further failed hello from it is answered (and its connection
+    closed, 4401) only ``backoff_delay_s`` later. A valid hello is never delayed."""
     auth_window_s: float = 10.0
+    backoff_delay_s: float = 2.0
+    """In back-off, a wrong token is known wrong only this late, and the address holds at most
+    ``max_unjoined_per_address`` connections: at most 4 guesses per 2 s."""
     refused_log_interval_s: float = 1.0
     """Refused frames (unparseable, over the flood limit, before hello, failed hellos) are not
     written one row each: per connection they are counted by code and written as one ``refused``

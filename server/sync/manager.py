@@ -68,6 +68,9 @@ class Received:
     frames: list[Outgoing]
     record: Record | None
     close: tuple[int, str] | None = None
+    delay_s: float = 0.0
+    """Wait this long before sending ``frames`` and closing: a failed hello from an address in
+    back-off (``admission``)."""
 
 
 HELLO_REFUSALS = frozenset({"auth", "protocol", "unknown_session", "full"})
@@ -170,22 +173,22 @@ class SyncManager:
                 refused = [parsed]
                 bad_hello = user is None and parsed.message.message.startswith("hello.")
         if refused is not None:
-            close = self._failed_hello(conn, now) if bad_hello else None
-            return Received(refused, Record(now, user, None, refused, conn, True) if refused else None, close)
+            close, delay = self._failed_hello(conn, now) if bad_hello else (None, 0.0)
+            return Received(refused, Record(now, user, None, refused, conn, True) if refused else None, close, delay)
         frames = self._handle(conn, parsed, now)
         self.version += 1
         codes = [f.message.code for f in frames if f.message.type == "error"]
         edge = len(frames) == 1 and bool(codes) and codes[0] in EDGE_REFUSALS
-        close = None
+        close, delay = None, 0.0
         if user is None and isinstance(parsed, Hello) and edge and codes[0] in HELLO_REFUSALS:
-            close = (CLOSE_FULL, "the server is full") if codes[0] == "full" else self._failed_hello(conn, now)
-        return Received(frames, Record(now, user, parsed, frames, conn, edge), close)
+            close, delay = ((CLOSE_FULL, "the server is full"), 0.0) if codes[0] == "full" else \
+                self._failed_hello(conn, now)
+        return Received(frames, Record(now, user, parsed, frames, conn, edge), close, delay)
 
-    def _failed_hello(self, conn: str, now: float) -> tuple[int, str]:
+    def _failed_hello(self, conn: str, now: float) -> tuple[tuple[int, str], float]:
         """A hello that failed on a connection not joined: counted against its address, and the
-        connection is to be closed (one guess per connection)."""
-        self.admission.failed(conn, now)
-        return (CLOSE_AUTH, "hello refused")
+        connection is to be closed (one guess per connection), after the back-off's delay."""
+        return (CLOSE_AUTH, "hello refused"), self.admission.failed(conn, now)
 
     def _throttle(self, conn: str, now: float) -> list[Outgoing] | None:
         """None when ``conn`` may send this message; else what to answer (an error at most once a

@@ -9,7 +9,7 @@ from pihr.server.engine import make_planner
 from pihr.server.scenes.scenario import generate
 from pihr.server.session import Session, SessionConfig
 from pihr.server.sync.admission import Admission
-from pihr.server.sync.limits import CLOSE_AUTH, CLOSE_BACKOFF, CLOSE_FULL, Limits
+from pihr.server.sync.limits import CLOSE_AUTH, CLOSE_FULL, Limits
 from pihr.server.sync.manager import SyncManager
 
 
@@ -62,9 +62,22 @@ def test_a_failed_hello_closes_its_connection_and_repeated_failures_back_off_the
         received = m.receive(f"g{i}", hello(token="guess-guess-guess"), float(i))
         assert [f.message.code for f in received.frames] == ["auth"] and received.close[0] == CLOSE_AUTH
         m.disconnect(f"g{i}")
-    assert m.connect("g3", "10.0.0.66", 3.0).close[0] == CLOSE_BACKOFF  # in back-off: closed at once
-    assert m.connect("other", "10.0.0.7", 3.0).close is None  # another address is not
-    assert m.connect("g4", "10.0.0.66", 12.5).close is None  # the window passed
+    # in back-off: a wrong token is answered late, a right one from the same address at once
+    assert m.connect("g3", "10.0.0.66", 3.0).close is None
+    late = m.receive("g3", hello(token="guess-guess-guess"), 3.0)
+    assert late.close[0] == CLOSE_AUTH and late.delay_s == lim.backoff_delay_s
+    m.disconnect("g3")
+    m.connect("user", "10.0.0.66", 3.5)
+    welcome = m.receive("user", hello(), 3.5)
+    assert [f.message.type for f in welcome.frames][:1] == ["welcome"] and welcome.delay_s == 0.0
+    assert welcome.close is None
+    m.disconnect("user")
+    m.connect("other", "10.0.0.7", 3.0)  # another address is not in back-off
+    assert m.receive("other", hello(token="guess-guess-guess"), 3.0).delay_s == 0.0
+    m.disconnect("other")
+    m.connect("g4", "10.0.0.66", 13.5)  # the window passed
+    assert m.receive("g4", hello(token="guess-guess-guess"), 13.5).delay_s == 0.0
+    m.disconnect("g4")
     for frame in (json.dumps({"type": "hello", "protocol": "1.0", "user": "u1"}),  # a bad hello
                   json.dumps({"type": "hello", "protocol": "9.0", "user": "u1", "token": "token-u1"})):
         m.connect("h", "10.0.0.8", 20.0)
