@@ -10,11 +10,13 @@ the WebSocket layer itself (uvicorn's ``ws_max_size``), which closes with code 1
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hmac
 import itertools
 import json
 import re
 import secrets
+import threading
 import time
 from collections import deque
 from collections.abc import Iterable
@@ -143,7 +145,13 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     ``allow_hosts`` in ``Host`` (default: ``guard.default_hosts()``), and a browser's WebSocket
     must come from the server's own origin or one of ``allow_origins`` (``guard.HostOriginGuard``).
     No CORS: no other origin may read the API."""
-    app = FastAPI(title="pihr", description="Proxy-importance haptic retargeting server",
+    @contextlib.asynccontextmanager
+    async def lifespan(_app: FastAPI):
+        yield
+        if journal is not None:  # the refused frames still counted go in their rows
+            journal.flush_due(time.monotonic() - t0, everything=True)
+
+    app = FastAPI(lifespan=lifespan, title="pihr", description="Proxy-importance haptic retargeting server",
                   docs_url=None, redoc_url=None, openapi_url=None)  # served below, behind the token
     app.state.admin_token = admin_token = admin_token or secrets.token_urlsafe(16)
     app.add_middleware(HostOriginGuard, hosts=default_hosts() if allow_hosts is None else allow_hosts,
@@ -152,6 +160,8 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     app.state.viewer_token = viewer_token = viewer_token or secrets.token_urlsafe(12)
     page = VIEW_PAGE.read_text(encoding="utf-8")
     viewers: set[int] = set()
+    readers = threading.Lock()
+    """Held while an ``/events`` page is read and built (in FastAPI's threadpool)."""
     outboxes: dict[str, Outbox] = {}
     ids = itertools.count(1)
     limits = sync.limits
@@ -252,7 +262,8 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
         page happens on the event loop, where the poses are answered."""
         if log is None:
             return Response('{"events":[],"logging":false}', media_type="application/json")
-        return Response(log.events_json(after, limit, kind), media_type="application/json")
+        with readers:  # one page built at a time: readers in parallel would take the interpreter from the poses
+            return Response(log.events_json(after, limit, kind), media_type="application/json")
 
     @app.get("/openapi.json", include_in_schema=False, dependencies=admin)
     async def openapi() -> JSONResponse:

@@ -17,11 +17,10 @@ import sqlite3
 from pydantic import BaseModel
 
 from pihr.protocol import ErrorMsg
-
 from pihr.server.session.machine import Interaction
 from pihr.server.session.snapshot import SnapshotMismatch, restore, snapshot
 from pihr.server.store.eventlog import EventLog
-from pihr.server.sync.manager import _echo, Outgoing, Record, SyncManager, public_scene, token_hash
+from pihr.server.sync.manager import Outgoing, Record, SyncManager, _echo, public_scene, token_hash
 
 LOGGED_OUT = {"welcome": "join", "task": "task", "plan": "plan", "reset_prompt": "reset_prompt",
               "reset_clear": "reset_done", "error": "error"}
@@ -187,37 +186,71 @@ class Journal:
             self.notices.append(("log_unavailable", f"the session log {self.log.path} cannot be written ({error}); "
                                                     f"the session goes on in memory and is written when it can be"))
 
-    # --- refused frames: counted, one row per connection per interval ----------------------------
+    # --- refused frames: counted, one row per interval per user, or per address ---------------
 
     def _refuse(self, record: Record) -> None:
-        """A frame refused at the edge: counted; a ``refused`` row is written for the connection
-        when its last one is ``refused_log_interval_s`` old (so the first at once), else later."""
+        """A frame refused at the edge: counted, and a ``refused`` row written when the last one of
+        its bucket is ``refused_log_interval_s`` old (so the first at once), else later. A joined
+        user's refusals are its own bucket; those of connections not joined are their address's,
+        however many connections it opens and closes (a flood of short-lived guessing connections
+        costs one row a second, not one a connection)."""
         conn = record.conn or "?"
-        r = self._refused.setdefault(conn, {"counts": {}, "written": float("-inf"), "user": record.user})
-        if r["user"] != record.user:  # the connection joined since: what came before is not the user's
-            self._write_refused(record.now, conn)
-            r["user"], r["written"] = record.user, float("-inf")
+        key = self._bucket(conn, record.user)
+        r = self._refused.setdefault(key, {"counts": {}, "written": float("-inf"), "user": record.user,
+                                           "conns": set()})
+        r["conns"].add(conn)
         for f in record.frames:
             if f.message.type == "error":
                 r["counts"][f.message.code] = r["counts"].get(f.message.code, 0) + 1
                 r["message"] = _echo(f.message.message)
         if record.now - r["written"] >= self.sync.limits.refused_log_interval_s:
-            self._write_refused(record.now, conn)
+            self._write_refused(record.now, key)
 
-    def _write_refused(self, now: float, conn: str) -> None:
-        r = self._refused[conn]
+    def _bucket(self, conn: str, user: str | None) -> str:
+        if user is not None:
+            return f"user {user} on {conn}"
+        return f"address {self.sync.admission.addresses.get(conn)}"
+
+    def _write_refused(self, now: float, key: str) -> None:
+        r = self._refused[key]
         if not r["counts"]:
             return
         r["written"] = now
-        data = {"conn": conn, "counts": r["counts"], "last": r.get("message", "")}
-        r["counts"] = {}
+        where = {"conn": next(iter(r["conns"]))} if r["user"] is not None else \
+            {"address": key.removeprefix("address "), "connections": len(r["conns"])}
+        data = {**where, "counts": r["counts"], "last": r.get("message", "")}
+        r["counts"], r["conns"] = {}, set()
         self._write(now, [(r["user"], "refused", data)], None, [])
 
     def closed(self, now: float, conn: str) -> None:
-        """``conn`` closed: its refused frames not written yet go in one last row."""
-        if conn in self._refused:
-            self._write_refused(now, conn)
-            del self._refused[conn]
+        """``conn`` closed: its user's refusals not written yet go in one last row; its address's
+        too when no other connection of the address is waiting, else with the address's next row
+        (``flush_due``): a flood of overlapping connections costs a row a second, not one each."""
+        user = self.sync.conn_user.get(conn)
+        if user is not None:
+            key = self._bucket(conn, user)
+            if key in self._refused:
+                self._write_refused(now, key)
+                del self._refused[key]
+        key = self._bucket(conn, None)
+        address = self.sync.admission.addresses.get(conn)
+        if key in self._refused and not any(a == address for c, (a, _) in self.sync.admission.pending.items()
+                                            if c != conn):
+            self._write_refused(now, key)
+            del self._refused[key]
+        self.flush_due(now)
+
+    def flush_due(self, now: float, everything: bool = False) -> None:
+        """Write the buckets whose last row is an interval old (all of them: ``everything``, as the
+        server stops); an address's bucket is dropped once written with none of its connections
+        left waiting, so the buckets stay as few as the addresses that are refused now."""
+        waiting = {a for a, _ in self.sync.admission.pending.values()}
+        for key in list(self._refused):
+            r = self._refused[key]
+            if everything or now - r["written"] >= self.sync.limits.refused_log_interval_s:
+                self._write_refused(now, key)
+                if r["user"] is None and key.removeprefix("address ") not in {str(a) for a in waiting}:
+                    del self._refused[key]
 
     def leave(self, now: float, user: str, conn: str, why: str = "closed") -> None:
         self._write(now, [(user, "leave", {"conn": conn, "why": why})], None, [])

@@ -11,19 +11,27 @@ from pihr.server.sync.limits import MAX_ECHO_BYTES
 from tests.security.test_admission import hello, make
 
 
-def test_a_flood_of_refused_frames_is_one_row_per_connection_per_second_with_counts(tmp_path):
+def test_a_flood_of_refused_frames_is_one_row_per_address_per_second_with_counts(tmp_path):
     m = make()
     log = EventLog(tmp_path / "log.db")
     journal = Journal(log, m)
-    for i in range(300):  # 3 s of 100 bad frames a second, on the injected clock
+    m.connect("steady", "10.0.0.9", 0.0)  # one connection of the address stays open throughout
+    for i in range(300):  # 3 s of 100 bad frames a second, on the injected clock, over 30 more connections
         now = i / 100
-        received = m.receive("x", "{}" if i % 2 else "not json", now)
+        conn = f"x{i // 10}"
+        if i % 10 == 0:
+            m.connect(conn, "10.0.0.9", now)
+        received = m.receive(conn, "{}" if i % 2 else "not json", now)
         assert [f.message.code for f in received.frames] == ["bad_message"]  # the client still hears
         journal.commit(received.record)
+        if i % 10 == 9:
+            journal.closed(now, conn)
+            m.disconnect(conn)
     rows = log.events(kind="refused", limit=1000)
-    assert 3 <= len(rows) <= 4 and all(r["data"]["conn"] == "x" for r in rows)
-    journal.closed(3.0, "x")
+    assert 3 <= len(rows) <= 4 and all(r["data"]["address"] == "10.0.0.9" for r in rows)  # not one a connection
+    journal.closed(3.0, "steady")  # the address's last connection: what is left goes out
     rows = log.events(kind="refused", limit=1000)
+    assert sum(r["data"]["connections"] for r in rows) >= 30  # every connection counted (one across a row twice)
     assert sum(r["data"]["counts"]["bad_message"] for r in rows) == 300  # nothing lost
     assert log.events(kind="error") == []
     log.close()

@@ -303,12 +303,17 @@ def test_refused_logins_and_moves_are_logged_with_their_code_and_user_and_no_tok
     rows = live.all_events(kind="error", after=last)
     assert [(r["data"]["code"], r["data"]["message"], r["user"]) for r in rows] == \
         [(errors[-1]["code"], errors[-1]["message"], "u1")]
+    def refused() -> Counter:  # (code, user) → frames, over the rows (an address's guesses share rows)
+        out: Counter = Counter()
+        for r in live.all_events(kind="refused", after=last):
+            for code, n in r["data"]["counts"].items():
+                out[(code, r["user"] or "")] += n
+        return out
+
     deadline = time.monotonic() + TIMEOUT
-    while len(live.all_events(kind="refused", after=last)) < 4 and time.monotonic() < deadline:
+    while sum(refused().values()) < 4 and time.monotonic() < deadline:
         time.sleep(0.01)
-    refused = sorted((code, n, r["user"] or "") for r in live.all_events(kind="refused", after=last)
-                     for code, n in r["data"]["counts"].items())
-    assert refused == [("already_joined", 1, "u1"), ("auth", 1, ""), ("auth", 1, ""), ("auth", 1, "")]
+    assert refused() == {("already_joined", "u1"): 1, ("auth", ""): 3}
     everything = json.dumps([live.all_events(), live.json("/session"), live.json("/health"), live.json("/metrics"),
                              seen])
     for token in [*TOKENS.values(), "token-wrong"]:
