@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import os
-import secrets
 import sys
 from pathlib import Path
 
@@ -87,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     from pihr.server.scenes.scene_file import load_scene
     from pihr.server.store.eventlog import EventLog
     from pihr.server.store.journal import LogMismatch, identity, open_log, stored_token_hashes
-    from pihr.server.sync.build import build_sync
+    from pihr.server.sync.build import build_sync, new_token
 
     spec = with_rule(load_scene(args.scene), args)
     if args.mode == "script" and not spec.script:
@@ -127,9 +125,9 @@ def run(args: argparse.Namespace) -> int:
     # Neither the viewer's nor the experimenter's token is written to the log: given (flag or
     # environment) it holds over restarts; else a new one is made at each start and printed once.
     log.delete_meta(["viewer_token"])  # a log of an older pihr kept it in clear
-    viewer = args.viewer_token or os.environ.get("PIHR_VIEWER_TOKEN") or secrets.token_urlsafe(18)
+    viewer = args.viewer_token or os.environ.get("PIHR_VIEWER_TOKEN") or new_token()
     print(f"pihr: live view (read-only) {http_scheme}://{args.host}:{args.port}/view?token={viewer}")
-    admin = args.admin_token or os.environ.get("PIHR_ADMIN_TOKEN") or secrets.token_urlsafe(18)
+    admin = args.admin_token or os.environ.get("PIHR_ADMIN_TOKEN") or new_token()
     if admin != args.admin_token and admin != os.environ.get("PIHR_ADMIN_TOKEN"):  # made here: say it once
         print(f"pihr: admin token {admin}  (Authorization: Bearer … on /session, /events, /metrics, /docs)")
     sys.stdout.flush()

@@ -12,6 +12,12 @@ from pihr.server.sync.limits import Limits
 from pihr.server.sync.manager import SyncManager
 
 
+def new_token() -> str:
+    """A random token (144 bits) that a shell passes as it is: URL-safe, and never starting with
+    ``-``, which ``pihr track --token`` would take for an option."""
+    return "t" + secrets.token_urlsafe(18)
+
+
 def build_sync(spec: SceneSpec, method: str, strategy: str, mode: str, token_factory: Callable[[], str] | None = None,
                known_tokens: dict[str, str] | None = None, limits: Limits | None = None,
                settings: EngineSettings | None = None,
@@ -19,7 +25,7 @@ def build_sync(spec: SceneSpec, method: str, strategy: str, mode: str, token_fac
     """The SyncManager for ``spec`` and the users' tokens: each from the scene file, else the one the
     log remembers (``known_tokens``; or only its hash, ``known_hashes``: then None, as the token
     cannot be shown again), else a new random one (never the same as another user's)."""
-    make = token_factory or (lambda: secrets.token_urlsafe(18))
+    make = token_factory or new_token
     known = known_tokens or {}
     hashes = known_hashes or {}
     tokens: dict[str, str | None] = {}

@@ -101,3 +101,15 @@ def test_pihr_serve_writes_no_token_to_its_log_and_prints_each_once(tmp_path):
         assert token.encode() not in stored, token
     assert out.count(secrets_["PIHR_VIEWER_TOKEN"]) == 1  # the view link, once
     assert secrets_["PIHR_ADMIN_TOKEN"] not in out  # given by the experimenter: not echoed
+
+
+def test_a_generated_token_is_one_a_shell_passes_as_it_is():
+    """``pihr track --token T`` must take every token ``pihr serve`` prints: never one that starts
+    with ``-`` (argparse would read an option), only URL-safe characters, 144 bits of randomness."""
+    import re
+
+    from pihr.server.sync.build import new_token
+
+    tokens = [new_token() for _ in range(2000)]
+    assert all(re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]{24}", t) for t in tokens), tokens[:3]
+    assert len(set(tokens)) == len(tokens)
