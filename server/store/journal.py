@@ -98,8 +98,9 @@ class Journal:
         self.notices: list[tuple[str, str]] = []
         """(code, message) for every user, when the log fails or comes back; the app sends them."""
         self._refused: dict[str, dict] = {}
-        """conn → its refused frames not written yet: counts by code, the last message, who, and
-        when its last ``refused`` row was written."""
+        """Bucket (a joined user's connection, or an address for connections not joined) → its
+        refused frames not written yet: counts by code, the last message, the connections, who,
+        and when its last ``refused`` row was written."""
 
     def commit(self, record: Record) -> list[Outgoing]:
         """Log one frame's record (``SyncManager.receive``): the message, if it parsed, and its
