@@ -7,7 +7,8 @@ Every row starts its own ``pihr serve`` on loopback (a generated two-user scene 
 server process, and given as a ratio. The heavy attackers run in a process of their own (this
 module with ``--attacker``), from 127.0.0.2 where a lab's other machine would be (row 1: from the
 user's own address, as behind a NAT), so that they neither share this process's CPU nor its
-address. Each row then checks the fixed behaviour (docs/reliability.md, "Security"):
+address, at nice 19 (``--attacker-nice``), so that they take from the server only what an
+attacker on another machine could: its work, not its cores. Each row then checks the fixed behaviour (docs/reliability.md, "Security"):
 
  1. 64 tokenless sockets sending ``{}`` every 5 s (each reconnecting 1 s after it is closed): the
     user, closed and rejoined every few seconds, always gets ``welcome``.
@@ -280,10 +281,22 @@ def _log_check(r: dict) -> dict:
 
 # --- attackers in their own process --------------------------------------------------------------
 
+ATTACKER_NICE = 19
+"""The attacker processes' niceness (``--attacker-nice``). An attacker on another machine of the
+lab network takes none of the server's CPU; on loopback, on a 2-core machine, it would take it
+from the server and the user's client, and the ratio would measure the machine, not the server.
+Niced, it still sends at its full rate while a core is free (its figures say what it sent);
+``--attacker-nice 0`` gives the figures with it competing."""
+
+
+def _attacker_command() -> list[str]:
+    return [*(["nice", "-n", str(ATTACKER_NICE)] if ATTACKER_NICE else []), sys.executable, "-m", "pihr.bench.attacks"]
+
+
 async def _attacker_process(kind: str, port: int, seconds: float, *extra: str) -> dict:
     """Run ``--attacker kind`` in a process of its own; its figures (its last stdout line)."""
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "pihr.bench.attacks", "--attacker", kind, "--port", str(port),
+        *_attacker_command(), "--attacker", kind, "--port", str(port),
         "--seconds", str(seconds), *extra, cwd=REPO, stdout=asyncio.subprocess.PIPE,
         env={**os.environ, "PIHR_ADMIN_TOKEN": ADMIN})
     out, _ = await proc.communicate()
@@ -700,7 +713,7 @@ def row7(tmp: Path, q: bool) -> dict:
 
     async def attack() -> dict:
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "pihr.bench.attacks", "--attacker", "slowloris", "--port", str(srv.port),
+            *_attacker_command(), "--attacker", "slowloris", "--port", str(srv.port),
             "--seconds", str(seconds), "--n", str(per_wave), cwd=REPO,
             stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE)
         wave1 = json.loads(await proc.stdout.readline())
@@ -882,15 +895,19 @@ ROWS = {1: row1, 2: row2, 3: row3, 4: row4, 5: row5, 6: row6, 7: row7, 8: row8, 
 
 
 def main(argv: list[str] | None = None) -> int:
+    global ATTACKER_NICE  # noqa: PLW0603 - the one setting the rows' attacker processes read
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rows", default=",".join(map(str, ROWS)), help="rows to run, e.g. 1,2,3 (default all)")
     p.add_argument("--quick", action="store_true", help="a short smoke run")
     p.add_argument("--json", type=Path, default=None, help="write every figure here")
+    p.add_argument("--attacker-nice", type=int, default=ATTACKER_NICE,
+                   help="niceness of the attacker processes (default %(default)s: as if on another machine; 0: competing)")
     p.add_argument("--attacker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--seconds", type=float, default=0.0, help=argparse.SUPPRESS)
     p.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    ATTACKER_NICE = args.attacker_nice
     if args.attacker:
         return attacker_main(args.attacker, args.port, args.seconds, args.n)
     try:
@@ -917,7 +934,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"row {n}: {r['text']} — {verdicts}", flush=True)
     failed = [n for n, r in results.items() if not r["met"]]
     summary = {"rows": rows, "met": [int(n) for n, r in results.items() if r["met"]], "not_met": [int(n) for n in failed],
-               "seconds": round(time.monotonic() - t0, 1), "quick": args.quick}
+               "seconds": round(time.monotonic() - t0, 1), "quick": args.quick, "attacker_nice": ATTACKER_NICE}
     print(f"summary: {len(rows) - len(failed)}/{len(rows)} rows met their goals"
           + (f"; NOT MET: rows {', '.join(failed)}" if failed else "") + f" ({summary['seconds']:.0f} s)")
     if args.json:

@@ -80,8 +80,9 @@ async def _demo(spec, args) -> int:
     log = EventLog(args.db)
     open_log(log, sync, identity(sync, args.method, args.strategy, "script"))
     viewer = args.viewer_token or secrets.token_urlsafe(12)
-    config = uvicorn.Config(create_app(sync, log, viewer_token=viewer), host="127.0.0.1", port=args.port,
-                            log_level="warning", **uvicorn_settings(sync.limits))
+    app = create_app(sync, log, viewer_token=viewer)
+    config = uvicorn.Config(app, host="127.0.0.1", port=args.port, log_level="warning",
+                            **uvicorn_settings(sync.limits, app.state.pace))
     server = uvicorn.Server(config)
     serving = asyncio.create_task(server.serve())
     while not server.started:

@@ -136,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     app = create_app(sync, log, echo=args.echo, viewer_token=viewer, admin_token=admin,
                      allow_hosts=default_hosts(args.host) | set(args.allow_host), allow_origins=args.allow_origin)
     try:
-        uvicorn.run(app, host=args.host, port=args.port, log_level="warning", **uvicorn_settings(limits), **tls)
+        uvicorn.run(app, host=args.host, port=args.port, log_level="warning", **uvicorn_settings(limits, app.state.pace), **tls)
     finally:
         log.close()
     return 0

@@ -16,7 +16,6 @@ import itertools
 import json
 import re
 import secrets
-import threading
 import time
 from collections import deque
 from collections.abc import Iterable
@@ -27,12 +26,14 @@ from fastapi import Depends, FastAPI, WebSocket, WebSocketDisconnect
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BeforeValidator
+from starlette.concurrency import run_in_threadpool
 
 from pihr.server.net.guard import HostOriginGuard, admin_guard, default_hosts
 from pihr.server.store.eventlog import EventLog
 from pihr.server.store.journal import Journal
 from pihr.server.sync.limits import CLOSE_BACKOFF, CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
 from pihr.server.sync.manager import Outgoing, SyncManager
+from pihr.server.sync.spacing import Spacing
 from pihr.server.sync.view import view_state
 
 VIEW_PAGE = Path(__file__).resolve().parent / "static" / "view.html"
@@ -41,6 +42,9 @@ VIEW_HZ = 20.0
 MAX_VIEWERS = 8
 CLOSE_FORBIDDEN = 4403
 """Close code for a viewer connection without the viewer token."""
+
+EVENTS_LONGEST_WAIT_S = 10.0
+"""An ``/events`` request whose turn is further away than this is answered 429."""
 
 UVICORN_WS_SETTINGS = Limits().uvicorn_settings()
 """Passed to ``uvicorn.Config`` by default: see ``Limits.uvicorn_settings``."""
@@ -160,14 +164,18 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     app.state.viewer_token = viewer_token = viewer_token or secrets.token_urlsafe(12)
     page = VIEW_PAGE.read_text(encoding="utf-8")
     viewers: set[int] = set()
-    readers = threading.Lock()
-    """Held while an ``/events`` page is read and built (in FastAPI's threadpool)."""
+    readers = asyncio.Lock()
+    """Held while an ``/events`` page is read and built (in the threadpool): one at a time."""
+    pages = Spacing(sync.limits.events_pages_per_s)
     outboxes: dict[str, Outbox] = {}
     ids = itertools.count(1)
     limits = sync.limits
     journal = Journal(log, sync) if log is not None else None
     # Session time goes on from where the log stopped, so that times stay monotonic over restarts.
     t0 = time.monotonic() - (log.last_time() if log is not None else 0.0)
+    app.state.pace = lambda address: sync.pace(address, time.monotonic() - t0)
+    """For the HTTP protocol (``guard.uvicorn_settings``): when a new connection from an address
+    may be read."""
 
     async def dispatch(frames: list[Outgoing], own: str | None = None) -> None:
         """Address each frame. The other connections' frames are queued first, then ``own`` (the
@@ -255,15 +263,23 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
         return sync.session.metrics()
 
     @app.get("/events", dependencies=admin)
-    def events(after: WholeNumber = 0, limit: WholeNumber = 100, kind: str | None = None) -> Response:
-        """The session log, oldest first; page with ``after`` = the last id you have. A plain
-        ``def``: FastAPI runs it in its threadpool, ``EventLog.events_json`` reads on a read-only
-        connection of its own and gives the JSON text itself, so neither the read nor encoding the
-        page happens on the event loop, where the poses are answered."""
+    async def events(after: WholeNumber = 0, limit: WholeNumber = 100, kind: str | None = None) -> Response:
+        """The session log, oldest first; page with ``after`` = the last id you have. Pages are
+        built one at a time, at most ``events_pages_per_s`` (a reader in a tight loop waits its
+        turn), in the threadpool: ``EventLog.events_json`` reads on a read-only connection of its
+        own and gives the JSON text itself, so neither the read nor encoding the page happens on
+        the event loop, where the poses are answered."""
         if log is None:
             return Response('{"events":[],"logging":false}', media_type="application/json")
-        with readers:  # one page built at a time: readers in parallel would take the interpreter from the poses
-            return Response(log.events_json(after, limit, kind), media_type="application/json")
+        wait = pages.wait(None, time.monotonic(), EVENTS_LONGEST_WAIT_S)
+        if wait is None:
+            return JSONResponse({"detail": "too many /events requests waiting; try again later"}, status_code=429,
+                                headers={"Retry-After": str(int(EVENTS_LONGEST_WAIT_S))})
+        if wait > 0:
+            await asyncio.sleep(wait)
+        async with readers:  # readers in parallel would take the interpreter from the poses
+            text = await run_in_threadpool(log.events_json, after, limit, kind)
+        return Response(text, media_type="application/json")
 
     @app.get("/openapi.json", include_in_schema=False, dependencies=admin)
     async def openapi() -> JSONResponse:

@@ -6,7 +6,10 @@ uvicorn (0.57, h11) has no timeout for a request whose headers never complete: `
 only starts after a response, and ``limit_concurrency`` is checked only once the headers are in. So
 ``h11_protocol`` subclasses uvicorn's ``H11Protocol``: a connection must finish its request headers
 within ``header_timeout_s`` and at most ``max_pending_http`` connections may be waiting for theirs
-(one more closes the oldest), so they can never take the descriptors a real user needs.
+(one more closes the oldest), so they can never take the descriptors a real user needs. Given
+``pace`` (the app's ``app.state.pace``), a new connection is not read before its turn: an address
+in back-off has its handshakes spaced (``pihr.server.sync.admission``), the others wait in the
+kernel's buffer, unread, at the cost of a timer.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import logging
 import socket
 import time
 from collections import OrderedDict
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import h11
@@ -133,9 +136,14 @@ class HostOriginGuard:
 
 # --- HTTP: half-open requests --------------------------------------------------------------------
 
-def h11_protocol(header_timeout_s: float, max_pending: int) -> type[H11Protocol]:
-    """uvicorn's h11 protocol with a deadline for request headers and a cap on the connections
-    still sending them (see the module's docstring)."""
+Pace = Callable[[str | None], "float | None"]
+"""A client address → seconds its new connection waits before it is read, or None: close it."""
+
+
+def h11_protocol(header_timeout_s: float, max_pending: int, pace: Pace | None = None) -> type[H11Protocol]:
+    """uvicorn's h11 protocol with a deadline for request headers, a cap on the connections
+    still sending them and, with ``pace``, new connections read in their turn (see the module's
+    docstring)."""
 
     class GuardedH11Protocol(H11Protocol):
         def _pending(self) -> OrderedDict:
@@ -173,6 +181,21 @@ def h11_protocol(header_timeout_s: float, max_pending: int) -> type[H11Protocol]
         def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
             super().connection_made(transport)
             self._wait_headers()
+            self._pace_timer = None
+            if pace is None:
+                return
+            peer = transport.get_extra_info("peername")
+            wait = pace(peer[0] if peer else None)
+            if wait is None:
+                self._drop()
+            elif wait > 0:
+                transport.pause_reading()  # before a byte is read: the handshake waits, unparsed
+                self._pace_timer = self.loop.call_later(wait, self._turn)
+
+        def _turn(self) -> None:
+            self._pace_timer = None
+            if not self.transport.is_closing():
+                self.transport.resume_reading()
 
         def data_received(self, data: bytes) -> None:
             super().data_received(data)
@@ -186,15 +209,19 @@ def h11_protocol(header_timeout_s: float, max_pending: int) -> type[H11Protocol]
 
         def connection_lost(self, exc: Exception | None) -> None:
             self._headers_in()
+            if getattr(self, "_pace_timer", None) is not None:
+                self._pace_timer.cancel()
+                self._pace_timer = None
             super().connection_lost(exc)
 
     return GuardedH11Protocol
 
 
-def uvicorn_settings(limits: Limits) -> dict[str, Any]:
-    """``limits.uvicorn_settings()`` plus the guarded HTTP protocol: what every server of the app
+def uvicorn_settings(limits: Limits, pace: Pace | None = None) -> dict[str, Any]:
+    """``limits.uvicorn_settings()`` plus the guarded HTTP protocol (given the app's
+    ``app.state.pace``, new connections are read in their turn): what every server of the app
     passes to ``uvicorn.Config``/``uvicorn.run``."""
-    return {**limits.uvicorn_settings(), "http": h11_protocol(limits.header_timeout_s, limits.max_pending_http)}
+    return {**limits.uvicorn_settings(), "http": h11_protocol(limits.header_timeout_s, limits.max_pending_http, pace)}
 
 
 # --- out of descriptors: one line a second --------------------------------------------------------

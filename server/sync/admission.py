@@ -13,7 +13,11 @@ consults it, the app closes what it is told to. The rules (numbers in ``limits.L
   is answered (error, close) only ``backoff_delay_s`` later, while the connection keeps its place
   in the address's pool of ``max_unjoined_per_address``. So a guesser gets at most that many
   answers per delay, and a valid hello from the same address (NAT, loopback) is still let in at
-  once: back-off slows the wrong tokens, never the right one.
+  once: back-off slows the wrong tokens, never the right one;
+- and while an address is in back-off its new connections are read at most
+  ``backoff_handshakes_per_s``, spaced (``pace``): a guesser that reconnects as soon as it is
+  closed (by its own failed hello, or by a newer connection of its address taking its place)
+  would otherwise make the server parse hundreds of handshakes a second while poses wait.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from pihr.server.sync.limits import CLOSE_FULL, Limits
+from pihr.server.sync.spacing import Spacing
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,7 @@ class Admission:
         self.addresses: dict[str, str | None] = {}
         """conn → address, for every open connection."""
         self._failures: dict[str | None, deque[float]] = {}
+        self._handshakes = Spacing(limits.backoff_handshakes_per_s)
 
     def open(self, conn: str, address: str | None, now: float, joined: int) -> Admit:
         """A new connection from ``address``, with ``joined`` connections holding users."""
@@ -58,6 +64,14 @@ class Admission:
         self.pending[conn] = (address, now)
         self.addresses[conn] = address
         return Admit(evict=evict)
+
+    def pace(self, address: str | None, now: float) -> float | None:
+        """Before a new connection from ``address`` is read: how long it waits first (0 unless
+        the address is in back-off), or None to close it at once (its turn would come after the
+        header timeout, which would close it anyway)."""
+        if not self.backed_off(address, now):
+            return 0.0
+        return self._handshakes.wait(address, now, self.limits.header_timeout_s)
 
     def hello_deadline(self, conn: str) -> float | None:
         """When ``conn`` must have joined (None: joined, or unknown): counted from its opening."""

@@ -70,6 +70,17 @@ class Limits:
     backoff_delay_s: float = 2.0
     """In back-off, a wrong token is known wrong only this late, and the address holds at most
     ``max_unjoined_per_address`` connections: at most 4 guesses per 2 s."""
+    backoff_handshakes_per_s: float = 8.0
+    """In back-off, the address's new connections are read (their HTTP handshake parsed) at most
+    this often, spaced, the others waiting their turn unread; one whose turn is over
+    ``header_timeout_s`` away is closed at once. So a guesser that reconnects as fast as it is
+    closed costs the server a few handshakes a second, not hundreds; a valid user from the same
+    address waits its turn (the number of that address's connections waiting ÷ this), then its
+    hello is let in at once."""
+    events_pages_per_s: float = 20.0
+    """``/events`` pages are built at most this often (20 000 events a second at 1 000 a page),
+    spaced: a reader polling in a loop waits its turn instead of taking the interpreter from the
+    poses; one whose turn is over 10 s away is answered 429 with ``Retry-After``."""
     refused_log_interval_s: float = 1.0
     """Refused frames (unparseable, over the flood limit, before hello, failed hellos) are not
     written one row each: per connection they are counted by code and written as one ``refused``
@@ -107,8 +118,11 @@ class Limits:
         """For ``uvicorn.Config``: the frame limit, the keep-alive ping, no per-message deflate
         (frames are a few hundred bytes; deflating each costs more time than it saves), and the
         HTTP limits (the header timeout is in ``pihr.server.net.guard.uvicorn_settings``, which
-        adds its protocol to these)."""
+        adds its protocol to these). No proxy headers: pihr is not behind a proxy, and uvicorn
+        would otherwise take any loopback client's ``X-Forwarded-For`` as its address, which the
+        per-address limits count by."""
         return {"ws_max_size": self.max_frame_bytes, "ws_ping_interval": self.ping_interval_s,
                 "ws_ping_timeout": self.ping_timeout_s, "ws_per_message_deflate": False,
                 "timeout_keep_alive": self.keep_alive_s, "limit_concurrency": self.http_concurrency,
-                "h11_max_incomplete_event_size": self.max_header_bytes, "backlog": self.backlog}
+                "h11_max_incomplete_event_size": self.max_header_bytes, "backlog": self.backlog,
+                "proxy_headers": False}

@@ -142,6 +142,11 @@ class SyncManager:
         connections to close to make room (``admission``)."""
         return self.admission.open(conn, address, now, len(self.conn_user))
 
+    def pace(self, address: str | None, now: float) -> float | None:
+        """Before a new connection from ``address`` is even read: seconds it waits (the
+        address is in back-off), or None to close it (``admission``)."""
+        return self.admission.pace(address, now)
+
     def hello_deadline(self, conn: str) -> float | None:
         """When ``conn`` must have joined (from its opening), or None once joined."""
         return self.admission.hello_deadline(conn)

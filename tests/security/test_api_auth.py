@@ -3,7 +3,6 @@ never take the writer's lock (issue 16, items 3 and 4 of the attack list)."""
 
 from __future__ import annotations
 
-import inspect
 import json
 import threading
 import urllib.error
@@ -83,12 +82,3 @@ def test_events_read_on_their_own_connection_never_wait_for_the_writers_lock(ser
         assert not reader.is_alive(), "events() waited for the writer's lock"
         pages.append(api(port, "/events?limit=1000", timeout=30)["events"])
     assert pages[0] and pages[0] == pages[1]
-
-
-def test_events_runs_in_the_threadpool_and_the_session_on_the_loop(served):
-    """FastAPI runs a plain ``def`` endpoint in its threadpool: /events's SQLite read stays off the
-    event loop; /session reads the in-memory session the loop owns, so it is ``async``."""
-    _, sync, log = served
-    routes = {r.path: r.endpoint for r in create_app(sync, log).routes if hasattr(r, "endpoint")}
-    assert not inspect.iscoroutinefunction(routes["/events"])
-    assert inspect.iscoroutinefunction(routes["/session"]) and inspect.iscoroutinefunction(routes["/metrics"])

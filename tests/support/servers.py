@@ -34,7 +34,7 @@ def connected(state: dict) -> list[str]:
 def _server(sync, log, port: int, log_level: str, viewer_token: str | None = None) -> uvicorn.Server:
     app = create_app(sync, log, viewer_token=viewer_token, admin_token=ADMIN_TOKEN)
     return uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level=log_level,
-                                         **uvicorn_settings(sync.limits)))
+                                         **uvicorn_settings(sync.limits, app.state.pace)))
 
 
 def serve_in_thread(sync, log=None, log_level: str = "warning", viewer_token: str | None = None):
