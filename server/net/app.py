@@ -18,6 +18,7 @@ import re
 import secrets
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated
@@ -32,7 +33,7 @@ from pihr.server.net.guard import HostOriginGuard, admin_guard, default_hosts
 from pihr.server.store.eventlog import EventLog
 from pihr.server.store.journal import Journal
 from pihr.server.sync.limits import CLOSE_BACKOFF, CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
-from pihr.server.sync.manager import Outgoing, SyncManager
+from pihr.server.sync.manager import Outgoing, Received, SyncManager
 from pihr.server.sync.spacing import Spacing
 from pihr.server.sync.view import view_state
 
@@ -52,6 +53,10 @@ UVICORN_WS_SETTINGS = Limits().uvicorn_settings()
 COALESCED = ("offset", "state")
 """Frames a newer one of the same kind makes stale (an offset answers an old pose; a state is
 replaced by the next): dropped from a slow reader's queue, never plans, tasks or prompts."""
+
+
+def _short(text: str, limit: int = 200) -> str:
+    return text if len(text) <= limit else text[:limit] + "…"
 
 
 def _digits(value: object) -> object:
@@ -136,7 +141,8 @@ class Outbox:
 
 def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = False,
                viewer_token: str | None = None, admin_token: str | None = None,
-               allow_hosts: Iterable[str] | None = None, allow_origins: Iterable[str] = ()) -> FastAPI:
+               allow_hosts: Iterable[str] | None = None, allow_origins: Iterable[str] = (),
+               plan_apart: bool = True) -> FastAPI:
     """The app around ``sync`` (already resumed from ``log`` when it is a restart, see
     ``journal.open_log``). ``echo`` adds ``/echo``, a bare echo WebSocket on the same stack, the
     baseline of ``bench/server_rtt.py``. The live view (``/`` and ``/view``) reads the session over
@@ -148,10 +154,21 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     ``app.state.admin_token``); ``/health`` and the view page are open. Requests must name one of
     ``allow_hosts`` in ``Host`` (default: ``guard.default_hosts()``), and a browser's WebSocket
     must come from the server's own origin or one of ``allow_origins`` (``guard.HostOriginGuard``).
-    No CORS: no other origin may read the API."""
+    No CORS: no other origin may read the API.
+
+    With ``plan_apart`` (the default) every pick and place decision is made in a worker thread
+    (``planner``, one, so decisions are made in the order they were asked for), on what the
+    session handed out (``Received.jobs``): numpy releases the interpreter while it plans, so
+    poses, other users' events and the pending user's own poses are answered meanwhile. A
+    decision comes back to the loop (``SyncManager.complete``), is committed, then sent."""
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI):
+        if sync.session.to_resume:  # decisions under way when the server stopped: made again
+            await deliver(sync.resume(time.monotonic() - t0))
         yield
+        for task in list(planning):
+            task.cancel()
+        planner.shutdown(wait=False, cancel_futures=True)
         if journal is not None:  # the refused frames still counted go in their rows
             journal.flush_due(time.monotonic() - t0, everything=True)
 
@@ -176,6 +193,38 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     app.state.pace = lambda address: sync.pace(address, time.monotonic() - t0)
     """For the HTTP protocol (``guard.uvicorn_settings``): when a new connection from an address
     may be read."""
+
+    if plan_apart:
+        sync.plan_apart()
+    planner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pihr-planner")
+    planning: set[asyncio.Task] = set()
+    """Decisions under way (strong references: the loop keeps only weak ones)."""
+
+    async def decide(job) -> None:
+        """One job of ``Received.jobs``, made in the planner thread, applied back on the loop."""
+        try:
+            decision, decision_ms, fitted = await asyncio.get_running_loop().run_in_executor(planner, job.compute)
+            received = sync.complete(job, decision, decision_ms, fitted, time.monotonic() - t0)
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:  # noqa: BLE001 - a planner's failure is its user's error, not the server's end
+            received = sync.abandon(job, _short(f"{type(e).__name__}: {e}"), time.monotonic() - t0)
+        await deliver(received)
+
+    def start(jobs) -> None:
+        for job in jobs:
+            task = asyncio.create_task(decide(job))
+            planning.add(task)
+            task.add_done_callback(planning.discard)
+
+    async def deliver(received: Received) -> None:
+        """What the session gave outside any connection's frame (a decision made, or resumed):
+        committed, then sent, then its own jobs started."""
+        frames = received.frames
+        if journal is not None and received.record is not None:
+            frames = frames + journal.commit(received.record)
+        await dispatch(frames)
+        start(received.jobs)
 
     async def dispatch(frames: list[Outgoing], own: str | None = None) -> None:
         """Address each frame. The other connections' frames are queued first, then ``own`` (the
@@ -359,6 +408,7 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                 if received.delay_s:  # a wrong token from an address in back-off: known wrong only late
                     await asyncio.sleep(received.delay_s)
                 await dispatch(frames, conn)
+                start(received.jobs)  # decisions this frame asked for: made apart, sent when ready
                 if received.close is not None:  # a failed hello: one guess per connection
                     await end(*received.close)
         except WebSocketDisconnect:

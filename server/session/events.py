@@ -105,6 +105,13 @@ class Offset:
 
 
 @dataclass(frozen=True)
+class Planning:
+    """A decision to be made off the event loop (``Session.deferred``): run ``job.compute()`` in a
+    worker, then give its result to ``Session.complete``. The user keeps its warp meanwhile."""
+    job: object
+
+
+@dataclass(frozen=True)
 class StateChanged:
     """To every user: the scene changed (props, objects or users)."""
 

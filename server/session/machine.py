@@ -18,6 +18,7 @@ to measure how long each decision took, which never changes a decision.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -32,11 +33,12 @@ from pihr.server.engine.ahead import Task as NextTask
 from pihr.server.engine.ahead import Upcoming
 from pihr.server.engine.strategies import WeightedParams, object_weights
 from pihr.server.scenes.scenario import SceneSpec
-from pihr.server.session.events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Pose, ResetClear,
-                                        ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
+from pihr.server.engine.geometry import footprint_fits
+from pihr.server.session.events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Planning, Pose,
+                                        ResetClear, ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
 from pihr.server.session.figures import new_stats, stats_metrics, user_figures
 
-Out = Task | Plan | ResetPrompt | ResetClear | Offset | StateChanged | MoveDone | SessionDone | Error
+Out = Task | Plan | Planning | ResetPrompt | ResetClear | Offset | StateChanged | MoveDone | SessionDone | Error
 
 
 @dataclass(frozen=True)
@@ -102,10 +104,36 @@ class UserState:
     """``grabbed``/``placed`` when the pose already detected it: the client's late event is ignored."""
     last_pose_t: float | None = None
     stats: dict = field(default_factory=new_stats)
+    pending: "DecisionJob | None" = None
+    """The decision being made for this user off the event loop (``Session.deferred``)."""
 
     @property
     def offset(self) -> np.ndarray:
         return self.hand_virtual - self.hand_real
+
+
+@dataclass(eq=False)
+class DecisionJob:
+    """One pick or place decision, to be made apart from the session (``Session.deferred``).
+
+    ``compute`` reads only what was taken from the session when the job was made (the engine's
+    view, the weights, the look-ahead's context: new arrays, never changed in place), so a worker
+    thread can run it while the event loop goes on answering poses. It returns the decision, how
+    long it took (ms) and whether its placement fitted among the other props then."""
+
+    id: int
+    user: str
+    kind: PlanPhase
+    obj: int
+    t: float
+    move: int | None
+    target: np.ndarray | None
+    compute: Callable[[], tuple[Decision, float, bool]] = field(repr=False)
+
+    def spec(self) -> dict:
+        """What a restarted server needs to make this job again (``snapshot``)."""
+        return {"kind": self.kind, "obj": self.obj, "t": self.t, "move": self.move,
+                "target": None if self.target is None else [float(x) for x in self.target]}
 
 
 def _dist(a, b) -> float:
@@ -206,6 +234,15 @@ class Session:
         self.last_place: Decision | None = None
         """The last placement decided, with its candidates and scores (for the live view)."""
         self.last_place_user: str | None = None
+        self.deferred = False
+        """False: each decision is made at once, inside ``handle`` (the simulator, the tests).
+        True (the server): ``handle`` returns a :class:`Planning` for it instead, the caller runs
+        the job in a worker and hands the result to :meth:`complete`; poses, the other users'
+        events and the pending user's own poses are answered meanwhile, on its current warp."""
+        self._job_ids = itertools.count(1)
+        self.to_resume: dict[str, dict] = {}
+        """Set by ``snapshot.restore``: the decisions under way when the restored state was written
+        (``DecisionJob.spec`` by user), for :meth:`resume_pending`."""
 
     # --- driving --------------------------------------------------------------------------
 
@@ -223,7 +260,72 @@ class Session:
         name = _HANDLERS.get(type(event))
         if name is None:
             return [Error(event.user, "bad_event", f"unknown event {type(event).__name__}")]
+        if user.pending is not None and isinstance(event, (Pick, Place)):
+            return [Error(user.id, "planning", f"a decision for user {user.id} is being made; wait for its plan")]
         return getattr(self, name)(user, event)
+
+    # --- decisions made apart ---------------------------------------------------------------
+
+    def complete(self, job: DecisionJob, decision: Decision, decision_ms: float, fitted: bool = True) -> list[Out]:
+        """The result of ``job`` (made by ``job.compute()``): applied if it still holds (the prop is
+        still free; the placement, if it fitted among the props then, still does), else the
+        decision is made again on the session as it is now. A job that is no longer the user's
+        pending one (made again after a restart) is dropped."""
+        user = self.users[job.user]
+        if user.pending is not job:
+            return []
+        user.pending = None
+        if job.kind == "pick":
+            if not self._pick_holds(user, job.obj, decision):
+                return self._plan_pick(user, job.obj, job.t, move=job.move, target=job.target)
+            return self._apply_pick(user, job, decision, decision_ms)
+        if fitted and not self._place_holds(user, decision):
+            return self._plan_place(user, job.target, job.t)
+        return self._apply_place(user, job, decision, decision_ms)
+
+    def abandon(self, job: DecisionJob, reason: str) -> list[Out]:
+        """``job`` could not be made (the planner failed): the user is told, and may ask again."""
+        user = self.users[job.user]
+        if user.pending is not job:
+            return []
+        user.pending = None
+        return [Error(user.id, "planning_failed", f"the {job.kind} decision failed: {reason}")]
+
+    def resume_pending(self) -> list[Out]:
+        """After a restart: the decisions that were being made when the server stopped
+        (``to_resume``), made again from the restored state."""
+        out: list[Out] = []
+        pending, self.to_resume = self.to_resume, {}
+        for uid, spec in pending.items():
+            user = self.users[uid]
+            target = None if spec["target"] is None else np.asarray(spec["target"], dtype=float)
+            if spec["kind"] == "pick":
+                out += self._decide(user, self._pick_job(user, int(spec["obj"]), float(spec["t"]), spec["move"], target))
+            else:
+                out += self._decide(user, self._place_job(user, target, float(spec["t"])))
+        return out
+
+    def _decide(self, user: UserState, job: DecisionJob) -> list[Out]:
+        """Make ``job`` now (not deferred), or hand it out to be made apart."""
+        user.pending = job
+        if self.deferred:
+            return [Planning(job)]
+        return self.complete(job, *job.compute())
+
+    def _pick_holds(self, user: UserState, obj: int, decision: Decision) -> bool:
+        return (obj not in self.removed and not any(u.obj == obj for u in self.users.values() if u is not user)
+                and self.held.get(decision.prop, user.id) == user.id)
+
+    def _place_holds(self, user: UserState, decision: Decision) -> bool:
+        view, _ = self._view(user)
+        return bool(self._fits(view, user.prop, decision.location))
+
+    def _fits(self, view: Scene, prop: int, location) -> bool:
+        """Whether ``prop`` fits at ``location`` among the other props of ``view`` (on the table)."""
+        sizes = view.sizes(self.planner.settings.footprint)
+        keep = np.arange(view.n_props) != prop
+        return bool(footprint_fits(np.asarray(location, dtype=float)[None, :], float(sizes[prop]), view.table,
+                                   view.props[keep], sizes[keep])[0])
 
     # --- phases ---------------------------------------------------------------------------
 
@@ -292,7 +394,7 @@ class Session:
                                   reset_rates=rates)
         return weights
 
-    def _upcoming(self, user: UserState, kept: np.ndarray, target) -> dict:
+    def _upcoming(self, user: UserState, kept: np.ndarray, target, move: int | None) -> dict:
         """For a planner that looks ahead (``uses_upcoming``): every user's hands and points, the
         objects each may move (in the view's indices), this move's target when known, and in script
         mode the next ``planner.horizon`` tasks and who plays after this move and each of them (the
@@ -305,10 +407,10 @@ class Session:
         may_move = np.array([[o is None or o == u.id for o in owners] for u in users], dtype=bool)
         tasks: list[NextTask] = []
         next_users: list[int] = []
-        if self.config.mode == "script" and user.move is not None:
+        if self.config.mode == "script" and move is not None:
             horizon = int(self.planner.horizon)
             view_of = {int(j): i for i, j in enumerate(kept)}
-            future = self.spec.script[user.move + 1:user.move + 2 + horizon]
+            future = self.spec.script[move + 1:move + 2 + horizon]
             next_users = [order[m.user] for m in future]
             for move in future[:horizon]:
                 obj = view_of.get(self.object_index[move.object])
@@ -369,19 +471,36 @@ class Session:
             return [Error(user.id, "not_owner", f"object {self.spec.objects[obj].id} belongs to {owner}")]
         if obj in self.removed:
             return [Error(user.id, "removed", f"object {self.spec.objects[obj].id} is off the board")]
-        if any(u.obj == obj for u in self.users.values() if u is not user):
+        if any(u.obj == obj or (u.pending is not None and u.pending.obj == obj)
+               for u in self.users.values() if u is not user):
             return [Error(user.id, "object_busy", f"object {self.spec.objects[obj].id} is being moved")]
-        available = self._available(user)
-        if not available.any():
+        if not self._available(user).any():
             return [Error(user.id, "no_free_prop", "every prop is held by another user")]
+        return self._decide(user, self._pick_job(user, obj, t, move, target))
+
+    def _pick_job(self, user: UserState, obj: int, t: float, move: int | None, target) -> DecisionJob:
+        available = self._available(user)
         view, kept = self._view(user)
-        user.move = move
         t0 = self.timer()  # the look-ahead's context is part of its decision's time
-        ahead = self._upcoming(user, kept, target)
-        decision = self.planner.select(view, int(np.searchsorted(kept, obj)), user.hand_real, user.hand_virtual,
-                                       available=available, weights=self._weights(user, kept),
-                                       reset_point=user.reset_point, object_index=kept, **ahead)
-        user.plan_ms = (self.timer() - t0) * 1e3
+        ahead = self._upcoming(user, kept, target, move)
+        weights = self._weights(user, kept)
+        hand_real, hand_virtual, reset_point = user.hand_real, user.hand_virtual, user.reset_point
+        context_ms = (self.timer() - t0) * 1e3
+        planner, timer, view_obj = self.planner, self.timer, int(np.searchsorted(kept, obj))
+
+        def compute() -> tuple[Decision, float, bool]:
+            t1 = timer()
+            decision = planner.select(view, view_obj, hand_real, hand_virtual, available=available, weights=weights,
+                                      reset_point=reset_point, object_index=kept, **ahead)
+            return decision, context_ms + (timer() - t1) * 1e3, True
+
+        return DecisionJob(next(self._job_ids), user.id, "pick", obj, t, move,
+                           None if target is None else np.asarray(target, dtype=float), compute)
+
+    def _apply_pick(self, user: UserState, job: DecisionJob, decision: Decision, decision_ms: float) -> list[Out]:
+        obj, t, target = job.obj, job.t, job.target
+        user.move = job.move
+        user.plan_ms = decision_ms
         user.obj, user.prop, user.plan, user.target = obj, decision.prop, decision, target
         user.move_start_t, user.move_distance, user.move_resets = t, 0.0, 0
         if user.stats["first_t"] is None:
@@ -390,15 +509,32 @@ class Session:
         return self._start_redirection(user, decision, "pick", t) + [StateChanged()]
 
     def _plan_place(self, user: UserState, target: np.ndarray, t: float) -> list[Out]:
+        return self._decide(user, self._place_job(user, target, t))
+
+    def _place_job(self, user: UserState, target: np.ndarray, t: float) -> DecisionJob:
         view, kept = self._view(user)
         t0 = self.timer()
-        ahead = self._upcoming(user, kept, target)
-        decision = self.planner.place(view, user.prop, int(np.searchsorted(kept, user.obj)), target,
-                                      origin_real=self.scene.props[user.prop],
-                                      origin_virtual=self.scene.objects[user.obj],
-                                      weights=self._weights(user, kept), next_from_virtual=user.rest_point,
-                                      reset_point=user.reset_point, object_index=kept, **ahead)
-        user.plan_ms = (self.timer() - t0) * 1e3
+        ahead = self._upcoming(user, kept, target, user.move)
+        weights = self._weights(user, kept)
+        prop, view_obj = user.prop, int(np.searchsorted(kept, user.obj))
+        origin_real, origin_virtual = self.scene.props[user.prop], self.scene.objects[user.obj]
+        rest_point, reset_point = user.rest_point, user.reset_point
+        context_ms = (self.timer() - t0) * 1e3
+        planner, timer, fits = self.planner, self.timer, self._fits
+
+        def compute() -> tuple[Decision, float, bool]:
+            t1 = timer()
+            decision = planner.place(view, prop, view_obj, target, origin_real=origin_real,
+                                     origin_virtual=origin_virtual, weights=weights, next_from_virtual=rest_point,
+                                     reset_point=reset_point, object_index=kept, **ahead)
+            return decision, context_ms + (timer() - t1) * 1e3, fits(view, prop, decision.location)
+
+        return DecisionJob(next(self._job_ids), user.id, "place", user.obj, t, user.move,
+                           np.asarray(target, dtype=float), compute)
+
+    def _apply_place(self, user: UserState, job: DecisionJob, decision: Decision, decision_ms: float) -> list[Out]:
+        t, target = job.t, job.target
+        user.plan_ms = decision_ms
         user.plan, user.target = decision, target
         self.last_place, self.last_place_user = decision, user.id
         return self._start_redirection(user, decision, "place", t)

@@ -3,7 +3,8 @@
 Everything that a decision or an offset depends on is here (props, objects, captures, the script
 cursor, each user's phase, plan, warp and carried offset, the counters), with every float as it
 was, so that a restored session answers the next pose exactly as the one that was killed would
-have. The plan is kept without its candidates (the "why" data is in the log, not needed to go
+have. A decision being made apart (``Session.deferred``) is kept as what it was for, and made
+again after the restart (``Session.to_resume``). The plan is kept without its candidates (the "why" data is in the log, not needed to go
 on). The interactions are not part of it: the log keeps them one row each.
 """
 
@@ -62,6 +63,7 @@ def snapshot(session: Session) -> dict:
             {k: _arr(getattr(u.redirection, k)) for k in _REDIRECTION}
         entry["plan"] = _plan(u.plan)
         entry["stats"] = dict(u.stats)
+        entry["pending"] = None if u.pending is None else u.pending.spec()
         users[uid] = entry
     return {"version": SNAPSHOT_VERSION, "props": _arr(session.scene.props), "objects": _arr(session.scene.objects),
             "held": {str(k): v for k, v in session.held.items()}, "removed": sorted(session.removed),
@@ -100,4 +102,7 @@ def restore(session: Session, data: dict) -> Session:
         u.redirection = None if r is None else Redirection(*(_np(r[k]) for k in _REDIRECTION))
         u.plan = _unplan(entry["plan"])
         u.stats = {**new_stats(), **entry["stats"]}  # a counter added since the snapshot starts at 0
+        u.pending = None
+    # Decisions under way when the state was written are made again (``Session.resume_pending``).
+    session.to_resume = {uid: e["pending"] for uid, e in data["users"].items() if e.get("pending")}
     return session

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterable
 
 import numpy as np
@@ -22,8 +22,8 @@ from pihr.protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, O
                            PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Thresholds,
                            UserStatus, Welcome, parse_client)
 from pihr.server.scenes.scene_file import scene_to_dict
-from pihr.server.session import (Error, Grabbed, Offset, Pick, Place, Placed, Plan, Pose, ResetClear, ResetDone,
-                                 ResetPrompt, Session, StateChanged, Task)
+from pihr.server.session import (DecisionJob, Error, Grabbed, Offset, Pick, Place, Placed, Plan, Planning, Pose,
+                                 ResetClear, ResetDone, ResetPrompt, Session, StateChanged, Task)
 from pihr.server.sync.admission import Admission, Admit
 from pihr.server.sync.limits import CLOSE_AUTH, CLOSE_FULL, MAX_ECHO_BYTES, Limits
 
@@ -71,6 +71,9 @@ class Received:
     delay_s: float = 0.0
     """Wait this long before sending ``frames`` and closing: a failed hello from an address in
     back-off (``admission``)."""
+    jobs: list[DecisionJob] = field(default_factory=list)
+    """Decisions to make apart (``Session.deferred``), once ``frames`` are sent: run each
+    ``job.compute()`` in a worker and hand the result to ``SyncManager.complete``."""
 
 
 HELLO_REFUSALS = frozenset({"auth", "protocol", "unknown_session", "full"})
@@ -130,6 +133,8 @@ class SyncManager:
         self.hand_z: dict[str, float] = {}
         self.limits = limits
         self._buckets: dict[str, list[float]] = {}
+        self._jobs: list[DecisionJob] = []
+        """Decisions handed out by the session while one frame was handled (``Received.jobs``)."""
         """conn → [tokens left, time of the last refill, time of the last rate_limited error]."""
         self.version = 0
         """Counts the frames that reached the session and the departures: the live view is sent
@@ -188,7 +193,38 @@ class SyncManager:
         if user is None and isinstance(parsed, Hello) and edge and codes[0] in HELLO_REFUSALS:
             close, delay = ((CLOSE_FULL, "the server is full"), 0.0) if codes[0] == "full" else \
                 self._failed_hello(conn, now)
-        return Received(frames, Record(now, user, parsed, frames, conn, edge), close, delay)
+        return Received(frames, Record(now, user, parsed, frames, conn, edge), close, delay, self._take_jobs())
+
+    # --- decisions made apart -------------------------------------------------------------------
+
+    def plan_apart(self) -> None:
+        """From now on decisions are handed out (``Received.jobs``) instead of made inside
+        ``receive``: the server runs them in a worker so that no pose waits for a decision."""
+        self.session.deferred = True
+
+    def complete(self, job: DecisionJob, decision, decision_ms: float, fitted: bool, now: float) -> Received:
+        """The result of a job from ``Received.jobs`` (``job.compute()``): its plan, or the job made
+        again when the decision no longer holds; to commit and send like a frame's."""
+        return self._done(job, self.session.complete(job, decision, decision_ms, fitted), now)
+
+    def abandon(self, job: DecisionJob, reason: str, now: float) -> Received:
+        """A job whose computation failed: its user is told."""
+        return self._done(job, self.session.abandon(job, reason), now)
+
+    def resume(self, now: float) -> Received:
+        """After a restart from the log: the decisions that were under way, made again."""
+        frames = self._translate(self.session.resume_pending())
+        self.version += 1
+        return Received(frames, Record(now, None, None, frames), jobs=self._take_jobs())
+
+    def _done(self, job: DecisionJob, outs: list, now: float) -> Received:
+        frames = self._translate(outs)
+        self.version += 1
+        return Received(frames, Record(now, job.user, None, frames), jobs=self._take_jobs())
+
+    def _take_jobs(self) -> list[DecisionJob]:
+        jobs, self._jobs = self._jobs, []
+        return jobs
 
     def _failed_hello(self, conn: str, now: float) -> tuple[tuple[int, str], float]:
         """A hello that failed on a connection not joined: counted against its address, and the
@@ -274,6 +310,10 @@ class SyncManager:
         if u.move is not None and u.target is not None and u.obj is not None:  # mid-move: its task again
             out.append(Outgoing(TaskMsg(object=s.spec.objects[u.obj].id, target=_v3(u.target), move=u.move),
                                 conn=conn))
+        elif u.pending is not None and u.pending.kind == "pick" and u.pending.move is not None \
+                and u.pending.target is not None:  # its task's pick is being planned: the task again
+            out.append(Outgoing(TaskMsg(object=s.spec.objects[u.pending.obj].id, target=_v3(u.pending.target),
+                                        move=u.pending.move), conn=conn))
         if u.plan is not None and u.redirection is not None:  # mid-redirection: its plan again (holding: none)
             out.append(Outgoing(self._plan(msg.user, u.plan, u.phase.plan, u.phase.is_reset), conn=conn))
         if not s.started and all(uid in self.user_conn for uid in s.users):
@@ -333,6 +373,8 @@ class SyncManager:
                 frames.append(Outgoing(ErrorMsg(code=o.code, message=o.message), user=o.user))
             elif isinstance(o, StateChanged):
                 changed = True
+            elif isinstance(o, Planning):
+                self._jobs.append(o.job)
         if changed:
             frames.append(Outgoing(self.state()))
         return frames

@@ -106,8 +106,10 @@ def test_the_app_takes_frames_only_through_receive():
     calls = {n.func.attr for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)
              and isinstance(n.func.value, ast.Name) and n.func.value.id == "sync"}
     assert "receive" in calls
-    # besides frames: a connection's opening (admission), its hello deadline, and its end
-    assert calls <= {"receive", "connect", "hello_deadline", "disconnect", "state", "metrics"}, calls
+    # besides frames: a connection's opening (admission, and when it may be read), its hello
+    # deadline and its end; and the decisions made apart coming back (complete, abandon, resume)
+    assert calls <= {"receive", "connect", "pace", "hello_deadline", "disconnect", "state", "metrics",
+                     "plan_apart", "complete", "abandon", "resume"}, calls
 
 
 def test_every_package_folder_is_in_pyproject():

@@ -83,7 +83,7 @@ FAILED_HELLO = "a failed hello on a connection not joined (it closes: tests/secu
 DETERMINISTIC_CODES = {"bad_message", "hello_first", "auth", "protocol", "unknown_session", "already_joined"}
 """Errors a frame gets from the protocol edge, predictable from the frame and the connection."""
 SESSION_CODES = {"busy", "not_owner", "unknown_object", "removed", "object_busy", "no_free_prop", "script_mode",
-                 "not_holding", "off_table", "not_reaching", "not_carrying", "bad_pose", "bad_position"}
+                 "not_holding", "off_table", "not_reaching", "not_carrying", "bad_pose", "bad_position", "planning"}
 """Errors from the session (docs/protocol.md), for pick/place/grabbed/placed/reset_done."""
 SIDE_FRAMES = {"state", "plan", "task", "reset_prompt", "reset_clear"}
 """Frames that may come at any time (others' joins and moves, a script's next task...)."""
