@@ -132,10 +132,10 @@ def main(argv=None) -> int:
     import numpy as np
 
     import pihr.bench.reference_alg3 as ref
-    from pihr.server.engine import PIHR, Thresholds
+    from pihr.server.engine import PIHR, EngineSettings, Thresholds
 
     thresholds = Thresholds.preset("T2", args.translation_rule)
-    planner = PIHR(thresholds)
+    planner = PIHR(thresholds, EngineSettings().full_grid())  # the reference scores the whole 3 cm grid
     scene, rng = build_scene(args.seed)
     hand = np.array(RESET_POINT)
     # the object with the most prop candidates (props within D), so that selection has a choice

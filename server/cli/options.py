@@ -37,8 +37,28 @@ def add_reset_aware(p: argparse.ArgumentParser, both: bool = False) -> None:
                         "ways, side by side" if both else "") + "; docs/ahead.md)")
 
 
+def positive_ms(value: str) -> float:
+    """A budget in ms: a positive number, or ``inf`` (none)."""
+    try:
+        ms = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of ms: {value!r}") from None
+    if not ms > 0:
+        raise argparse.ArgumentTypeError(f"must be above 0 (inf: no budget), got {value!r}")
+    return ms
+
+
+def add_decision_budget(p: argparse.ArgumentParser) -> None:
+    d = EngineSettings()
+    p.add_argument("--decision-budget-ms", type=positive_ms, default=d.decision_budget_ms, metavar="MS",
+                   help=f"time a decision may take (default {d.decision_budget_ms:g}; inf: none). At the budget "
+                        "the best so far is taken and the decision is marked cut; only past a fixed amount of work, "
+                        "so that scenes of normal size are never cut (docs/design.md §6)")
+
+
 def settings_from(args: argparse.Namespace) -> EngineSettings:
-    return EngineSettings(reset_aware=args.reset_aware == "on")
+    return EngineSettings(reset_aware=args.reset_aware == "on",
+                          decision_budget_ms=getattr(args, "decision_budget_ms", EngineSettings.decision_budget_ms))
 
 
 def with_rule(spec: SceneSpec, args: argparse.Namespace) -> SceneSpec:

@@ -7,8 +7,8 @@ import os
 import sys
 from pathlib import Path
 
-from pihr.server.cli.options import (add_limits, add_reset_aware, add_translation_rule, limits_from, settings_from,
-                                     with_rule)
+from pihr.server.cli.options import (add_decision_budget, add_limits, add_reset_aware, add_translation_rule,
+                                     limits_from, settings_from, with_rule)
 from pihr.server.engine.methods import METHODS
 from pihr.server.engine.strategies import STRATEGIES
 from pihr.server.scenes.shipped import scene_path
@@ -26,12 +26,16 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode", default="script", choices=["script", "free"])
     add_translation_rule(p)
     add_reset_aware(p)
+    add_decision_budget(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
     p.add_argument("--db", type=Path, default=None,
                    help="SQLite session log (default runs/<scene name>.db); a server started again on the "
                         "same log resumes its session")
     p.add_argument("--echo", action="store_true", help="also serve /echo, a bare echo WebSocket (latency baseline)")
+    p.add_argument("--decisions", default="process", choices=["process", "thread", "inline"],
+                   help="where decisions are made: a planner process (default) or thread, poses answered meanwhile; "
+                        "or inline on the event loop, every pose waiting (the comparison of bench/during_decisions.py)")
     p.add_argument("--viewer-token", default=None,
                    help="token of the read-only live view at /view (default: $PIHR_VIEWER_TOKEN, else made at start and "
                         "printed; never stored)")
@@ -133,7 +137,12 @@ def run(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     from pihr.server.net.guard import default_hosts, quiet_resource_errors, uvicorn_settings
     quiet_resource_errors()
-    app = create_app(sync, log, echo=args.echo, viewer_token=viewer, admin_token=admin,
+    # Any other thread (a planner thread with --decisions thread, the threadpool of /events) holds
+    # the interpreter between numpy's calls; the event loop waits for it at most this long
+    # (CPython's default, 5 ms, would be half a 90 Hz frame).
+    from pihr.server.net.app import SWITCH_INTERVAL_S
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    app = create_app(sync, log, echo=args.echo, viewer_token=viewer, admin_token=admin, decisions=args.decisions,
                      allow_hosts=default_hosts(args.host) | set(args.allow_host), allow_origins=args.allow_origin)
     try:
         uvicorn.run(app, host=args.host, port=args.port, log_level="warning", **uvicorn_settings(limits, app.state.pace), **tls)

@@ -7,10 +7,12 @@ import argparse
 import json
 from pathlib import Path
 
-from pihr.server.cli.options import add_reset_aware, add_translation_rule, csv_list, thresholds_from, with_rule
+from pihr.server.cli.options import (add_decision_budget, add_reset_aware, add_translation_rule, csv_list,
+                                     thresholds_from, with_rule)
 from pihr.server.engine import EngineSettings
 from pihr.server.engine.gains import PRESETS
 from pihr.server.engine.methods import METHODS
+from pihr.server.engine.settings import CELL_RULES, PLACEMENTS
 from pihr.server.engine.strategies import STRATEGIES
 from pihr.server.scenes.shipped import scene_path
 
@@ -36,6 +38,12 @@ def add(sub: argparse._SubParsersAction) -> None:
                         "the whole known script; docs/ahead.md)")
     p.add_argument("--beam", type=int, default=64, help="oracle: beam width of its search (default 64)")
     add_reset_aware(p, both=True)
+    add_decision_budget(p)
+    p.add_argument("--placement", choices=PLACEMENTS, default=EngineSettings.placement,
+                   help="PIHR's placement search: coarse-to-fine (default) or every grid point, as before "
+                        "(docs/design.md §6)")
+    p.add_argument("--cell-rule", choices=CELL_RULES, default=EngineSettings.cell_rule,
+                   help="PIHR's placement grid cell: follows the scene's D (default) or the fixed 3 cm")
     p.add_argument("--strategies", type=csv_list, default=["equivalent"], help="comma list of " + ",".join(STRATEGIES))
     p.add_argument("--seeds", type=int, default=10, help="number of seeds (default 10)")
     p.add_argument("--seed-start", type=int, default=0)
@@ -90,7 +98,9 @@ def run(args: argparse.Namespace) -> int:
         for s in (args.strategies if m == "pihr" else ["equivalent"]):
             for aware in (ways if m == "pihr" else [False]):
                 configs.append(RunConfig(method=m, strategy=s, user_model=model, named_strategy=several,
-                                         beam=args.beam, settings=EngineSettings(reset_aware=aware)))
+                                         beam=args.beam, settings=EngineSettings(
+                                             reset_aware=aware, decision_budget_ms=args.decision_budget_ms,
+                                             placement=args.placement, cell_rule=args.cell_rule)))
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     runs = run_many(factory, configs, seeds, workers=args.workers, progress=False if args.no_progress else None)
     summary = summarise(runs)

@@ -23,6 +23,7 @@ from pihr.server.engine.gains import gains, needs_reset
 from pihr.server.engine.planners import _available, _Base
 from pihr.server.engine.scene import Scene
 from pihr.server.engine.search import Beam, Problem, Step, search
+from pihr.server.engine.settings import Budget
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,7 @@ class Upcoming:
     """Who picks after this move, then after each of ``tasks``, as far as it is known."""
 
     @classmethod
-    def alone(cls, scene: Scene, hand_real, hand_virtual, rest_point=None, target=None) -> "Upcoming":
+    def alone(cls, scene: Scene, hand_real, hand_virtual, rest_point=None, target=None) -> Upcoming:
         """One user who goes on alone and may move every object; no reset point known (the travel
         tie-break then counts the direct path)."""
         real = np.asarray(hand_real, dtype=float).reshape(1, 2)
@@ -95,11 +96,11 @@ class _Ahead(_Base):
         start = Beam.start(np.asarray(props, dtype=float) - ref, np.asarray(real, dtype=float) - ref,
                            np.asarray(virtual, dtype=float) - ref)
         path = search(problem, start, steps, tail, width, per_prop, keep_candidates=True,
-                      future_cell=self.settings.future_cell)
+                      future_cell=self.settings.future_cell, budget=Budget.of(self.settings, self.timer))
         first_choice = path.choices[0]
         path = replace(path, choices=(replace(first_choice, location=first_choice.location + ref),) + path.choices[1:],
                        candidates=None if path.candidates is None else path.candidates + ref)
-        return path, len(steps) - 1
+        return path, path.levels - 1
 
     def select(self, scene, obj, hand_real, hand_virtual, *, available=None, weights=None, upcoming=None,
                reset_point=None, object_index=None):
@@ -139,7 +140,8 @@ class _Ahead(_Base):
 
 
 def _extra(path, ahead: int) -> dict:
-    return {"looked_ahead": ahead, "planned_resets": path.resets, "expected_resets": round(path.key, 6)}
+    return {"looked_ahead": ahead, "planned_resets": path.resets, "expected_resets": round(path.key, 6),
+            "cut": path.cut}
 
 
 class Expected(_Ahead):
@@ -154,8 +156,8 @@ class Lookahead(_Ahead):
 
     name = "lookahead"
 
-    def __init__(self, thresholds, settings=None, horizon: int | None = None) -> None:
-        super().__init__(thresholds, settings)
+    def __init__(self, thresholds, settings=None, horizon: int | None = None, timer=None) -> None:
+        super().__init__(thresholds, settings, timer)
         self.horizon = self.settings.horizon if horizon is None else int(horizon)
         if horizon is not None:
             self.name = f"lookahead{self.horizon}"

@@ -56,14 +56,36 @@ def grid_candidates(centre, radius: float, cell: float, size: float, table: Tabl
     """``disc_grid`` filtered by ``footprint_fits``, computed on the grid's rows and columns: a
     square overlaps another square iff its x and its y both come too close, so each test is a
     product of per-axis masks. Same points and same comparisons as the two functions composed."""
+    return grid_lattice(centre, radius, cell, size, table, others, other_sizes)[0]
+
+
+def grid_lattice(centre, radius: float, cell: float, size: float, table: Table, others, other_sizes
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``grid_candidates`` (N, 2), and each point's lattice index (N, 2) of ints: its offset from
+    the centre in cells along x and y (for coarse-to-fine: a coarser lattice is the points whose
+    indices are multiples of its step)."""
     c = np.asarray(centre, dtype=float)
     n = int(np.ceil(radius / cell))
-    steps = np.arange(-n, n + 1, dtype=float) * cell
+    index = np.arange(-n, n + 1)
+    steps = index.astype(float) * cell
     in_disc = steps[None, :] ** 2 + steps[:, None] ** 2 <= radius * radius  # [row j (y), col i (x)]
     xs, ys = c[0] + steps, c[1] + steps
     keep = in_disc & _free_mask(xs, ys, size, table, others, other_sizes)
     jj, ii = np.nonzero(keep)
-    return np.stack([xs[ii], ys[jj]], axis=1)
+    return np.stack([xs[ii], ys[jj]], axis=1), np.stack([index[ii], index[jj]], axis=1)
+
+
+def on_lattice(ij: np.ndarray, step: int) -> np.ndarray:
+    """Mask of the lattice indices ``ij`` (N, 2) that lie on the lattice of ``step`` cells."""
+    return np.all(ij % step == 0, axis=1)
+
+
+def near_any(ij: np.ndarray, centres: np.ndarray, reach_cells: int) -> np.ndarray:
+    """Mask of the lattice indices ``ij`` (N, 2) within ``reach_cells`` of one of ``centres`` (C, 2)
+    on both axes (Chebyshev distance, in cells)."""
+    if centres.shape[0] == 0:
+        return np.zeros(ij.shape[0], dtype=bool)
+    return (np.abs(ij[:, None, :] - centres[None, :, :]).max(axis=2) <= reach_cells).any(axis=1)
 
 
 def _free_mask(xs: np.ndarray, ys: np.ndarray, size: float, table: Table, others, other_sizes) -> np.ndarray:

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pihr.server.engine.gains import EPS, Thresholds, gains, needs_reset, normalised_gain
+from pihr.server.engine.gains import Thresholds, gains, needs_reset, normalised_gain
+from pihr.server.engine.reset_avoidance import reset_avoidance
+
+__all__ = ["combine", "proxy_closeness", "punishment", "reset_avoidance"]
 
 
 def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -39,61 +42,6 @@ def proxy_closeness(candidates, objects, weights, others, d_valid: float, n_prop
     with np.errstate(divide="ignore", invalid="ignore"):
         pc = np.where(vnum > 0, pc_sum / np.where(vnum > 0, vnum, 1.0) ** 1.5, lowest)
     return pc
-
-
-def reset_avoidance(candidates, shift_real, from_virtual, props, objects, weights,
-                    r_region: float, thresholds: Thresholds, eps: float = EPS) -> np.ndarray:
-    """PR per candidate (N,) for a placement (docs/design.md §6).
-
-    The next redirection starts from the pair (candidate + ``shift_real``, ``from_virtual``):
-    shift 0 and the virtual target for the placed pair itself, or the offset to a rest point.
-    Over every pair (prop P' in ``props`` (K', 2), object V' in ``objects`` (M', 2)) whose
-    midpoint lies within R of that pair's midpoint, PR is the ``weights``-weighted fraction whose
-    redirection (→P', →V') needs no reset; 0 when no pair counts.
-
-    Vectorised by structure: the real move P' − start depends only on (candidate, prop) and the
-    virtual move V' − from_virtual only on the object, so the only (N, K'·M') work is a few
-    comparisons and two matrix products."""
-    cand = np.asarray(candidates, dtype=float).reshape(-1, 2)
-    n = cand.shape[0]
-    k, m = props.shape[0], objects.shape[0]
-    if n == 0 or k == 0 or m == 0:
-        return np.zeros(n)
-    start = cand + np.asarray(shift_real, dtype=float)  # (N, 2) real hand at the next start
-    fv = np.asarray(from_virtual, dtype=float)
-    # Layout (K', M', N): candidates last, so every elementwise pass runs over the long axis.
-    sx, sy = np.ascontiguousarray(start.T)
-    px = props[:, 0, None] - sx  # (K', N) real moves P' − start
-    py = props[:, 1, None] - sy
-    lp2 = px * px + py * py
-    v = objects - fv  # (M', 2) virtual moves V' − fv
-    lv2 = np.einsum("ij,ij->i", v, v)
-    g2 = thresholds.translation ** 2
-    cos_t = np.cos(np.radians(thresholds.angular_deg))
-    # p·v = P'·v − start·v
-    dot = (props @ v.T)[:, :, None] - (v[:, 0, None] * sx + v[:, 1, None] * sy)[None, :, :]
-    lp2_ = lp2[:, None, :]
-    ok = ((dot >= np.sqrt(lp2)[:, None, :] * (cos_t * np.sqrt(lv2))[None, :, None])
-          & (lp2_ >= (lv2 / g2)[None, :, None]))
-    if thresholds.two_sided:
-        ok &= lp2_ <= (lv2 * g2)[None, :, None]
-    small_p = lp2 < eps * eps
-    small_v = lv2 < eps * eps
-    if small_p.any() or small_v.any():
-        degenerate = small_p[:, None, :] | small_v[None, :, None]
-        ok = np.where(degenerate, small_p[:, None, :] & small_v[None, :, None], ok)
-    # Reset-region membership of the pair midpoints: |mid − pm|² ≤ R², as 2·pm·mid ≥ |mid|² + |pm|² − R².
-    mid = (start + fv) / 2.0  # (N, 2)
-    pair_mid = ((props[:, None, :] + objects[None, :, :]) / 2.0).reshape(-1, 2)  # (Q, 2)
-    rhs = np.einsum("ij,ij->i", pair_mid, pair_mid) - r_region * r_region  # (Q,)
-    mx, my = np.ascontiguousarray(mid.T)
-    in_region = ((2.0 * pair_mid[:, 0, None]) * mx + (2.0 * pair_mid[:, 1, None]) * my
-                 >= rhs[:, None] + (mx * mx + my * my))  # (Q, N)
-    w = np.broadcast_to(np.asarray(weights, dtype=float), (k, m)).reshape(-1)  # (Q,)
-    count = w @ in_region
-    good = w @ (in_region & ok.reshape(-1, n))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(count > 0, good / np.where(count > 0, count, 1.0), 0.0)
 
 
 def punishment(origin_real, origin_virtual, candidates, target_virtual, thresholds: Thresholds

@@ -7,6 +7,7 @@ caller can log or draw it. Planners hold no scene state: scene in, decision out.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -14,11 +15,11 @@ import numpy as np
 from scipy.optimize import minimize
 
 from pihr.server.engine.gains import Thresholds, gains, needs_reset, passes
-from pihr.server.engine.geometry import footprint_fits, grid_candidates, nearest_free_location
+from pihr.server.engine.geometry import footprint_fits, grid_lattice, near_any, nearest_free_location, on_lattice
 from pihr.server.engine.importance import combine, proxy_closeness, punishment, reset_avoidance
 from pihr.server.engine.scene import Scene
 from pihr.server.engine.scene_parameters import reset_region_radius, valid_proxy_distance
-from pihr.server.engine.settings import EngineSettings
+from pihr.server.engine.settings import Budget, EngineSettings
 
 
 @dataclass
@@ -52,7 +53,7 @@ class Decision:
     fallback: str | None = None
     extra: dict = field(default_factory=dict)
 
-    def translated(self, delta: np.ndarray) -> "Decision":
+    def translated(self, delta: np.ndarray) -> Decision:
         """The same decision in a frame moved by ``delta`` (positions only)."""
         for name in ("location", "virtual_target", "origin_real", "origin_virtual", "candidates"):
             value = getattr(self, name)
@@ -121,9 +122,12 @@ class _Base:
     uses_upcoming = False
     horizon = 0
 
-    def __init__(self, thresholds: Thresholds, settings: EngineSettings | None = None) -> None:
+    def __init__(self, thresholds: Thresholds, settings: EngineSettings | None = None, timer=None) -> None:
         self.thresholds = thresholds
         self.settings = settings or EngineSettings()
+        self.timer = time.perf_counter if timer is None else timer
+        """The clock of the decision budget (seconds; ``EngineSettings.decision_budget_ms``): injectable,
+        so that a test can make a budget run out when it wants."""
 
     def _redirection(self, real0, virtual0, real1, virtual1) -> tuple[float, float, bool]:
         theta, g = gains(real0, virtual0, real1, virtual1, self.thresholds.translation_rule)
@@ -348,7 +352,8 @@ class PIHR(_Base):
         size = float(scene.sizes(s.footprint)[prop])
         keep = np.arange(scene.n_props) != prop
         others, other_sizes = props[keep], scene.sizes(s.footprint)[keep]
-        cands = grid_candidates(tgt, d_valid, s.cell, size, table, others, other_sizes)
+        cell = s.placement_cell(d_valid)
+        cands, ij = grid_lattice(tgt, d_valid, cell, size, table, others, other_sizes)
         if cands.shape[0] == 0:
             loc, found = nearest_free_location(tgt, size, table, others, other_sizes, s.free_search_step)
             # gains in the target's frame too, then moved back: exact under translation
@@ -358,7 +363,6 @@ class PIHR(_Base):
         w = self._weights(scene, weights, d_valid, r_region)
         rest = np.arange(scene.n_objects) != obj
         objs, w_rest = objects[rest], w[rest]
-        pc = proxy_closeness(cands, objs, w_rest, others, d_valid, scene.n_props)
         # PR: the next redirection starts at the placed pair (candidate, target), or, with a rest
         # point, with the virtual hand at the rest point and the real hand keeping the offset.
         if next_from_virtual is None:
@@ -366,15 +370,77 @@ class PIHR(_Base):
         else:
             from_virtual = np.asarray(next_from_virtual, dtype=float) - ref
             shift = from_virtual - tgt
-        pr = reset_avoidance(cands, shift, from_virtual, others, objs, w_rest, r_region, self.thresholds)
-        pn, theta, g, needs = self._punishment(real, virt, cands, tgt, reset_point, ref)
-        imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, -s.weight_pn)
-        if s.reset_aware and reset_point is not None and s.weight_ready > 0:
+        ready = s.reset_aware and reset_point is not None and s.weight_ready > 0
+        if ready:
             after = objects.copy()
             after[obj] = tgt
-            imp = imp + s.weight_ready * self._readiness(cands, others, after, w, np.asarray(reset_point) - ref)
-        best = int(np.argmax(imp))
-        return Decision(self.name, "place", prop, _own(obj, object_index), cands[best] + ref, ref, real + ref,
-                        virt + ref, float(theta[best]), float(g[best]), bool(needs[best]), d_valid=d_valid,
-                        r_region=r_region, candidates=cands + ref, pc=pc, pr=pr, pn=pn, importance=imp,
-                        chosen=best)
+            home = np.asarray(reset_point) - ref
+
+        def score(c: np.ndarray):
+            """(PC, PR, PN, θ, g, needs, I) of the candidates ``c``, each independently of the others."""
+            pc = proxy_closeness(c, objs, w_rest, others, d_valid, scene.n_props)
+            pr = reset_avoidance(c, shift, from_virtual, others, objs, w_rest, r_region, self.thresholds)
+            pn, theta, g, needs = self._punishment(real, virt, c, tgt, reset_point, ref)
+            imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, -s.weight_pn)
+            if ready:
+                imp = imp + s.weight_ready * self._readiness(c, others, after, w, home)
+            return pc, pr, pn, theta, g, needs, imp
+
+        budget = Budget.of(s, self.timer)
+        pair_work = max(others.shape[0], 1) * max(objs.shape[0], 1)
+        done, (pc, pr, pn, theta, g, needs, imp), cut = _coarse_to_fine(ij, lambda i: score(cands[i]), s, budget,
+                                                                        pair_work)
+        sel = np.flatnonzero(done)  # the points scored, in the grid's order
+        best = int(np.argmax(imp[sel]))
+        at = sel[best]
+        return Decision(self.name, "place", prop, _own(obj, object_index), cands[at] + ref, ref, real + ref,
+                        virt + ref, float(theta[at]), float(g[at]), bool(needs[at]), d_valid=d_valid,
+                        r_region=r_region, candidates=cands[sel] + ref, pc=pc[sel], pr=pr[sel], pn=pn[sel],
+                        importance=imp[sel], chosen=best,
+                        extra={"cut": cut, "cell": cell, "scored": int(sel.size), "grid": int(cands.shape[0])})
+
+
+def _coarse_to_fine(ij: np.ndarray, score, s: EngineSettings, budget: Budget, pair_work: float):
+    """Which grid points to score, and their scores (docs/design.md §6, placement candidates).
+
+    ``ij`` (N, 2): the grid points' lattice indices; ``score(indices)`` gives the tuple of arrays of
+    those points (the last one, I, is maximised). ``full`` placement, or a grid of at most
+    ``coarse_max`` points: every point at once. Coarse-to-fine: the points on a lattice of
+    ``coarse_factor`` cells (the step doubled while more than ``coarse_max`` points lie on it,
+    halved while none does), then, halving the step down to one cell, the points of the finer
+    lattice in the 3 × 3 neighbourhood of the ``refine_keep`` best so far (ties: the grid's order).
+    The budget is read between two lattices, never before the first is scored. Returns (the mask
+    of points scored, the arrays (N,) with those points' scores, whether the budget cut it)."""
+    n = ij.shape[0]
+    if s.placement == "full" or n <= s.coarse_max:
+        step, idx = 1, np.arange(n)
+    else:
+        step = s.coarse_factor
+        while step < n and np.count_nonzero(on_lattice(ij, step)) > s.coarse_max:
+            step *= 2
+        while step > 1 and not on_lattice(ij, step).any():
+            step = max(1, step // 2)
+        idx = np.flatnonzero(on_lattice(ij, step))
+    done = np.zeros(n, dtype=bool)
+    out = None
+    cut = False
+    while True:
+        if idx.size:
+            parts = score(idx)
+            if out is None:
+                out = tuple(np.empty(n, dtype=np.asarray(p).dtype) for p in parts)
+                out[-1][:] = -np.inf
+            for full, part in zip(out, parts):
+                full[idx] = part
+            done[idx] = True
+            budget.spend(idx.size * pair_work)
+        if step == 1:
+            break
+        if budget.over():
+            cut = True
+            break
+        step = max(1, step // 2)
+        scored = np.flatnonzero(done)
+        top = scored[np.argsort(-out[-1][scored], kind="stable")[:s.refine_keep]]
+        idx = np.flatnonzero(~done & on_lattice(ij, step) & near_any(ij, ij[top], step))
+    return done, out, cut

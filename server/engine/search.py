@@ -32,7 +32,7 @@ from pihr.server.engine.gains import EPS, Thresholds, gains, gains_of_moves, nee
 from pihr.server.engine.geometry import nearest_free_location, on_table_axis, reach
 from pihr.server.engine.scene import Table
 from pihr.server.engine.scene_parameters import valid_proxy_distances
-from pihr.server.engine.settings import EngineSettings
+from pihr.server.engine.settings import Budget, EngineSettings
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,7 @@ class Beam:
     """(B,) the rank of each state: resets + heuristic + tie-break."""
 
     @classmethod
-    def start(cls, props, real, virtual) -> "Beam":
+    def start(cls, props, real, virtual) -> Beam:
         return cls(np.asarray(props, dtype=float)[None].copy(), np.asarray(real, dtype=float)[None].copy(),
                    np.asarray(virtual, dtype=float)[None].copy(), np.zeros(1), np.zeros(1))
 
@@ -121,6 +121,8 @@ class Level:
     """0: a grid point; 1: the nearest free location; 2: none, the table is full (docs/design.md §6)."""
     candidates: np.ndarray | None = None
     """The placement candidates of the first state's chosen prop (first level only, for display)."""
+    children: int = 0
+    """How many children were scored (the work of the level, with the scene's size)."""
 
 
 FALLBACKS = (None, "nearest_free_location", "table_full")
@@ -146,6 +148,10 @@ class Path:
     """resets + the heuristic after the last step + tie-break."""
     travel: float
     candidates: np.ndarray | None = None
+    levels: int = 0
+    """Steps searched: all of them, unless the budget cut the search."""
+    cut: bool = False
+    """Whether the decision budget stopped the search before its last step."""
 
 
 def _dist(a, b) -> np.ndarray:
@@ -437,7 +443,7 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         real[:, u], virtual[:, u] = rest - (target - location), rest
     else:
         real[:, u], virtual[:, u] = location, target
-    level = Level(parent, prop, location, pick[parent, prop], place[keep], code[keep])
+    level = Level(parent, prop, location, pick[parent, prop], place[keep], code[keep], children=int(bb.size))
     if keep_candidates:  # the engine's grid where the chosen prop fits, for display
         c_locs, c_fits, _ = grid(fine, parent[:1], prop[:1])
         level.candidates = c_locs[c_fits[0]]
@@ -446,16 +452,25 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
 
 
 def search(problem: Problem, start: Beam, steps: list[Step], tail: np.ndarray | None, width: int,
-           per_prop: int, keep_candidates: bool = False, future_cell: float | None = None) -> Path:
+           per_prop: int, keep_candidates: bool = False, future_cell: float | None = None,
+           budget: Budget | None = None) -> Path:
     """The best path through ``steps`` from ``start`` found with a beam of ``width``. Between two
     steps the heuristic knows the next step's user and object; after the last, ``tail`` (U,) gives
     the chance of each user picking next (the next object uniformly drawn), or None for nothing.
     ``future_cell``: the grid of the placements that need a reset, which may then go anywhere the
-    prop fits (default: the settings' cell)."""
+    prop fits (default: the settings' cell). ``budget``: read before each step after the first; once
+    it is over, the best path of the steps searched so far (by their key, the heuristic of the next
+    known pick included) is returned, marked ``cut``. Each level spends its children × the scene's
+    (prop, object) pairs of work."""
     if not steps:
         raise ValueError("search needs at least one step")
     beam, levels = start, []
+    pairs = start.props.shape[1] * max(steps[0].objects.shape[0], 1)
+    cut = False
     for i, step in enumerate(steps):
+        if i > 0 and budget is not None and budget.over():
+            cut = True
+            break
         after = step.objects.copy()
         after[step.obj] = step.target
         if i + 1 < len(steps):
@@ -479,6 +494,8 @@ def search(problem: Problem, start: Beam, steps: list[Step], tail: np.ndarray | 
         beam, level = expand(problem, beam, step, nxt, w, cap, keep_candidates and i == 0,
                              reset_cell=future_cell)
         levels.append(level)
+        if budget is not None:
+            budget.spend(level.children * pairs)
     best = int(np.argmin(beam.key))  # the beam is sorted already; argmin keeps the first of ties
     choices = []
     j = best
@@ -487,4 +504,4 @@ def search(problem: Problem, start: Beam, steps: list[Step], tail: np.ndarray | 
                               bool(level.place_reset[j]), FALLBACKS[int(level.fallback[j])]))
         j = int(level.parent[j])
     return Path(tuple(reversed(choices)), int(round(beam.resets[best])), float(beam.key[best]),
-                float(beam.travel[best]), levels[0].candidates)
+                float(beam.travel[best]), levels[0].candidates, len(levels), cut)

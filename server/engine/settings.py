@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+
+PLACEMENTS = ("coarse-to-fine", "full")
+CELL_RULES = ("scene", "fixed")
 
 
 @dataclass(frozen=True)
@@ -22,7 +28,38 @@ class EngineSettings:
     weight_pn: float = 1.0
     """|c|: weight of the punishment; +c when selecting a prop, −c when placing."""
     cell: float = 0.03
-    """Side of a placement-candidate grid cell (m)."""
+    """Side of a placement-candidate grid cell (m) with ``cell_rule`` ``fixed`` (the paper's 3 cm); the
+    look-ahead's grid is always this one."""
+    cell_rule: str = "scene"
+    """PIHR's placement grid: ``scene``, its cell follows the valid proxy distance D, D / ``cells_per_d``
+    within [``cell_min``, ``cell_max``] (docs/design.md §6, placement candidates); ``fixed``: ``cell``."""
+    cells_per_d: float = 10.0
+    """``cell_rule`` ``scene``: cells per D, so that the disc of radius D holds about π·10² ≈ 314 grid
+    points while the cell is within its bounds."""
+    cell_min: float = 0.02
+    cell_max: float = 0.06
+    placement: str = "coarse-to-fine"
+    """PIHR's placement search: ``coarse-to-fine`` scores the grid's points on a coarse lattice, then
+    refines around the best few, halving the step down to the grid's cell (docs/design.md §6);
+    ``full`` scores every grid point (the paper's, and this engine's before)."""
+    coarse_factor: int = 3
+    """Coarse-to-fine: the first lattice's step, in grid cells (doubled while more than
+    ``coarse_max`` grid points lie on it)."""
+    coarse_max: int = 128
+    """Coarse-to-fine: most points scored on the first lattice."""
+    refine_keep: int = 4
+    """Coarse-to-fine: the best points so far around which each finer lattice is scored (its 3 × 3
+    neighbourhood on that lattice)."""
+    decision_budget_ms: float = 8.0
+    """Time a decision may take (``math.inf``: none). At the budget the best so far is taken and the
+    decision says it was cut (``Decision.extra["cut"]``): PIHR's placement between its lattices, the
+    look-ahead's beam search between its levels. Never before ``budget_free_work``."""
+    budget_free_work: float = 1e7
+    """Work a decision always does before the budget may cut it, in candidate-pair evaluations (a
+    placement candidate, or a beam search child, scored against one (prop, object) pair): a count,
+    not a time, so that on scenes of normal size no decision is ever cut and the decisions do not
+    depend on the machine's speed; past it (an overload: a huge scene) the clock decides. 0 lets the
+    clock cut from the first stage on (``bench/budget.py``)."""
     footprint: float = 0.10
     """Side of a prop's square footprint (m), used when a prop has no size of its own."""
     free_search_step: float = 0.01
@@ -68,10 +105,55 @@ class EngineSettings:
             "horizon": self.horizon >= 0,
             "future_cell": self.future_cell > 0,
             "weight_ready": self.weight_ready >= 0,
+            "cell_rule": self.cell_rule in CELL_RULES,
+            "cells_per_d": self.cells_per_d > 0,
+            "cell_min": 0 < self.cell_min <= self.cell_max,
+            "placement": self.placement in PLACEMENTS,
+            "coarse_factor": self.coarse_factor >= 1,
+            "coarse_max": self.coarse_max >= 1,
+            "refine_keep": self.refine_keep >= 1,
+            "decision_budget_ms": self.decision_budget_ms > 0,
+            "budget_free_work": self.budget_free_work >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"invalid engine settings: {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}")
 
-    def with_(self, **changes) -> "EngineSettings":
+    def with_(self, **changes) -> EngineSettings:
         return replace(self, **changes)
+
+    def full_grid(self) -> EngineSettings:
+        """These settings with PIHR's placement as before: every point of the fixed ``cell`` grid."""
+        return replace(self, placement="full", cell_rule="fixed")
+
+    def placement_cell(self, d_valid: float) -> float:
+        """PIHR's placement grid cell for a scene of valid proxy distance ``d_valid``."""
+        if self.cell_rule == "fixed":
+            return self.cell
+        return float(min(max(d_valid / self.cells_per_d, self.cell_min), self.cell_max))
+
+
+class Budget:
+    """One decision's time budget, on an injectable clock (``timer``, seconds). With no budget
+    (``ms`` infinite) the clock is never read. ``spend`` counts the work done; ``over`` is True once
+    the work is past ``free_work`` and the time past the budget, and stays so (``cut``)."""
+
+    def __init__(self, ms: float, timer: Callable[[], float] | None = None, free_work: float = 0.0) -> None:
+        self.limit = ms / 1e3 if math.isfinite(ms) else None
+        self.timer = timer or time.perf_counter
+        self.free_work = float(free_work)
+        self.work = 0.0
+        self.cut = False
+        self.start = self.timer() if self.limit is not None else 0.0
+
+    @classmethod
+    def of(cls, settings: EngineSettings, timer: Callable[[], float] | None = None) -> Budget:
+        return cls(settings.decision_budget_ms, timer, settings.budget_free_work)
+
+    def spend(self, work: float) -> None:
+        self.work += float(work)
+
+    def over(self) -> bool:
+        if not self.cut and self.limit is not None and self.work >= self.free_work:
+            self.cut = self.timer() - self.start >= self.limit
+        return self.cut

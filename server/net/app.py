@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import hmac
 import itertools
 import json
@@ -18,7 +19,6 @@ import re
 import secrets
 import time
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated
@@ -29,7 +29,9 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BeforeValidator
 from starlette.concurrency import run_in_threadpool
 
+from pihr.server.engine.warmup import warm_up
 from pihr.server.net.guard import HostOriginGuard, admin_guard, default_hosts
+from pihr.server.net.planning import planner_executor
 from pihr.server.store.eventlog import EventLog
 from pihr.server.store.journal import Journal
 from pihr.server.sync.limits import CLOSE_BACKOFF, CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
@@ -43,6 +45,10 @@ VIEW_HZ = 20.0
 MAX_VIEWERS = 8
 CLOSE_FORBIDDEN = 4403
 """Close code for a viewer connection without the viewer token."""
+
+SWITCH_INTERVAL_S = 0.0005
+"""What ``pihr serve`` sets ``sys.setswitchinterval`` to: a thread that wants the interpreter gets
+it from the planner thread within this (CPython's default is 5 ms)."""
 
 EVENTS_LONGEST_WAIT_S = 10.0
 """An ``/events`` request whose turn is further away than this is answered 429."""
@@ -142,7 +148,7 @@ class Outbox:
 def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = False,
                viewer_token: str | None = None, admin_token: str | None = None,
                allow_hosts: Iterable[str] | None = None, allow_origins: Iterable[str] = (),
-               plan_apart: bool = True) -> FastAPI:
+               decisions: str = "process") -> FastAPI:
     """The app around ``sync`` (already resumed from ``log`` when it is a restart, see
     ``journal.open_log``). ``echo`` adds ``/echo``, a bare echo WebSocket on the same stack, the
     baseline of ``bench/server_rtt.py``. The live view (``/`` and ``/view``) reads the session over
@@ -156,19 +162,25 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     must come from the server's own origin or one of ``allow_origins`` (``guard.HostOriginGuard``).
     No CORS: no other origin may read the API.
 
-    With ``plan_apart`` (the default) every pick and place decision is made in a worker thread
-    (``planner``, one, so decisions are made in the order they were asked for), on what the
-    session handed out (``Received.jobs``): numpy releases the interpreter while it plans, so
-    poses, other users' events and the pending user's own poses are answered meanwhile. A
-    decision comes back to the loop (``SyncManager.complete``), is committed, then sent."""
+    ``decisions`` says where each pick and place decision is made (``pihr.server.net.planning``):
+    in a worker process (the default) or thread, on what the session handed out
+    (``Received.jobs``), so that poses, other users' events and the pending user's own poses are
+    answered meanwhile; a decision comes back to the loop (``SyncManager.complete``), is
+    committed, then sent. ``inline``: inside ``receive``, every pose waiting for it."""
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI):
+        if planner is not None:  # before the first connection: the worker started and warm
+            s = sync.session
+            u = next(iter(s.users.values()))
+            await asyncio.get_running_loop().run_in_executor(planner, functools.partial(
+                warm_up, s.planner, s.scene, hand_real=u.hand_real, reset_point=u.reset_point, rest_point=u.rest_point))
         if sync.session.to_resume:  # decisions under way when the server stopped: made again
             await deliver(sync.resume(time.monotonic() - t0))
         yield
         for task in list(planning):
             task.cancel()
-        planner.shutdown(wait=False, cancel_futures=True)
+        if planner is not None:
+            planner.shutdown(wait=False, cancel_futures=True)
         if journal is not None:  # the refused frames still counted go in their rows
             journal.flush_due(time.monotonic() - t0, everything=True)
 
@@ -194,9 +206,9 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     """For the HTTP protocol (``guard.uvicorn_settings``): when a new connection from an address
     may be read."""
 
-    if plan_apart:
+    planner = planner_executor(decisions)
+    if planner is not None:
         sync.plan_apart()
-    planner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pihr-planner")
     planning: set[asyncio.Task] = set()
     """Decisions under way (strong references: the loop keeps only weak ones)."""
 

@@ -18,6 +18,7 @@ to measure how long each decision took, which never changes a decision.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import time
@@ -78,6 +79,9 @@ class Interaction:
     over_from_reset: bool | None = None
     """A reset redirection still over the thresholds from the reset point (docs/design.md §4):
     a warp the user can notice although a reset was made. None when no reset was needed."""
+    cut: bool = False
+    """The decision was cut at its budget (``EngineSettings.decision_budget_ms``): the best of what
+    it had scored, not of everything it would have."""
 
 
 @dataclass
@@ -104,7 +108,7 @@ class UserState:
     """``grabbed``/``placed`` when the pose already detected it: the client's late event is ignored."""
     last_pose_t: float | None = None
     stats: dict = field(default_factory=new_stats)
-    pending: "DecisionJob | None" = None
+    pending: DecisionJob | None = None
     """The decision being made for this user off the event loop (``Session.deferred``)."""
 
     @property
@@ -118,8 +122,9 @@ class DecisionJob:
 
     ``compute`` reads only what was taken from the session when the job was made (the engine's
     view, the weights, the look-ahead's context: new arrays, never changed in place), so a worker
-    thread can run it while the event loop goes on answering poses. It returns the decision, how
-    long it took (ms) and whether its placement fitted among the other props then."""
+    can run it while the event loop goes on answering poses; it is a ``functools.partial`` of a
+    module function, so it pickles and the worker may be another process. It returns the
+    decision, how long it took (ms) and whether its placement fitted among the other props then."""
 
     id: int
     user: str
@@ -134,6 +139,36 @@ class DecisionJob:
         """What a restarted server needs to make this job again (``snapshot``)."""
         return {"kind": self.kind, "obj": self.obj, "t": self.t, "move": self.move,
                 "target": None if self.target is None else [float(x) for x in self.target]}
+
+
+def _weighted(owners, user: str, hands, props, objects, params, rates, d_valid: float, r_region: float) -> np.ndarray:
+    """The weighted strategy's weights once the planner knows D and R (a module function, so that a
+    job pickles: it may be made in another process)."""
+    return object_weights("weighted", owners, user, hands=hands, props=props, objects=objects, d_valid=d_valid,
+                          r_region=r_region, params=params, reset_rates=rates)
+
+
+def fits_at(view: Scene, prop: int, location, footprint: float) -> bool:
+    """Whether ``prop`` fits at ``location`` among the other props of ``view`` (on the table)."""
+    sizes = view.sizes(footprint)
+    keep = np.arange(view.n_props) != prop
+    return bool(footprint_fits(np.asarray(location, dtype=float)[None, :], float(sizes[prop]), view.table,
+                               view.props[keep], sizes[keep])[0])
+
+
+def _select_job(planner: Planner, timer, context_ms: float, view: Scene, obj: int, hand_real, hand_virtual,
+                kwargs: dict) -> tuple[Decision, float, bool]:
+    t1 = timer()
+    decision = planner.select(view, obj, hand_real, hand_virtual, **kwargs)
+    return decision, context_ms + (timer() - t1) * 1e3, True
+
+
+def _place_job(planner: Planner, timer, context_ms: float, view: Scene, prop: int, obj: int, target,
+               kwargs: dict) -> tuple[Decision, float, bool]:
+    t1 = timer()
+    decision = planner.place(view, prop, obj, target, **kwargs)
+    return (decision, context_ms + (timer() - t1) * 1e3,
+            fits_at(view, prop, decision.location, planner.settings.footprint))
 
 
 def _dist(a, b) -> float:
@@ -321,11 +356,7 @@ class Session:
         return bool(self._fits(view, user.prop, decision.location))
 
     def _fits(self, view: Scene, prop: int, location) -> bool:
-        """Whether ``prop`` fits at ``location`` among the other props of ``view`` (on the table)."""
-        sizes = view.sizes(self.planner.settings.footprint)
-        keep = np.arange(view.n_props) != prop
-        return bool(footprint_fits(np.asarray(location, dtype=float)[None, :], float(sizes[prop]), view.table,
-                                   view.props[keep], sizes[keep])[0])
+        return fits_at(view, prop, location, self.planner.settings.footprint)
 
     # --- phases ---------------------------------------------------------------------------
 
@@ -388,11 +419,7 @@ class Session:
         rates = ({u.id: user_figures(u.stats)["reset_rate"] for u in self.users.values()}
                  if self.config.weighted.balance == "resets" else None)
 
-        def weights(d_valid: float, r_region: float) -> np.ndarray:
-            return object_weights("weighted", owners, user.id, hands=hands, props=props, objects=objects,
-                                  d_valid=d_valid, r_region=r_region, params=self.config.weighted,
-                                  reset_rates=rates)
-        return weights
+        return functools.partial(_weighted, owners, user.id, hands, props, objects, self.config.weighted, rates)
 
     def _upcoming(self, user: UserState, kept: np.ndarray, target, move: int | None) -> dict:
         """For a planner that looks ahead (``uses_upcoming``): every user's hands and points, the
@@ -412,11 +439,11 @@ class Session:
             view_of = {int(j): i for i, j in enumerate(kept)}
             future = self.spec.script[move + 1:move + 2 + horizon]
             next_users = [order[m.user] for m in future]
-            for move in future[:horizon]:
-                obj = view_of.get(self.object_index[move.object])
+            for nxt in future[:horizon]:
+                obj = view_of.get(self.object_index[nxt.object])
                 if obj is None:  # a piece off the board now: what is known stops there
                     break
-                tasks.append(NextTask(order[move.user], obj, np.asarray(move.target, dtype=float)))
+                tasks.append(NextTask(order[nxt.user], obj, np.asarray(nxt.target, dtype=float)))
         nan = np.full(2, np.nan)
         return {"upcoming": Upcoming(
             order[user.id], np.array([u.hand_real for u in users]), np.array([u.hand_virtual for u in users]),
@@ -452,7 +479,7 @@ class Session:
         self.interactions.append(Interaction(
             user.id, -1 if user.move is None else user.move, phase, self.spec.objects[decision.obj].id,
             self.spec.props[decision.prop].id, decision.needs_reset, decision.theta, decision.gain,
-            theta_r, gain_r, user.plan_ms, over))
+            theta_r, gain_r, user.plan_ms, over, bool(decision.extra.get("cut", False))))
         plan = Plan(user.id, phase, self.spec.objects[decision.obj].id, self.spec.props[decision.prop].id,
                     real1, virt1, decision.origin_real, decision.origin_virtual, decision.needs_reset,
                     user.reset_point, decision, user.plan_ms, user.redirection.origin,
@@ -484,16 +511,11 @@ class Session:
         t0 = self.timer()  # the look-ahead's context is part of its decision's time
         ahead = self._upcoming(user, kept, target, move)
         weights = self._weights(user, kept)
-        hand_real, hand_virtual, reset_point = user.hand_real, user.hand_virtual, user.reset_point
         context_ms = (self.timer() - t0) * 1e3
-        planner, timer, view_obj = self.planner, self.timer, int(np.searchsorted(kept, obj))
-
-        def compute() -> tuple[Decision, float, bool]:
-            t1 = timer()
-            decision = planner.select(view, view_obj, hand_real, hand_virtual, available=available, weights=weights,
-                                      reset_point=reset_point, object_index=kept, **ahead)
-            return decision, context_ms + (timer() - t1) * 1e3, True
-
+        compute = functools.partial(_select_job, self.planner, self.timer, context_ms, view,
+                                    int(np.searchsorted(kept, obj)), user.hand_real, user.hand_virtual,
+                                    dict(available=available, weights=weights, reset_point=user.reset_point,
+                                         object_index=kept, **ahead))
         return DecisionJob(next(self._job_ids), user.id, "pick", obj, t, move,
                            None if target is None else np.asarray(target, dtype=float), compute)
 
@@ -516,19 +538,13 @@ class Session:
         t0 = self.timer()
         ahead = self._upcoming(user, kept, target, user.move)
         weights = self._weights(user, kept)
-        prop, view_obj = user.prop, int(np.searchsorted(kept, user.obj))
-        origin_real, origin_virtual = self.scene.props[user.prop], self.scene.objects[user.obj]
-        rest_point, reset_point = user.rest_point, user.reset_point
         context_ms = (self.timer() - t0) * 1e3
-        planner, timer, fits = self.planner, self.timer, self._fits
-
-        def compute() -> tuple[Decision, float, bool]:
-            t1 = timer()
-            decision = planner.place(view, prop, view_obj, target, origin_real=origin_real,
-                                     origin_virtual=origin_virtual, weights=weights, next_from_virtual=rest_point,
-                                     reset_point=reset_point, object_index=kept, **ahead)
-            return decision, context_ms + (timer() - t1) * 1e3, fits(view, prop, decision.location)
-
+        compute = functools.partial(_place_job, self.planner, self.timer, context_ms, view, user.prop,
+                                    int(np.searchsorted(kept, user.obj)), target,
+                                    dict(origin_real=self.scene.props[user.prop],
+                                         origin_virtual=self.scene.objects[user.obj], weights=weights,
+                                         next_from_virtual=user.rest_point, reset_point=user.reset_point,
+                                         object_index=kept, **ahead))
         return DecisionJob(next(self._job_ids), user.id, "place", user.obj, t, user.move,
                            np.asarray(target, dtype=float), compute)
 

@@ -34,7 +34,7 @@ from pihr.server.store.eventlog import SCHEMA
 EVENT_COLUMNS = ("id", "t", "user", "kind", "seq", "phase", "object", "prop", "reset",
                  "physical_x", "physical_y", "virtual_x", "virtual_y", "data")
 INTERACTION_COLUMNS = ("id", "user", "move", "phase", "object", "prop", "needs_reset", "theta_deg", "gain",
-                       "theta_from_reset_deg", "gain_from_reset", "over_from_reset", "decision_ms")
+                       "theta_from_reset_deg", "gain_from_reset", "over_from_reset", "decision_ms", "cut")
 POSE_COLUMNS = ("id", "t", "user", "seq", "x", "y", "z")
 USER_COLUMNS = ("user", "moves", "redirections", "resets", "reset_rate", "hand_distance_m",
                 "hand_distance_per_move_m", "post_reset_over_threshold", "post_reset_over_threshold_rate",
@@ -245,7 +245,7 @@ def export(db_path: str | Path, out: str | Path) -> dict[str, int]:
             d = _object(db_path, "interactions", iid, data)
             yield (iid, *(_scalar(d.get(k)) for k in ("user", "move", "phase", "object", "prop", "needs_reset",
                                                        "theta", "gain", "theta_from_reset", "gain_from_reset",
-                                                       "over_from_reset", "decision_ms")))
+                                                       "over_from_reset", "decision_ms", "cut")))
 
     files = (("events.csv", EVENT_COLUMNS, events), ("interactions.csv", INTERACTION_COLUMNS, interactions),
              ("poses.csv", POSE_COLUMNS, lambda: _rows(db_path, db, "poses")),

@@ -273,7 +273,7 @@ def _check_placement(p, cell, variant, sized, max_size=2.0):
         kw = dict(origin_real=props[prop] + rng.normal(0, 0.05, 2), origin_virtual=objects[obj] + rng.normal(0, 0.05, 2))
     rest = table.lo + rng.uniform(0, 1, 2) * np.asarray(table.size) if variant == "rest" else None
     w = _random_weights(rng, scene.n_objects, p["weights"])
-    settings_ = EngineSettings(cell=cell)
+    settings_ = EngineSettings(cell=cell).full_grid()  # the reference scores every point of the fixed grid
     dec = PIHR(t, settings_).place(scene, prop, obj, target, weights=w, next_from_virtual=rest, **kw)
     r = ref.reference_place(props, objects, prop, obj, target, kw.get("origin_real"), kw.get("origin_virtual"), t,
                             table_origin=table.origin, table_size=table.size, prop_sizes=prop_sizes, weights=w,
@@ -299,7 +299,7 @@ def test_placement_matches_reference_on_the_paper_scene():
     objects = rng.uniform(0.0, 2.0, (10, 2))
     scene = Scene(Table(), props, objects)
     target = np.array([1.0, 1.0])
-    dec = PIHR(T2).place(scene, 0, 0, target)
+    dec = PIHR(T2, EngineSettings().full_grid()).place(scene, 0, 0, target)  # the reference: every point, 3 cm
     r = ref.reference_place(props, objects, 0, 0, target, None, None, T2)
     assert r.d_valid == pytest.approx(dec.d_valid, abs=1e-12)
     assert abs(r.r_region - dec.r_region) <= 1e-3

@@ -4,6 +4,7 @@ the plan comes when the decision is let through. No timing: the gate decides."""
 
 from __future__ import annotations
 
+import copy
 import json
 import threading
 
@@ -29,6 +30,9 @@ class Gated:
 
     def __getattr__(self, name):
         return getattr(self._planner, name)
+
+    def __deepcopy__(self, memo):  # the server's warm-up works on a copy: the real planner's, ungated
+        return copy.deepcopy(self._planner, memo)
 
     def _wait(self) -> None:
         self.threads.add(threading.current_thread().name)

@@ -4,6 +4,7 @@ and their own logic (the front, the fitted exponent, the failure rule) is right.
 from __future__ import annotations
 
 import importlib
+import json
 
 import numpy as np
 import pytest
@@ -49,6 +50,34 @@ def test_scaling_fits_the_growth_exponent_and_times_every_size(tmp_path):
     assert scaling.exponent(ns, np.full(5, 3.0)) == pytest.approx(0.0, abs=1e-12)
     row = scaling.time_decisions("pihr", 20, 4, decisions=3, seed=1)
     assert row["objects"] == 20 and row["props"] == 4 and row["decisions"] == 6 and row["p50_ms"] > 0
+    for method in ("expected", "lookahead2"):
+        row = scaling.time_decisions(method, 12, 3, decisions=1, seed=2)
+        assert row["decisions"] == 2 and row["first_select_ms"] > 0 and row["first_place_ms"] > 0
+        assert row["warm_up_ms"] > 0 and 0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"]
+
+
+def test_scaling_covers_every_method_with_exponents_cold_apart_and_a_json(tmp_path, monkeypatch):
+    scaling = _bench("scaling")
+    assert set(scaling.METHODS) == {"pihr", "cc1", "cc2", "expected", "lookahead1", "lookahead2", "lookahead3"}
+    assert max(scaling.OBJECTS) == max(scaling.QUICK_OBJECTS) == 200
+    monkeypatch.setattr(scaling, "TARGET", (20, 4))  # a small "target" keeps the test short
+    path = tmp_path / "s" / "scaling.json"
+    assert scaling.main(["--quick", "--decisions", "1", "--methods", "pihr,cc1,lookahead1", "--cold-runs", "0",
+                         "--json", str(path), "--no-chart"]) == 0
+    doc = json.loads(path.read_text())
+    assert doc["quick"] and doc["baseline"] == "pihr" and "cold" not in doc
+    assert set(doc["exponents"]) == {"pihr", "cc1", "lookahead1"}
+    for fits in doc["exponents"].values():
+        assert set(fits) == {"objects", "props"} and all(set(f) == {"p50", "p99"} for f in fits.values())
+    sweeps = {(r["method"], r["sweep"]) for r in doc["rows"]}
+    assert len(doc["rows"]) == 3 * (len(scaling.QUICK_OBJECTS) + len(scaling.QUICK_PROPS) + 1) and len(sweeps) == 9
+    assert doc["target"]["pihr"]["p99_vs_pihr"] == 1.0
+    assert doc["target"]["cc1"]["p50_vs_pihr"] == doc["target"]["cc1"]["p50_ms"] / doc["target"]["pihr"]["p50_ms"]
+    assert all("first_place_ms" in t and "warm_up_ms" in t for t in doc["target"].values())
+    assert doc["command"].startswith("python bench/scaling.py --quick")
+    cold, warmed = scaling.first_after_start("cc2", False, 0), scaling.first_after_start("cc2", True, 0)
+    assert cold["warm_up_ms"] is None and warmed["warm_up_ms"] > 0
+    assert cold["select_ms"] > 0 and cold["place_ms"] > 0 and warmed["place_ms"] > 0
 
 
 def test_a_slice_of_the_stability_sweep_finishes_legal_and_finite(tmp_path):

@@ -240,8 +240,8 @@ def test_reset_aware_placement_adds_its_readiness_to_importance():
     scene = _corner_scene()
     home = np.array([1.95, 0.05])
     target = scene.objects[1] + np.array([0.1, -0.1])  # R2 carries V2 onto the corner's diagonal
-    settings = EngineSettings(reset_aware=True)
-    plain = PIHR(T2).place(scene, 1, 1, target, reset_point=home)
+    settings = EngineSettings(reset_aware=True).full_grid()  # every grid point scored, by both
+    plain = PIHR(T2, EngineSettings().full_grid()).place(scene, 1, 1, target, reset_point=home)
     aware = PIHR(T2, settings).place(scene, 1, 1, target, reset_point=home)
     assert np.array_equal(plain.candidates, aware.candidates)
     needs = needs_reset(*gains(scene.props[1], scene.objects[1], plain.candidates, target), T2)

@@ -262,9 +262,9 @@ def test_cli_table_has_every_condition_and_the_reduction(cli_run):
     sections[-1], times = sections[-1].split("Decision time", 1)
     time_rows = {ln.split()[0]: ln.split()[1:] for ln in times.splitlines()[2:] if ln.startswith("  ") and ln.split()}
     assert set(time_rows) == set(METHODS)
-    for cells in time_rows.values():  # p50 ≤ p99 ≤ max, in ms
-        p50, p99, mx = map(float, cells)
-        assert 0 < p50 <= p99 <= mx
+    for cells in time_rows.values():  # warm p50 ≤ p99 ≤ max, then the first decision (median, largest), in ms
+        p50, p99, mx, first, first_max = map(float, cells)
+        assert 0 < p50 <= p99 <= mx and 0 < first <= first_max
     for section in sections:
         assert re.search(r"condition\s+mean ± sd\s+reduction", section)
         rows = {ln.split()[0]: ln for ln in section.splitlines() if ln.startswith("  ") and ln.split()

@@ -32,7 +32,7 @@ def connected(state: dict) -> list[str]:
 
 
 def _server(sync, log, port: int, log_level: str, viewer_token: str | None = None) -> uvicorn.Server:
-    app = create_app(sync, log, viewer_token=viewer_token, admin_token=ADMIN_TOKEN)
+    app = create_app(sync, log, viewer_token=viewer_token, admin_token=ADMIN_TOKEN, decisions="thread")
     return uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level=log_level,
                                          **uvicorn_settings(sync.limits, app.state.pace)))
 

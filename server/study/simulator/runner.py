@@ -8,6 +8,7 @@ depend on how the runs are scheduled.
 from __future__ import annotations
 
 import os
+import time
 from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -16,8 +17,11 @@ from typing import Callable, Iterable
 import numpy as np
 
 from pihr.server.engine import EngineSettings, Thresholds, make_planner
+from pihr.server.engine.ahead import Task as NextTask
+from pihr.server.engine.ahead import Upcoming
 from pihr.server.engine.geometry import footprint_fits, nearest_free_location
-from pihr.server.engine.strategies import WeightedParams
+from pihr.server.engine.strategies import WeightedParams, object_weights
+from pihr.server.engine.warmup import warm_up
 from pihr.server.scenes.scenario import SceneSpec, generate
 from pihr.server.session import (Error, Grabbed, MoveDone, Placed, Plan, Pose, ResetDone, Session, SessionConfig,
                                  SessionDone)
@@ -42,6 +46,10 @@ class RunConfig:
     per_prop: int = 1
     """``oracle``: placements kept per (state, prop) at each level of its search (1 keeps the beam
     diverse: with 4 it fills with near copies of a few states and finds worse plans)."""
+    warm_up: bool = True
+    """Make one throwaway decision before the first real one (:func:`warm_session`), so that the
+    first is not run cold; it changes no decision. Off: the first real decision runs cold (to
+    measure what the warm-up saves)."""
 
     @property
     def condition(self) -> str:
@@ -78,6 +86,7 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
     noise = np.random.default_rng(np.random.SeedSequence([int(seed), 2]))
     clock = 0.0
     decision_ms: list[float] = []
+    warm_ms = warm_session(session) if config.warm_up and oracle is None else None
     queue = deque(session.start(clock))
     while queue:
         out = queue.popleft()
@@ -110,7 +119,7 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
                 events.append(Pose(out.user, clock, tuple(rest_real)))
         for ev in events:
             queue.extend(session.handle(ev))
-    record = run_record(session, config.condition, seed, decision_ms)
+    record = run_record(session, config.condition, seed, decision_ms, warm_ms)
     if oracle is not None:
         # The session counts the plan's resets itself: they must be the plan's.
         if record["resets"] != oracle["planned_resets"]:
@@ -120,6 +129,55 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
     if config.keep_times:
         record["decision_times_ms"] = [float(x) for x in decision_ms]
     return record
+
+
+def first_upcoming(session: Session) -> Upcoming:
+    """What a look-ahead planner is told at the script's first pick, before anything has moved:
+    every user's hands and points, the objects each may move, the first move's target, the next
+    ``planner.horizon`` tasks and who plays after the first move and each of them (as the
+    session tells it then)."""
+    spec = session.spec
+    users = list(session.users.values())
+    order = {u.id: i for i, u in enumerate(users)}
+    nan = np.full(2, np.nan)
+    first = spec.script[0]
+    horizon = int(session.planner.horizon)
+    future = spec.script[1:2 + horizon]
+    tasks = tuple(NextTask(order[m.user], session.object_index[m.object], np.asarray(m.target, dtype=float))
+                  for m in future[:horizon])
+    return Upcoming(order[first.user], np.array([u.hand_real for u in users]),
+                    np.array([u.hand_virtual for u in users]), np.array([u.reset_point for u in users]),
+                    np.array([nan if u.rest_point is None else u.rest_point for u in users]),
+                    np.array([[o in (None, u.id) for o in session.owners] for u in users], dtype=bool),
+                    np.asarray(first.target, dtype=float), tasks, tuple(order[m.user] for m in future))
+
+
+def warm_session(session: Session) -> float:
+    """The warm-up before ``session``'s first decision (``pihr.server.engine.warmup``): the first
+    task's selection and a placement at its target, by the session's planner on a copy of its
+    scene, from the first user's hand, with that user's weights (and a look-ahead planner's
+    context); thrown away. The session is not touched. Returns how long it took (ms)."""
+    spec, scene, planner = session.spec, session.scene, session.planner
+    if spec.script:
+        uid, obj, target = spec.script[0].user, session.object_index[spec.script[0].object], spec.script[0].target
+    else:
+        uid, obj, target = next(iter(session.users)), 0, None
+    user = session.users[uid]
+    strategy = session.config.strategy
+    if strategy == "weighted":
+        hands = {u.id: (u.hand_real.copy(), u.hand_virtual.copy()) for u in session.users.values()}
+
+        def weights(d_valid: float, r_region: float) -> np.ndarray:
+            return object_weights("weighted", session.owners, uid, hands=hands, props=scene.props.copy(),
+                                  objects=scene.objects.copy(), d_valid=d_valid, r_region=r_region,
+                                  params=session.config.weighted)
+    else:
+        weights = object_weights(strategy, session.owners, uid)
+    upcoming = first_upcoming(session) if planner.uses_upcoming and spec.script else None
+    t0 = time.perf_counter()
+    warm_up(planner, scene, obj, target, hand_real=user.hand_real, hand_virtual=user.hand_virtual,
+            reset_point=user.reset_point, rest_point=user.rest_point, weights=weights, upcoming=upcoming)
+    return (time.perf_counter() - t0) * 1e3
 
 
 class IllegalDecision(SimulationError):
@@ -153,12 +211,24 @@ def _seen(pose: Pose, model: UserModel, rng: np.random.Generator) -> list:
     return [pose]
 
 
-def run_record(session: Session, condition: str, seed: int, decision_ms: list[float]) -> dict:
+def decision_figures(decision_ms: list[float], warm_up_ms: float | None = None) -> dict:
+    """A run's decision-time figures (ms), the first decision apart from the warm ones:
+    ``p50``, ``p99``, ``max`` over every decision but the first (the warm ones; all of them when
+    there is only one), ``first`` the first decision's, ``decisions`` how many, and ``warm_up``
+    the warm-up's own time (None: no warm-up, or not known)."""
+    ms = np.asarray(decision_ms, dtype=float) if len(decision_ms) else np.zeros(1)
+    warm = ms[1:] if ms.size > 1 else ms
+    return {"p50": float(np.percentile(warm, 50)), "p99": float(np.percentile(warm, 99)), "max": float(warm.max()),
+            "first": float(ms[0]), "decisions": len(decision_ms),
+            "warm_up": None if warm_up_ms is None else float(warm_up_ms)}
+
+
+def run_record(session: Session, condition: str, seed: int, decision_ms: list[float],
+               warm_up_ms: float | None = None) -> dict:
     """One run's figures and decisions, as the summaries and the JSON hold them (the simulator's
-    runs and a live session's alike)."""
+    runs and a live session's alike); the decision times by :func:`decision_figures`."""
     spec = session.spec
     m = session.metrics()
-    ms = np.asarray(decision_ms) if decision_ms else np.zeros(1)
     return {
         "method": condition,
         "seed": int(seed),
@@ -175,8 +245,7 @@ def run_record(session: Session, condition: str, seed: int, decision_ms: list[fl
         "post_reset_over_threshold": m["post_reset_over_threshold"],
         "post_reset_over_threshold_rate": m["post_reset_over_threshold_rate"],
         "reset_rate_gap": m["reset_rate_gap"],
-        "decision_ms": {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
-                        "max": float(ms.max())},
+        "decision_ms": decision_figures(decision_ms, warm_up_ms),
         "users": m["users"],
         "decisions": [[i.phase, i.object, i.prop, bool(i.needs_reset)] for i in session.interactions],
     }
@@ -257,7 +326,9 @@ METRICS = ("reset_rate", "hand_distance_per_move_m", "hand_distance_per_redirect
 
 
 def summarise(runs: list[dict]) -> dict:
-    """Per condition, each metric's mean and std (sample std, ddof=1) over seeds."""
+    """Per condition, each metric's mean and std (sample std, ddof=1) over seeds; and of each run's
+    warm p99 (``decision_ms_p99``) and first decision (``decision_ms_first``), the mean, std and
+    largest."""
     out: dict = {}
     for method in dict.fromkeys(r["method"] for r in runs):
         rs = [r for r in runs if r["method"] == method]
@@ -265,8 +336,11 @@ def summarise(runs: list[dict]) -> dict:
         for k in METRICS:
             vals = np.array([r[k] for r in rs], dtype=float)
             entry[k] = {"mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if len(vals) > 1 else 0.0}
-        p99 = np.array([r["decision_ms"]["p99"] for r in rs])
-        entry["decision_ms_p99"] = {"mean": float(p99.mean()), "std": float(p99.std(ddof=1)) if len(p99) > 1 else 0.0,
-                                    "max": float(p99.max())}
+        for key, name in (("p99", "decision_ms_p99"), ("first", "decision_ms_first")):
+            vals = np.array([r["decision_ms"].get(key, np.nan) for r in rs], dtype=float)
+            if np.isnan(vals).any():  # a run recorded before the first decision was kept apart
+                continue
+            entry[name] = {"mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if len(vals) > 1 else 0.0,
+                           "max": float(vals.max())}
         out[method] = entry
     return out

@@ -99,23 +99,28 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
 
 
 def format_decision_times(runs: list[dict]) -> str:
-    """Per condition: the decision time (median over runs of each run's p50 and p99, and the
-    largest); the oracle, which plans the whole script before the first move, its search time."""
+    """Per condition: the warm decision time (every decision but the run's first: the median over
+    runs of each run's p50 and p99, and the largest of all), and the first decision apart (the
+    median over runs, and the largest); the oracle, which plans the whole script before the first
+    move, its search time. Runs recorded before the first decision was kept apart have no first."""
     methods = list(dict.fromkeys(r["method"] for r in runs))
     w = _width(methods)
-    out = ["Decision time (ms; median over runs of each run's p50 and p99, largest of all)",
-           f"  {'condition':<{w}} {'p50':>8} {'p99':>8} {'max':>8}"]
+    out = [("Decision time (ms; warm: every decision but the run's first, median over runs of each run's p50 and "
+            "p99, largest of all; first: the run's first decision, median over runs and largest)"),
+           f"  {'condition':<{w}} {'warm p50':>9} {'warm p99':>9} {'warm max':>9} {'first':>8} {'first max':>9}"]
     for m in methods:
         rs = [r for r in runs if r["method"] == m]
         if "oracle" in rs[0]:
             search = np.array([r["oracle"]["search_s"] for r in rs])
-            out.append(f"  {m:<{w}} {'':>8} {'':>8} {'':>8}  (plans the whole script: {np.median(search):.1f} s "
-                       f"per run, beam {rs[0]['oracle']['beam']})")
+            out.append(f"  {m:<{w}} {'':>9} {'':>9} {'':>9} {'':>8} {'':>9}  (plans the whole script: "
+                       f"{np.median(search):.1f} s per run, beam {rs[0]['oracle']['beam']})")
             continue
         p50 = np.median([r["decision_ms"]["p50"] for r in rs])
         p99 = np.median([r["decision_ms"]["p99"] for r in rs])
         mx = max(r["decision_ms"]["max"] for r in rs)
-        out.append(f"  {m:<{w}} {p50:>8.2f} {p99:>8.2f} {mx:>8.2f}")
+        firsts = [r["decision_ms"]["first"] for r in rs if "first" in r["decision_ms"]]
+        first = f"{np.median(firsts):>8.2f} {max(firsts):>9.2f}" if len(firsts) == len(rs) else f"{'':>8} {'':>9}"
+        out.append(f"  {m:<{w}} {p50:>9.2f} {p99:>9.2f} {mx:>9.2f} {first}")
     return "\n".join(out)
 
 
