@@ -31,13 +31,13 @@ import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import websockets
 
+from pihr.bench.serving import wait_healthy
 from pihr.server.scenes.scenario import UserSpec, generate
 from pihr.server.scenes.scene_file import dump_scene, load_scene
 from pihr.server.scenes.shipped import shipped_scenes
@@ -89,17 +89,7 @@ def start_server(scene: Path, db: Path, port: int, method: str, decisions: str) 
                              "--db", str(db), "--mode", "script", "--method", method, "--decisions", decisions],
                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PIHR_ADMIN_TOKEN": ADMIN})
-    deadline = time.monotonic() + 60
-    while True:
-        if proc.poll() is not None:
-            raise SystemExit(f"pihr serve exited: {proc.stderr.read()}")
-        try:
-            urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=1).read()
-            return proc
-        except OSError:
-            if time.monotonic() > deadline:
-                raise SystemExit("pihr serve did not start") from None
-            time.sleep(0.05)
+    return wait_healthy(proc, f"http://127.0.0.1:{port}/health", 60.0)
 
 
 class Bot:

@@ -1,8 +1,7 @@
 """The dense PR (reset avoidance) as the engine computed it before the pruned form
 (``server/engine/reset_avoidance.py``): every (prop, object, candidate) triple tested, the sums as
 two float64 matrix-vector products. Kept as the reference that ``bench/pr.py`` times the engine
-against and that ``tests/engine/test_pr_fast.py`` checks it against (the test keeps its own copy:
-a test does not import the bench)."""
+against and that ``tests/engine/test_pr_fast.py`` checks it against."""
 
 from __future__ import annotations
 

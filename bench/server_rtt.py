@@ -24,7 +24,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from dataclasses import replace
 from pathlib import Path
 
@@ -33,6 +32,7 @@ import websockets
 
 REPO = Path(__file__).resolve().parent.parent
 
+from pihr.bench.serving import wait_healthy
 from pihr.server.scenes.scenario import ObjectSpec, UserSpec, generate
 from pihr.server.scenes.scene_file import dump_scene
 
@@ -60,17 +60,7 @@ def start_server(scene: Path, db: Path, port: int) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "pihr.server.cli", "serve", "--scene", str(scene), "--port", str(port),
                              "--db", str(db), "--mode", "free", "--echo"], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30
-    while True:
-        if proc.poll() is not None:
-            raise SystemExit(f"pihr serve exited: {proc.stderr.read()}")
-        try:
-            urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=1).read()
-            return proc
-        except OSError:
-            if time.monotonic() > deadline:
-                raise SystemExit("pihr serve did not start")
-            time.sleep(0.05)
+    return wait_healthy(proc, f"http://127.0.0.1:{port}/health", 30.0)
 
 
 def _rss_kb(pid: int) -> int:

@@ -1,5 +1,5 @@
-"""PR by exact pruning (``server/engine/reset_avoidance.py``) against the dense form it replaced, kept
-here as a private reference copy: the same values (exactly the same (count > 0) pattern, values to
+"""PR by exact pruning (``server/engine/reset_avoidance.py``) against the dense form it replaced (the
+reference copy in ``bench/reference_pr.py``, which ``bench/pr.py`` times too): the same values (exactly the same (count > 0) pattern, values to
 1e-9) on random scenes of several sizes, both translation rules, with and without a rest point,
 with degenerate moves and on lattices where pairs fall exactly on the region's edge; and PIHR's
 placements the same with either."""
@@ -12,49 +12,9 @@ import pytest
 import pihr.server.engine.reset_avoidance as fast
 from pihr.server.engine import PRESETS, EngineSettings, Thresholds, make_planner, planners
 from pihr.server.engine.gains import EPS, TWO_SIDED
+from pihr.bench.reference_pr import reset_avoidance_dense as _reference
 from pihr.server.engine.importance import reset_avoidance
 from pihr.server.scenes.scenario import generate
-
-
-def _reference(candidates, shift_real, from_virtual, props, objects, weights, r_region, thresholds, eps=EPS):
-    """The engine's former ``reset_avoidance``, verbatim: every (prop, object, candidate) triple."""
-    cand = np.asarray(candidates, dtype=float).reshape(-1, 2)
-    n = cand.shape[0]
-    k, m = props.shape[0], objects.shape[0]
-    if n == 0 or k == 0 or m == 0:
-        return np.zeros(n)
-    start = cand + np.asarray(shift_real, dtype=float)
-    fv = np.asarray(from_virtual, dtype=float)
-    sx, sy = np.ascontiguousarray(start.T)
-    px = props[:, 0, None] - sx
-    py = props[:, 1, None] - sy
-    lp2 = px * px + py * py
-    v = objects - fv
-    lv2 = np.einsum("ij,ij->i", v, v)
-    g2 = thresholds.translation ** 2
-    cos_t = np.cos(np.radians(thresholds.angular_deg))
-    dot = (props @ v.T)[:, :, None] - (v[:, 0, None] * sx + v[:, 1, None] * sy)[None, :, :]
-    lp2_ = lp2[:, None, :]
-    ok = ((dot >= np.sqrt(lp2)[:, None, :] * (cos_t * np.sqrt(lv2))[None, :, None])
-          & (lp2_ >= (lv2 / g2)[None, :, None]))
-    if thresholds.two_sided:
-        ok &= lp2_ <= (lv2 * g2)[None, :, None]
-    small_p = lp2 < eps * eps
-    small_v = lv2 < eps * eps
-    if small_p.any() or small_v.any():
-        degenerate = small_p[:, None, :] | small_v[None, :, None]
-        ok = np.where(degenerate, small_p[:, None, :] & small_v[None, :, None], ok)
-    mid = (start + fv) / 2.0
-    pair_mid = ((props[:, None, :] + objects[None, :, :]) / 2.0).reshape(-1, 2)
-    rhs = np.einsum("ij,ij->i", pair_mid, pair_mid) - r_region * r_region
-    mx, my = np.ascontiguousarray(mid.T)
-    in_region = ((2.0 * pair_mid[:, 0, None]) * mx + (2.0 * pair_mid[:, 1, None]) * my
-                 >= rhs[:, None] + (mx * mx + my * my))
-    w = np.broadcast_to(np.asarray(weights, dtype=float), (k, m)).reshape(-1)
-    count = w @ in_region
-    good = w @ (in_region & ok.reshape(-1, n))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(count > 0, good / np.where(count > 0, count, 1.0), 0.0)
 
 
 def _counts(args, path):
