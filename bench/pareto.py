@@ -36,7 +36,7 @@ def settings_grid() -> list[tuple[str, str, RunConfig]]:
         points.append((label, family, RunConfig("pihr", settings=DEFAULTS.with_(**changes), keep_times=True)))
 
     for cell in (0.01, 0.02, 0.03, 0.05, 0.10):
-        pihr(f"PIHR cell {cell * 100:g} cm", "cell", cell=cell)
+        pihr(f"PIHR cell {cell * 100:g} cm", "cell", cell=cell, cell_rule="fixed")  # the cell as given, not from D
     for d in (0.5, 0.6, 0.7, 0.8, 0.9, 1.0):
         pihr(f"PIHR RATIO_D {d:g}", "RATIO_D", ratio_d=d)
     for r in (0.3, 0.4, 0.5, 0.6, 0.7, 0.8):

@@ -139,7 +139,8 @@ async def _demo(spec, args) -> int:
     offsets = sum(len(b.offsets) for b in nets)
     in_order = all(b.offsets_in_order for b in nets)
     print(f"\nover the wire: {offsets} poses answered, each once and in order: {'yes' if in_order else 'NO'}; "
-          f"decision time p50 {live_run['decision_ms']['p50']:.2f} ms, p99 {live_run['decision_ms']['p99']:.2f} ms")
+          f"decision time warm p50 {live_run['decision_ms']['p50']:.2f} ms, p99 {live_run['decision_ms']['p99']:.2f} ms, "
+          f"first {live_run['decision_ms']['first']:.2f} ms")
     print(f"same decisions as `pihr simulate` on this scene, method and seed: {'yes' if same else 'NO'} "
           f"({len(live_run['decisions'])} redirections, {live_run['resets']} resets)")
     if args.json:

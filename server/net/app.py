@@ -169,11 +169,16 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     committed, then sent. ``inline``: inside ``receive``, every pose waiting for it."""
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI):
-        if planner is not None:  # before the first connection: the worker started and warm
-            s = sync.session
-            u = next(iter(s.users.values()))
-            await asyncio.get_running_loop().run_in_executor(planner, functools.partial(
-                warm_up, s.planner, s.scene, hand_real=u.hand_real, reset_point=u.reset_point, rest_point=u.rest_point))
+        # One throwaway decision before the first connection (docs/server.md): the worker started,
+        # numpy's and scipy's paths and the allocator warm, wherever decisions are made.
+        s = sync.session
+        u = next(iter(s.users.values()))
+        warm = functools.partial(warm_up, s.planner, s.scene, hand_real=u.hand_real, reset_point=u.reset_point,
+                                 rest_point=u.rest_point)
+        if planner is not None:
+            await asyncio.get_running_loop().run_in_executor(planner, warm)
+        else:
+            warm()
         if sync.session.to_resume:  # decisions under way when the server stopped: made again
             await deliver(sync.resume(time.monotonic() - t0))
         yield
