@@ -60,27 +60,39 @@ def reset_rates(seeds: int, workers: int | None) -> dict:
     return out
 
 
+PATHS = {"scorer": True, "plain": False}
+"""How PIHR scores each lattice (``planners.SCORER``): with the decision's scorer (its tables built once), or
+by the plain functions on every lattice (the engine before it). Every condition is timed by both."""
+
+
 def placements(scene: str, n: int, seed: int = 0) -> dict:
-    """Every condition on the same ``n`` placements, interleaved; warm (the first of each dropped)."""
+    """Every condition on the same ``n`` placements, interleaved, each by both paths (``PATHS``, rows
+    ``condition / path``); warm (the first of each dropped). The ratios are to the full 3 cm grid by the
+    plain path (the engine before issue 17); ``vs_same_path`` to the full grid by the same path."""
+    import pihr.server.engine.planners as planners_mod
     spec = generate("U", seed, 1, Thresholds.preset("T2"), **SCENES[scene])
-    planners = {name: make_planner("pihr", spec.thresholds, s) for name, s in CONDITIONS.items()}
+    planners = {f"{name} / {path}": (make_planner("pihr", spec.thresholds, s), flag)
+                for name, s in CONDITIONS.items() for path, flag in PATHS.items()}
     scene_ = spec.engine_scene(BASE.footprint)
     side = float(spec.table.size[0])
     rng = np.random.default_rng(seed)
-    times = {name: [] for name in CONDITIONS}
-    scored = {name: [] for name in CONDITIONS}
+    times = {name: [] for name in planners}
+    scored = {name: [] for name in planners}
     for _ in range(n + 1):
         obj = int(rng.integers(scene_.n_objects))
         prop = int(rng.integers(scene_.n_props))
         target = rng.uniform(0.1, side - 0.1, 2)
-        for name, p in planners.items():
+        for name, (p, flag) in planners.items():
+            planners_mod.SCORER = flag
             t0 = time.perf_counter()
             d = p.place(scene_, prop, obj, target, reset_point=np.zeros(2))
             times[name].append((time.perf_counter() - t0) * 1e3)
             scored[name].append(d.extra.get("scored", 0))
-    base = next(iter(CONDITIONS))
+    planners_mod.SCORER = True
+    first = next(iter(CONDITIONS))
+    base = f"{first} / plain"
     out = {}
-    for name in CONDITIONS:
+    for name in planners:
         t = np.array(times[name][1:])  # warm: the first placement dropped
         out[name] = {"scored_mean": float(np.mean(scored[name])), "warm_p50_ms": float(np.percentile(t, 50)),
                      "warm_p99_ms": float(np.percentile(t, 99)), "placements": int(t.size)}
@@ -88,6 +100,9 @@ def placements(scene: str, n: int, seed: int = 0) -> dict:
         row["work_ratio"] = out[base]["scored_mean"] / row["scored_mean"]
         row["p50_ratio"] = out[base]["warm_p50_ms"] / row["warm_p50_ms"]
         row["p99_ratio"] = out[base]["warm_p99_ms"] / row["warm_p99_ms"]
+        same = out[f"{first} / {name.rsplit(' / ', 1)[1]}"]
+        row["vs_same_path"] = {"p50_ratio": same["warm_p50_ms"] / row["warm_p50_ms"],
+                               "p99_ratio": same["warm_p99_ms"] / row["warm_p99_ms"]}
     return out
 
 
@@ -127,7 +142,7 @@ def main(argv=None) -> int:
     tune_allocator()
     limit_threads()
     doc = {"command": " ".join(["python", "bench/coarse_to_fine.py"] + list(sys.argv[1:] if argv is None else argv)),
-           "baseline": next(iter(CONDITIONS)), "scene_u_t2": {"seeds": args.seeds, "moves": 50,
+           "baseline": next(iter(CONDITIONS)) + " / plain", "scene_u_t2": {"seeds": args.seeds, "moves": 50,
                                                             "reset_rate": reset_rates(args.seeds, args.workers)},
            "placements": {}}
     for name, row in doc["scene_u_t2"]["reset_rate"].items():
@@ -138,10 +153,10 @@ def main(argv=None) -> int:
         warm = placements(scene, args.placements)
         if args.cold_runs:
             for name, row in cold(scene, args.cold_runs).items():
-                warm[name].update(row)
+                warm[f"{name} / scorer"].update(row)
         doc["placements"][scene] = warm
         for name, row in warm.items():
-            print(f"{scene:28s} {name:30s} scored {row['scored_mean']:6.1f} (÷{row['work_ratio']:.2f})  warm p50 "
+            print(f"{scene:28s} {name:39s} scored {row['scored_mean']:6.1f} (÷{row['work_ratio']:.2f})  warm p50 "
                   f"{row['warm_p50_ms']:.3f} ms (÷{row['p50_ratio']:.2f})  p99 {row['warm_p99_ms']:.3f} ms "
                   f"(÷{row['p99_ratio']:.2f})" + (f"  cold {row['cold_ms_median']:.2f} ms" if "cold_ms_median" in row
                                                     else ""), flush=True)

@@ -168,6 +168,20 @@ def main(argv=None) -> int:
     # -- timing
     t_sel = timed(lambda: planner.select(scene, obj, hand, hand), args.repeats, warmup=max(20, args.repeats // 20))
     t_place = timed(lambda: planner.place(scene, prop, obj, target), args.repeats, warmup=max(20, args.repeats // 20))
+    # the same decisions by the plain functions on every lattice (the engine before the scorer), and the
+    # default placement (coarse-to-fine) by either path, interleaved in this run
+    import pihr.server.engine.planners as planners_mod
+    default = PIHR(thresholds, EngineSettings())
+    paths = {}
+    for scorer in (False, True, False, True):
+        planners_mod.SCORER = scorer
+        key = "scorer" if scorer else "plain"
+        paths[key] = {
+            "select": timed(lambda: planner.select(scene, obj, hand, hand), args.repeats, warmup=20),
+            "place_full_grid": timed(lambda: planner.place(scene, prop, obj, target), args.repeats, warmup=20),
+            "place_coarse_to_fine": timed(lambda: default.place(scene, prop, obj, target), args.repeats, warmup=20),
+        }
+    planners_mod.SCORER = True
     t_sel_ref = timed(lambda: ref.reference_select(scene.props, scene.objects, obj, hand, hand, thresholds),
                       args.ref_repeats, warmup=3)
     t_place_ref = timed(ref_place, args.ref_repeats, warmup=3)
@@ -192,6 +206,7 @@ def main(argv=None) -> int:
             "speedup_mean": t_place_ref["mean_ms"] / t_place["mean_ms"],
             "same_choice": bool(same_place), **_agreement(place, place_ref, place_ref_own),
         },
+        "paths": paths,
         "selection": {
             "object": obj, "hand": list(RESET_POINT), "candidates": int(len(sel.candidate_props)),
             "candidate_props": [int(i) for i in sel.candidate_props], "chosen_prop": int(sel.prop),
@@ -212,6 +227,9 @@ def main(argv=None) -> int:
     print(f"selection ({len(sel.candidate_props)} candidates): engine p50 {t_sel['p50_ms']:.3f} ms, "
           f"p99 {t_sel['p99_ms']:.3f} ms; reference p50 {t_sel_ref['p50_ms']:.2f} ms; "
           f"×{result['selection']['speedup_p50']:.0f}; same choice: {same_select}", file=sys.stderr)
+    for key, row in paths.items():
+        print(f"{key:6s} " + "  ".join(f"{k} p50 {v['p50_ms']:.3f} p99 {v['p99_ms']:.3f} ms" for k, v in row.items()),
+              file=sys.stderr)
     print(f"allocator tuned: {tuned}; wrote {out}", file=sys.stderr)
     return 0 if (same_place and same_select) else 1
 

@@ -14,9 +14,17 @@ from typing import Literal, Protocol
 import numpy as np
 from scipy.optimize import minimize
 
-from pihr.server.engine.gains import Thresholds, gains, needs_reset, passes
+from pihr.server.engine.gains import EPS, Thresholds, gains, needs_reset, passes
 from pihr.server.engine.geometry import footprint_fits, grid_lattice, near_any, nearest_free_location, on_lattice
-from pihr.server.engine.importance import combine, proxy_closeness, punishment, reset_avoidance
+from pihr.server.engine.importance import (
+    Closeness,
+    Punishment,
+    ResetAvoidance,
+    combine,
+    proxy_closeness,
+    punishment,
+    reset_avoidance,
+)
 from pihr.server.engine.scene import Scene
 from pihr.server.engine.scene_parameters import reset_region_radius, valid_proxy_distance
 from pihr.server.engine.settings import Budget, EngineSettings
@@ -297,6 +305,39 @@ class PIHR(_Base):
         total = float(weights.sum())
         return (ready @ weights) / total if total > 0 else np.zeros(len(cands))
 
+    def _scorer(self, real, virt, tgt, objs, w_rest, others, d_valid, r_region, n_props, shift, from_virtual,
+                reset_point, ref, ready):
+        """The placement's scoring function, ``score(candidates) -> (PC, PR, PN, θ, g, needs, I)``, with
+        the candidate-independent parts of PC, PR, PN (and the readiness) built once for the decision
+        (docs/design.md §6, placement candidates): the values of the plain functions, from the same
+        floating-point expressions, on each lattice of coarse-to-fine at the cost of its candidates
+        only. ``ready``: (objects after the move, weights, reset point) of the readiness, or None."""
+        s, th = self.settings, self.thresholds
+        closeness = Closeness(objs, w_rest, others, d_valid, n_props)
+        avoidance = ResetAvoidance(shift, from_virtual, others, objs, w_rest, r_region, th)
+        from_hand = Punishment(real, virt, tgt, th)
+        aware = s.reset_aware and reset_point is not None
+        from_home = None
+        if aware:
+            home = np.asarray(reset_point, dtype=float) - ref
+            from_home = Punishment(home, home, tgt, th)
+        readiness = _Readiness(*ready, th) if ready is not None else None
+        a, b, c = s.weight_pc, s.weight_pr, -s.weight_pn
+
+        def score(cands: np.ndarray):
+            cx, cy = np.ascontiguousarray(cands.T)
+            pc = closeness.of_xy(cx, cy)
+            pr = avoidance.of_xy(cx, cy)
+            pn, theta, g, needs = from_hand.of_xy(cx, cy)
+            if from_home is not None and needs.any():
+                pn = np.where(needs, 2.0 + from_home.of_xy(cx, cy)[0], pn)
+            imp = combine(pc, pr, pn, a, b, c)
+            if readiness is not None:
+                imp = imp + s.weight_ready * readiness.of_xy(cx, cy)
+            return pc, pr, pn, theta, g, needs, imp
+
+        return score
+
     def _weights(self, scene: Scene, weights, d_valid: float, r_region: float) -> np.ndarray:
         """Object weights: none (all 1), an array, or a callable ``(D, R) -> array`` for strategies
         that need this interaction's scene parameters (the weighted strategy)."""
@@ -375,16 +416,19 @@ class PIHR(_Base):
             after = objects.copy()
             after[obj] = tgt
             home = np.asarray(reset_point) - ref
-
-        def score(c: np.ndarray):
-            """(PC, PR, PN, θ, g, needs, I) of the candidates ``c``, each independently of the others."""
-            pc = proxy_closeness(c, objs, w_rest, others, d_valid, scene.n_props)
-            pr = reset_avoidance(c, shift, from_virtual, others, objs, w_rest, r_region, self.thresholds)
-            pn, theta, g, needs = self._punishment(real, virt, c, tgt, reset_point, ref)
-            imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, -s.weight_pn)
-            if ready:
-                imp = imp + s.weight_ready * self._readiness(c, others, after, w, home)
-            return pc, pr, pn, theta, g, needs, imp
+        if _scorer_path():
+            score = self._scorer(real, virt, tgt, objs, w_rest, others, d_valid, r_region, scene.n_props, shift,
+                                 from_virtual, reset_point, ref, (others, after, w, home) if ready else None)
+        else:
+            def score(c: np.ndarray):
+                """(PC, PR, PN, θ, g, needs, I) of the candidates ``c``, each independently of the others."""
+                pc = proxy_closeness(c, objs, w_rest, others, d_valid, scene.n_props)
+                pr = reset_avoidance(c, shift, from_virtual, others, objs, w_rest, r_region, self.thresholds)
+                pn, theta, g, needs = self._punishment(real, virt, c, tgt, reset_point, ref)
+                imp = combine(pc, pr, pn, s.weight_pc, s.weight_pr, -s.weight_pn)
+                if ready:
+                    imp = imp + s.weight_ready * self._readiness(c, others, after, w, home)
+                return pc, pr, pn, theta, g, needs, imp
 
         budget = Budget.of(s, self.timer)
         pair_work = max(others.shape[0], 1) * max(objs.shape[0], 1)
@@ -398,6 +442,54 @@ class PIHR(_Base):
                         r_region=r_region, candidates=cands[sel] + ref, pc=pc[sel], pr=pr[sel], pn=pn[sel],
                         importance=imp[sel], chosen=best,
                         extra={"cut": cut, "cell": cell, "scored": int(sel.size), "grid": int(cands.shape[0])})
+
+
+SCORER = True
+"""PIHR's placement scores its candidates with the decision's scorer (``PIHR._scorer``: the plain
+functions' tables built once); False, or one of the plain functions replaced (a test's reference),
+calls the plain functions on every lattice, as before."""
+_PLAIN = (proxy_closeness, reset_avoidance, punishment)
+
+
+def _scorer_path() -> bool:
+    return SCORER and (proxy_closeness, reset_avoidance, punishment) == _PLAIN
+
+
+class _Readiness:
+    """``PIHR._readiness`` for candidate sets against one layout: which objects the other props cover
+    from the reset point, and the objects' moves from it and their lengths, computed once; the
+    candidates' test is ``gains.passes``'s expressions."""
+
+    def __init__(self, others, objects, weights, home, thresholds: Thresholds, eps: float = EPS):
+        self.home = home = np.asarray(home, dtype=float)
+        vx, vy = (objects - home).T  # (M,)
+        ox, oy = (others - home).T  # (K',)
+        self.covered = passes(ox[:, None], oy[:, None], vx[None], vy[None], thresholds).any(axis=0)[None, :]  # (1, M)
+        self.vx, self.vy = vx[None], vy[None]
+        lv2 = self.vx * self.vx + self.vy * self.vy
+        self.g2 = thresholds.translation * thresholds.translation
+        self.lv2, self.root_lv2, self.g2_lv2 = lv2, np.sqrt(lv2), self.g2 * lv2
+        self.cos_t = np.cos(np.radians(thresholds.angular_deg))
+        self.two_sided = thresholds.two_sided
+        self.eps2 = eps * eps
+        self.small_v = lv2 < self.eps2
+        self.any_small_v = bool(self.small_v.any())
+        self.weights = weights
+        self.total = float(weights.sum())
+
+    def of_xy(self, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+        """The readiness of the candidates of coordinates ``cx``, ``cy`` (N,) each."""
+        if not self.total > 0:
+            return np.zeros(cx.shape[0])
+        px, py = (cx - self.home[0])[:, None], (cy - self.home[1])[:, None]
+        lp2 = px * px + py * py
+        ok = ((px * self.vx + py * self.vy >= (self.cos_t * np.sqrt(lp2)) * self.root_lv2) & (self.lv2 <= self.g2 * lp2))
+        if self.two_sided:
+            ok &= lp2 <= self.g2_lv2
+        small_p = lp2 < self.eps2
+        if self.any_small_v or small_p.any():
+            ok = np.where(small_p | self.small_v, small_p & self.small_v, ok)
+        return ((self.covered | ok) @ self.weights) / self.total
 
 
 def _coarse_to_fine(ij: np.ndarray, score, s: EngineSettings, budget: Budget, pair_work: float):

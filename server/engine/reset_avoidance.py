@@ -56,35 +56,29 @@ def reset_avoidance(candidates, shift_real, from_virtual, props, objects, weight
     redirection (→P', →V') needs no reset; 0 when no pair counts. ``weights`` is (M',) or (K', M').
 
     Computed by exact pruning (this module's docstring): the dense form's tests, on the few
-    (pair, candidate) entries that the tiles leave in doubt."""
-    cand = np.asarray(candidates, dtype=float).reshape(-1, 2)
-    props = np.asarray(props, dtype=float).reshape(-1, 2)
-    objects = np.asarray(objects, dtype=float).reshape(-1, 2)
-    n = cand.shape[0]
-    k, m = props.shape[0], objects.shape[0]
-    if n == 0 or k == 0 or m == 0:
-        return np.zeros(n)
-    f = _Factors(cand, shift_real, from_virtual, props, objects, weights, r_region, thresholds, eps)
-    count, good = f.dense() if k * m * n <= DENSE_MAX else f.pruned()
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(count > 0, good / np.where(count > 0, count, 1.0), 0.0)
+    (pair, candidate) entries that the tiles leave in doubt. The same as
+    ``ResetAvoidance(shift_real, …)(candidates)``, which a caller scoring several candidate sets
+    against one layout builds once."""
+    return ResetAvoidance(shift_real, from_virtual, props, objects, weights, r_region, thresholds, eps)(candidates)
 
 
-class _Factors:
-    """The per-axis factors of the tests, each computed exactly as the dense form computes it:
-    per (prop, candidate) row r = k·N + n, per object m, per pair q = k·M' + m, per candidate n."""
+class ResetAvoidance:
+    """PR's candidate-independent part, built once per layout: over every (prop, object) pair its
+    weight, midpoint, region right-hand side, P'·v, and per object v, |v|², the gain bounds and
+    the angle test's factor. Calling it with candidates (N, 2) gives ``reset_avoidance``'s values,
+    from the same floating-point expressions."""
 
-    def __init__(self, cand, shift_real, from_virtual, props, objects, weights, r_region, thresholds, eps):
-        n, k, m = cand.shape[0], props.shape[0], objects.shape[0]
-        self.n, self.k, self.m = n, k, m
+    def __init__(self, shift_real, from_virtual, props, objects, weights, r_region: float,
+                 thresholds: Thresholds, eps: float = EPS) -> None:
+        props = np.asarray(props, dtype=float).reshape(-1, 2)
+        objects = np.asarray(objects, dtype=float).reshape(-1, 2)
+        self.k, self.m = k, m = props.shape[0], objects.shape[0]
+        self.empty = k == 0 or m == 0
         self.props, self.thresholds, self.eps, self.r_region = props, thresholds, eps, float(r_region)
-        self.start = start = cand + np.asarray(shift_real, dtype=float)
+        self.shift = np.asarray(shift_real, dtype=float)
         self.fv = fv = np.asarray(from_virtual, dtype=float)
         self.w = np.ascontiguousarray(np.broadcast_to(np.asarray(weights, dtype=float), (k, m))).reshape(-1)
-        self.sx, self.sy = sx, sy = np.ascontiguousarray(start.T)
-        self.px = props[:, 0, None] - sx  # (K', N) real moves P' − start
-        self.py = props[:, 1, None] - sy
-        self.lp2 = self.px * self.px + self.py * self.py
+        self.px0, self.py0 = props[:, 0, None], props[:, 1, None]
         self.v = v = objects - fv  # (M', 2) virtual moves V' − fv
         self.lv2 = lv2 = np.einsum("ij,ij->i", v, v)
         g2 = thresholds.translation ** 2
@@ -93,28 +87,86 @@ class _Factors:
         self.vx, self.vy = np.ascontiguousarray(v.T)
         self.cvl = self.cos_t * np.sqrt(lv2)
         self.lv_lo, self.lv_hi = lv2 / g2, lv2 * g2
-        mid = (start + fv) / 2.0
         self.pair_mid = pm = ((props[:, None, :] + objects[None, :, :]) / 2.0).reshape(-1, 2)  # (Q, 2)
         self.rhs = np.einsum("ij,ij->i", pm, pm) - self.r_region * self.r_region
         self.ax, self.ay = 2.0 * pm[:, 0], 2.0 * pm[:, 1]
-        self.mx, self.my = np.ascontiguousarray(mid.T)
+        self.small_v = lv2 < eps * eps
+        self.any_small_v = bool(self.small_v.any())
+        # the dense form's broadcast views
+        self.pv3 = self.pv[:, :, None]
+        self.vx2, self.vy2 = self.vx[:, None], self.vy[:, None]
+        self.cvl3 = self.cvl[None, :, None]
+        self.lv_lo3, self.lv_hi3 = self.lv_lo[None, :, None], self.lv_hi[None, :, None]
+        self.ax2, self.ay2, self.rhs2 = self.ax[:, None], self.ay[:, None], self.rhs[:, None]
+        # the tiles' candidate-independent factors (``_Factors.pruned``)
+        if not self.empty:
+            self.pm_abs = float(np.abs(pm).max())
+            self.props_abs = float(np.abs(props).max())
+            self.lv = np.sqrt(lv2)
+            self.lv_max = float(self.lv.max())
+            self.v_angle = np.arctan2(self.vy, self.vx)
+
+    def __call__(self, candidates) -> np.ndarray:
+        cand = np.asarray(candidates, dtype=float).reshape(-1, 2)
+        return self.of_xy(*np.ascontiguousarray(cand.T))
+
+    def of_xy(self, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+        """PR of the candidates of coordinates ``cx``, ``cy`` (N,) each."""
+        n = cx.shape[0]
+        if n == 0 or self.empty:
+            return np.zeros(n)
+        f = _Factors(None, layout=self, xy=(cx, cy))
+        count, good = f.dense() if self.k * self.m * n <= DENSE_MAX else f.pruned()
+        some = count > 0  # the weights are finite, so that good / count is too where count > 0
+        return np.where(some, good / np.where(some, count, 1.0), 0.0)
+
+
+class _Factors:
+    """The per-axis factors of the tests, each computed exactly as the dense form computes it:
+    per (prop, candidate) row r = k·N + n, per object m, per pair q = k·M' + m, per candidate n.
+    The candidate-independent ones are the layout's (:class:`ResetAvoidance`, built here when not
+    given)."""
+
+    def __init__(self, cand, shift_real=None, from_virtual=None, props=None, objects=None, weights=None,
+                 r_region=None, thresholds=None, eps=EPS, layout: ResetAvoidance | None = None, xy=None):
+        if layout is None:
+            layout = ResetAvoidance(shift_real, from_virtual, props, objects, weights, r_region, thresholds, eps)
+        if xy is None:
+            xy = np.ascontiguousarray(np.asarray(cand, dtype=float).reshape(-1, 2).T)
+        a = self.layout = layout
+        self.n, self.k, self.m = xy[0].shape[0], a.k, a.m
+        self.props, self.thresholds, self.eps, self.r_region = a.props, a.thresholds, a.eps, a.r_region
+        self.fv, self.w, self.v, self.lv2, self.cos_t, self.pv = a.fv, a.w, a.v, a.lv2, a.cos_t, a.pv
+        self.vx, self.vy, self.cvl, self.lv_lo, self.lv_hi = a.vx, a.vy, a.cvl, a.lv_lo, a.lv_hi
+        self.pair_mid, self.rhs, self.ax, self.ay, self.small_v = a.pair_mid, a.rhs, a.ax, a.ay, a.small_v
+        # the starts (candidate + shift) and the start pairs' midpoints, by coordinate
+        self.sx = sx = xy[0] + a.shift[0]
+        self.sy = sy = xy[1] + a.shift[1]
+        self.px = a.px0 - sx  # (K', N) real moves P' − start
+        self.py = a.py0 - sy
+        self.lp2 = self.px * self.px + self.py * self.py
+        self.mx = (sx + a.fv[0]) / 2.0
+        self.my = (sy + a.fv[1]) / 2.0
         self.mm = self.mx * self.mx + self.my * self.my
-        eps2 = eps * eps
-        self.small_p = self.lp2 < eps2
-        self.small_v = lv2 < eps2
+        self.small_p = self.lp2 < a.eps * a.eps
+
+    @property
+    def start(self) -> np.ndarray:
+        """(N, 2) the starts."""
+        return np.stack([self.sx, self.sy], axis=1)
 
     # ---- the dense form: every triple --------------------------------------------------------------
     def dense(self) -> tuple[np.ndarray, np.ndarray]:
-        t, n = self.thresholds, self.n
-        dot = self.pv[:, :, None] - (self.vx[:, None] * self.sx + self.vy[:, None] * self.sy)[None, :, :]
+        t, n, a = self.thresholds, self.n, self.layout
+        dot = a.pv3 - (a.vx2 * self.sx + a.vy2 * self.sy)[None, :, :]
         lp2_ = self.lp2[:, None, :]
-        ok = (dot >= np.sqrt(self.lp2)[:, None, :] * self.cvl[None, :, None]) & (lp2_ >= self.lv_lo[None, :, None])
+        ok = (dot >= np.sqrt(self.lp2)[:, None, :] * a.cvl3) & (lp2_ >= a.lv_lo3)
         if t.two_sided:
-            ok &= lp2_ <= self.lv_hi[None, :, None]
-        if self.small_p.any() or self.small_v.any():
+            ok &= lp2_ <= a.lv_hi3
+        if a.any_small_v or self.small_p.any():
             degenerate = self.small_p[:, None, :] | self.small_v[None, :, None]
             ok = np.where(degenerate, self.small_p[:, None, :] & self.small_v[None, :, None], ok)
-        inside = (self.ax[:, None] * self.mx + self.ay[:, None] * self.my) >= (self.rhs[:, None] + self.mm)  # (Q, N)
+        inside = (a.ax2 * self.mx + a.ay2 * self.my) >= (a.rhs2 + self.mm)  # (Q, N)
         return self.w @ inside, self.w @ (inside & ok.reshape(-1, n))
 
     # ---- exact tests on listed entries ---------------------------------------------------------------
@@ -142,7 +194,8 @@ class _Factors:
         members, first, size = self._tiles(TILE_CANDIDATES)  # (T, S) candidate indices, n for padding
         nt = size.size
         order = members[members < n]  # the candidates, tile by tile
-        st = self.start[order]
+        start = self.start
+        st = start[order]
         lo, hi = np.minimum.reduceat(st, first, axis=0), np.maximum.reduceat(st, first, axis=0)
         sc = (lo + hi) / 2.0  # (T, 2) tile centres (starts)
         rs = np.sqrt(np.maximum.reduceat(((st - np.repeat(sc, size, axis=0)) ** 2).sum(axis=1), first))  # (T,)
@@ -152,7 +205,7 @@ class _Factors:
         dx = self.pair_mid[None, :, 0] - mc[:, 0, None]
         dy = self.pair_mid[None, :, 1] - mc[:, 1, None]
         d2 = dx * dx + dy * dy  # (T, Q)
-        scale = 1.0 + max(float(np.abs(self.pair_mid).max()), float(np.abs(mc).max()) + float(rm.max()),
+        scale = 1.0 + max(self.layout.pm_abs, float(np.abs(mc).max()) + float(rm.max()),
                           abs(self.r_region))
         margin = 1e-9 * scale * scale
         inner = np.maximum(self.r_region - rm, 0.0)
@@ -175,7 +228,7 @@ class _Factors:
         pcy = self.props[None, :, 1] - sc[:, 1, None]
         lpc = np.hypot(pcx, pcy)
         p_lo, p_hi = lpc - rs[:, None], lpc + rs[:, None]
-        lv = np.sqrt(self.lv2)
+        lv = self.layout.lv
         g = t.translation
         lam = LENGTH_MARGIN
         mover = ~self.small_v
@@ -186,13 +239,13 @@ class _Factors:
             len_fail |= p_lo[:, :, None] > (lv * g * (1.0 + lam))[None, None, :]
         clear = (p_lo >= self.eps * (1.0 + lam))[:, :, None]  # no real move within ε in the tile
         theta = float(np.radians(t.angular_deg))
-        coord = 1.0 + max(float(np.abs(self.props).max()), float(np.abs(self.start).max()), float(lv.max()))
+        coord = 1.0 + max(self.layout.props_abs, float(np.abs(start).max()), self.layout.lv_max)
         # The dot test's rounding relative to |p||v| (|p| ≥ ε), as an angle near θ_T ∈ [ANGLE_PRUNE, π − it].
         delta = ANGLE_MARGIN + 100.0 * (256.0 * np.finfo(float).eps * coord / self.eps) / np.sin(ANGLE_PRUNE)
         if ANGLE_PRUNE <= theta <= np.pi - ANGLE_PRUNE:
             with np.errstate(divide="ignore", invalid="ignore"):
                 beta = np.where(lpc > rs[:, None], np.arcsin(np.minimum(rs[:, None] / lpc, 1.0)), np.pi)  # (T, K')
-            diff = np.abs(np.arctan2(pcy, pcx)[:, :, None] - np.arctan2(self.vy, self.vx)[None, None, :])
+            diff = np.abs(np.arctan2(pcy, pcx)[:, :, None] - self.layout.v_angle[None, None, :])
             alpha = np.minimum(diff, 2.0 * np.pi - diff)  # (T, K', M') the angle between p_c and v
             ang_pass = alpha + beta[:, :, None] <= theta - delta
             ang_fail = alpha - beta[:, :, None] > theta + delta

@@ -127,6 +127,10 @@ class Level:
 
 FALLBACKS = (None, "nearest_free_location", "table_full")
 
+SCORER = True
+"""The heuristic's per-expansion tables (``_NextPickTables``) built once per expansion; False: built
+again for every batch of children, as before (the same values)."""
+
 
 @dataclass(frozen=True)
 class Choice:
@@ -249,43 +253,99 @@ def _wrap(a: float) -> float:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+class _Moves:
+    """The virtual side of ``gains.passes`` for fixed virtual moves ``vx``, ``vy`` (any shape):
+    |v|², √|v|², g_T²|v|² and the ε test, computed once. ``passes(px, py)`` is ``gains.passes(px, py,
+    vx, vy)``, from the same floating-point expressions."""
+
+    def __init__(self, vx, vy, thresholds: Thresholds, eps: float = EPS) -> None:
+        self.vx, self.vy = vx, vy
+        self.lv2 = lv2 = vx * vx + vy * vy
+        self.root_lv2 = np.sqrt(lv2)
+        self.g2 = g2 = thresholds.translation * thresholds.translation
+        self.g2_lv2 = g2 * lv2
+        self.cos_t = np.cos(np.radians(thresholds.angular_deg))
+        self.two_sided = thresholds.two_sided
+        self.eps2 = eps * eps
+        self.small_v = lv2 < self.eps2
+        self.any_small_v = bool(self.small_v.any())
+
+    def passes(self, px, py) -> np.ndarray:
+        lp2 = px * px + py * py
+        ok = ((px * self.vx + py * self.vy >= (self.cos_t * np.sqrt(lp2)) * self.root_lv2)
+              & (self.lv2 <= self.g2 * lp2))
+        if self.two_sided:
+            ok &= lp2 <= self.g2_lv2
+        small_p = lp2 < self.eps2
+        if small_p.any() or self.any_small_v:
+            ok = np.where(small_p | self.small_v, small_p & self.small_v, ok)
+        return ok
+
+
+class _NextPickTables:
+    """What the heuristic (``_next_pick_free``) needs of one expansion that does not depend on the
+    child: per user who may pick next, the objects it may pick; for the mover, their virtual moves
+    from where this move leaves the hand (and whether the placed prop itself allows each); for the
+    others, which props of each state allow each object from that user's hands, computed once per
+    state instead of once per child (the scorer of the look-ahead, as ``PIHR._scorer`` is PIHR's)."""
+
+    def __init__(self, problem: Problem, beam: Beam, mover: int, target: np.ndarray, nxt: NextPick) -> None:
+        th = problem.thresholds
+        rest = problem.rest_points[mover]
+        has_rest = bool(np.all(np.isfinite(rest)))
+        self.users = []
+        for u2 in np.flatnonzero(nxt.user_probs > 0):
+            idx = np.array([nxt.obj]) if nxt.obj is not None else np.flatnonzero(problem.may_move[u2] & nxt.kept)
+            if idx.size == 0:
+                continue
+            objs = nxt.objects[idx]  # (M2, 2)
+            prob = float(nxt.user_probs[u2])
+            if u2 == mover:
+                # The next pick starts where this move leaves the hand: (loc, target), or with a rest
+                # point (rest − (target − loc), rest).
+                base = (rest - target) if has_rest else np.zeros(2)
+                vm = objs - (rest if has_rest else target)  # (M2, 2)
+                moves = _Moves(vm[:, 0], vm[:, 1], th)
+                moved_ok = passes(-base[0], -base[1], vm[:, 0], vm[:, 1], th)[None]  # the placed prop itself
+                self.users.append((prob, True, (base, moves, moved_ok)))
+            else:
+                r0, v0 = beam.real[:, u2], beam.virtual[:, u2]  # (B, 2)
+                vm = objs[None] - v0[:, None]  # (B, M2, 2)
+                rf = beam.props - r0[:, None]  # (B, Kq, 2)
+                fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, None, :, 0], vm[:, None, :, 1], th)
+                self.users.append((prob, False, (r0, vm, fixed_ok)))
+
+
 def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.ndarray, loc: np.ndarray,
-                    mover: int, target: np.ndarray, nxt: NextPick) -> np.ndarray:
+                    mover: int, target: np.ndarray, nxt: NextPick, tables: _NextPickTables | None = None
+                    ) -> np.ndarray:
     """The heuristic for N children (state ``parent``, ``prop`` placed at ``loc``): the (expected)
-    chance that the pick after the step needs a reset whatever prop is taken then."""
+    chance that the pick after the step needs a reset whatever prop is taken then. ``tables``: the
+    expansion's (``_NextPickTables``), built here when not given."""
     th = problem.thresholds
     n = parent.shape[0]
     out = np.zeros(n)
     if n == 0:
         return out
+    if tables is None:
+        tables = _NextPickTables(problem, beam, mover, target, nxt)
     q = beam.props[parent]  # (N, Kq, 2) the props before the step
-    rest = problem.rest_points[mover]
-    has_rest = bool(np.all(np.isfinite(rest)))
     rows = np.arange(n)
-    for u2 in np.flatnonzero(nxt.user_probs > 0):
-        idx = np.array([nxt.obj]) if nxt.obj is not None else np.flatnonzero(problem.may_move[u2] & nxt.kept)
-        if idx.size == 0:
-            continue
-        objs = nxt.objects[idx]  # (M2, 2)
-        if u2 == mover:
-            # The next pick starts where this move leaves the hand: (loc, target), or with a rest
-            # point (rest − (target − loc), rest).
-            base = (rest - target) if has_rest else np.zeros(2)
-            vm = objs - (rest if has_rest else target)  # (M2, 2)
+    for prob, is_mover, t in tables.users:
+        if is_mover:
+            base, moves, moved_ok = t
             rf = q - (base + loc)[:, None]  # (N, Kq, 2)
-            fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, 0], vm[:, 1], th)  # (N, Kq, M2)
-            moved_ok = passes(-base[0], -base[1], vm[:, 0], vm[:, 1], th)[None]  # the placed prop itself
+            fixed_ok = moves.passes(rf[..., 0, None], rf[..., 1, None])  # (N, Kq, M2)
         else:
-            r0, v0 = beam.real[parent, u2], beam.virtual[parent, u2]  # (N, 2)
-            vm = objs[None] - v0[:, None]  # (N, M2, 2)
-            rf = q - r0[:, None]
-            fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, None, :, 0], vm[:, None, :, 1], th)
+            r0_all, vm_all, fixed_all = t
+            r0, vm = r0_all[parent], vm_all[parent]  # (N, 2), (N, M2, 2)
+            fixed_ok = fixed_all[parent]  # (N, Kq, M2)
             rm = loc - r0
             moved_ok = passes(rm[:, 0, None], rm[:, 1, None], vm[..., 0], vm[..., 1], th)  # (N, M2)
         # the props that would allow it, but the moved one's old place, where it stands no more
         others = fixed_ok.sum(axis=1) - fixed_ok[rows, prop]
         free = (others > 0) | moved_ok
-        out += float(nxt.user_probs[u2]) * (1.0 - free.mean(axis=-1))
+        out += prob * (1.0 - free.mean(axis=-1))
     return out
 
 
@@ -351,6 +411,15 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         return locs, fits, passes(real_move[..., 0], real_move[..., 1], move_v[0], move_v[1], th)
 
     fine = s.cell if cell is None else cell
+    made: list[_NextPickTables] = []
+
+    def tables() -> _NextPickTables | None:
+        """The heuristic's tables of this expansion, built at its first use (None: the plain path)."""
+        if not SCORER:
+            return None
+        if not made:
+            made.append(_NextPickTables(problem, beam, u, target, nxt))
+        return made[0]
 
     def evaluate(bb, kk, loc, threshold: float):
         """(place reset, travel, key) of children; the heuristic, the costly part (≥ 0), by
@@ -369,7 +438,8 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         done, chunk = 0, max(1024, 8 * width)
         while done < order.size and lower[order[done]] <= threshold:
             idx = order[done:done + chunk]
-            key[idx] = lower[idx] + _next_pick_free(problem, beam, bb[idx], kk[idx], loc[idx], u, target, nxt)
+            key[idx] = lower[idx] + _next_pick_free(problem, beam, bb[idx], kk[idx], loc[idx], u, target, nxt,
+                                                    tables())
             done += idx.size
             chunk *= 2
             threshold = min(threshold, cut(bb[order[:done]], kk[order[:done]], key[order[:done]]))
