@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pihr.server.engine import kernels
 from pihr.server.engine.gains import EPS, TWO_SIDED, Thresholds, check_rule, gains, needs_reset, normalised_gain
 from pihr.server.engine.reset_avoidance import ResetAvoidance, reset_avoidance
 
@@ -51,6 +52,16 @@ class Closeness:
 
     def of_xy(self, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
         """PC of the candidates of coordinates ``bx``, ``by`` (N,) each."""
+        kern = kernels.get()
+        if kern is not None:  # the compiled loop (kernels.py), the same expressions
+            if not hasattr(self, "_kernel_args"):
+                c = np.ascontiguousarray
+                self._kernel_args = (c(self.ox[:, 0]), c(self.oy[:, 0]), c(self.w[:, 0]), c(self.d_others[:, :, 0]),
+                                     float(self.d_valid), float(self.lowest))
+            out = np.empty(bx.shape[0])
+            kern.pc(np.ascontiguousarray(bx, dtype=float), np.ascontiguousarray(by, dtype=float), *self._kernel_args,
+                    out)
+            return out
         # Candidates on the last axis throughout: numpy's inner loops then run over the long axis.
         dx = self.ox - bx
         dy = self.oy - by
@@ -94,6 +105,15 @@ class Punishment:
 
     def of_xy(self, cx: np.ndarray, cy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """PN, θ, g, needs of the candidates of coordinates ``cx``, ``cy`` (N,) each."""
+        kern = kernels.get()
+        if kern is not None:  # the compiled loop (kernels.py), the same expressions
+            n = cx.shape[0]
+            pn, theta, g, needs = np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=bool)
+            t = self.thresholds
+            kern.pn(np.ascontiguousarray(cx, dtype=float), np.ascontiguousarray(cy, dtype=float), float(self.rx),
+                    float(self.ry), float(self.vx), float(self.vy), float(self.lv), self.small_v, float(self.eps),
+                    self.two_sided, float(t.angular_deg), float(t.translation), float(self.log_g), pn, theta, g, needs)
+            return pn, theta, g, needs
         px = cx - self.rx
         py = cy - self.ry
         vx, vy, lv = self.vx, self.vy, self.lv

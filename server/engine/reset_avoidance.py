@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pihr.server.engine import kernels
 from pihr.server.engine.gains import EPS, Thresholds
 
 TILE_CANDIDATES = 24
@@ -115,10 +116,26 @@ class ResetAvoidance:
         n = cx.shape[0]
         if n == 0 or self.empty:
             return np.zeros(n)
+        kern = kernels.get()
+        if kern is not None:  # the compiled dense form (kernels.py), every triple in one call
+            out = np.empty(n)
+            kern.pr(np.ascontiguousarray(cx, dtype=float), np.ascontiguousarray(cy, dtype=float), *self._flat(), out)
+            return out
         f = _Factors(None, layout=self, xy=(cx, cy))
         count, good = f.dense() if self.k * self.m * n <= DENSE_MAX else f.pruned()
         some = count > 0  # the weights are finite, so that good / count is too where count > 0
         return np.where(some, good / np.where(some, count, 1.0), 0.0)
+
+    def _flat(self) -> tuple:
+        """The kernel's arguments after the candidates (``kernels._pr``), built at its first use."""
+        if not hasattr(self, "_kernel_args"):
+            c = np.ascontiguousarray
+            self._kernel_args = (float(self.shift[0]), float(self.shift[1]), float(self.fv[0]), float(self.fv[1]),
+                                 c(self.props[:, 0]), c(self.props[:, 1]), c(self.pv.reshape(-1)), c(self.vx),
+                                 c(self.vy), c(self.cvl), c(self.lv_lo), c(self.lv_hi), bool(self.thresholds.two_sided),
+                                 c(self.small_v), c(self.ax), c(self.ay), c(self.rhs), c(self.w),
+                                 float(self.eps * self.eps))
+        return self._kernel_args
 
 
 class _Factors:

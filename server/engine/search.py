@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pihr.server.engine import kernels
 from pihr.server.engine.gains import EPS, Thresholds, gains, gains_of_moves, needs_reset, passes
 from pihr.server.engine.geometry import nearest_free_location, on_table_axis, reach
 from pihr.server.engine.scene import Table
@@ -329,6 +330,26 @@ def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.n
         return out
     if tables is None:
         tables = _NextPickTables(problem, beam, mover, target, nxt)
+    kern = kernels.get()
+    if kern is not None:  # the compiled loops (kernels.py): the same tests, no (N, Kq, M2) arrays
+        c = np.ascontiguousarray
+        props, parent, prop = c(beam.props, dtype=float), c(parent, dtype=np.intp), c(prop, dtype=np.intp)
+        for prob, is_mover, t in tables.users:
+            if is_mover:
+                base, moves, moved_ok = t
+                bx, by = c((base + loc).T)
+                kern.next_pick_mover(props, parent, prop, bx, by, c(moved_ok[0]), c(moves.vx), c(moves.vy),
+                                     c(moves.lv2), c(moves.root_lv2), float(moves.g2), c(moves.g2_lv2),
+                                     float(moves.cos_t), bool(moves.two_sided), float(moves.eps2), c(moves.small_v),
+                                     prob, out)
+            else:
+                r0_all, vm_all, fixed_all = t
+                rx, ry = c((loc - r0_all[parent]).T)
+                g2 = th.translation * th.translation
+                kern.next_pick_other(parent, prop, rx, ry, c(fixed_all), c(vm_all, dtype=float), g2,
+                                     float(np.cos(np.radians(th.angular_deg))), bool(th.two_sided), EPS * EPS, prob,
+                                     out)
+        return out
     q = beam.props[parent]  # (N, Kq, 2) the props before the step
     rows = np.arange(n)
     for prob, is_mover, t in tables.users:

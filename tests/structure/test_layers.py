@@ -69,11 +69,67 @@ def test_a_sans_io_folder_imports_nothing_that_does_io(layer):
     assert not {m: i for m, i in bad.items() if i}, bad
 
 
-def test_the_engine_imports_numpy_scipy_and_itself_only():
+OPTIONAL = {"pihr.server.engine.kernels": {"numba"}}
+"""The engine's optional imports: each only in its module, inside a function, guarded by ``except
+ImportError`` (the ``fast`` extra's kernels; the numpy path runs without them)."""
+
+
+def guarded_imports(path: Path) -> set[str]:
+    """The top-level names of the modules ``path`` imports lazily and guarded: in a function, in the
+    body of a ``try`` that catches ImportError."""
+    out = set()
+    for fn in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for node in ast.walk(fn):
+            if not (isinstance(node, ast.Try) and any(
+                    isinstance(h.type, ast.Name) and h.type.id in ("ImportError", "ModuleNotFoundError")
+                    for h in node.handlers)):
+                continue
+            for stmt in node.body:
+                if isinstance(stmt, ast.Import):
+                    out |= {top(a.name) for a in stmt.names}
+                elif isinstance(stmt, ast.ImportFrom) and not stmt.level:
+                    out.add(top(stmt.module))
+    return out
+
+
+def engine_import_violations(modules: dict[str, Path]) -> dict[str, list[str]]:
+    """Per engine module, what it imports beyond the standard library, numpy, scipy and the engine,
+    its lazily guarded optional imports (``OPTIONAL``) excepted."""
     allowed = set(sys.stdlib_module_names) | {"numpy", "scipy"}
-    bad = {m: sorted(i for i in imps if not (top(i) in allowed or i.startswith("pihr.server.engine")))
-           for m, imps in within("pihr.server.engine").items()}
-    assert not {m: i for m, i in bad.items() if i}, bad
+    bad = {}
+    for m, path in modules.items():
+        ok = OPTIONAL.get(m, set()) & guarded_imports(path)
+        found = sorted(i for i in imports(path, m)
+                       if not (top(i) in allowed or top(i) in ok or i.startswith("pihr.server.engine")))
+        if found:
+            bad[m] = found
+    return bad
+
+
+def test_the_engine_imports_numpy_scipy_and_itself_only():
+    engine = {m: p for m, p in MODULES.items() if m.startswith("pihr.server.engine")}
+    assert "pihr.server.engine.kernels" in engine
+    bad = engine_import_violations(engine)
+    assert not bad, bad
+
+
+@pytest.mark.parametrize("source, bad", [
+    ("import numba\n", ["numba"]),  # at the top: not lazy
+    ("def f():\n    import numba\n", ["numba"]),  # lazy, not guarded
+    ("def f():\n    try:\n        import numba\n    except ValueError:\n        pass\n", ["numba"]),
+    ("def f():\n    try:\n        import numba\n    except ImportError:\n        return None\n", []),
+    ("def f():\n    try:\n        import pandas\n    except ImportError:\n        return None\n", ["pandas"]),
+    ("import numpy\nimport scipy.optimize\n", []),
+])
+def test_the_engine_check_allows_numba_only_lazily_guarded_in_the_kernels(tmp_path, source, bad):
+    path = tmp_path / "mod.py"
+    path.write_text(source)
+    assert engine_import_violations({"pihr.server.engine.kernels": path}).get("pihr.server.engine.kernels", []) == bad
+    # anywhere else in the engine, numba is not allowed at all
+    other = engine_import_violations({"pihr.server.engine.planners": path}).get("pihr.server.engine.planners", [])
+    assert other == sorted(set(bad) | ({"numba"} if "numba" in source else set()))
 
 
 def test_the_protocol_imports_nothing_of_ours():
