@@ -24,6 +24,7 @@ from pihr.server.engine.importance import (
     reset_avoidance,
 )
 from pihr.server.scenes.scenario import generate
+from tests.support.beams import random_beam_case
 
 RULES = ["one-sided", TWO_SIDED]
 
@@ -287,16 +288,8 @@ def test_heuristic_with_the_tables_is_the_heuristic_without(rule, rest):
     rng = np.random.default_rng([rule == TWO_SIDED, rest])
     th = Thresholds(15.0, 1.2, translation_rule=rule)
     for _ in range(10):
-        b, k, m = int(rng.integers(1, 6)), int(rng.integers(1, 7)), int(rng.integers(2, 12))
-        problem = search.Problem(Table((2.0, 2.0)), np.full(k, 0.1), rng.uniform(0, 2, (2, 2)),
-                                 rng.uniform(0, 2, (2, 2)) if rest else np.full((2, 2), np.nan),
-                                 rng.random((2, m)) < 0.7, th, EngineSettings())
-        beam = search.Beam(rng.uniform(0, 2, (b, k, 2)), rng.uniform(0, 2, (b, 2, 2)), rng.uniform(0, 2, (b, 2, 2)),
-                           np.zeros(b), np.zeros(b))
-        beam.real[0, 1] = beam.props[0, 0]  # a hand on a prop: no real move
-        target = rng.uniform(0, 2, 2)
-        objects = rng.uniform(0, 2, (m, 2))
-        objects[0] = beam.virtual[0, 1]  # an object on a virtual hand: no virtual move
+        problem, beam, target, objects = random_beam_case(rng, th, rest)
+        b, k, m = beam.real.shape[0], beam.props.shape[1], objects.shape[0]
         for obj in (None, int(rng.integers(m))):
             nxt = search.NextPick(np.array([0.4, 0.6]), objects, np.ones(m, dtype=bool), obj)
             tables = search._NextPickTables(problem, beam, 0, target, nxt)
