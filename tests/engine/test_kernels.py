@@ -17,7 +17,7 @@ from pihr.server.engine import EngineSettings, Thresholds, kernels, make_planner
 from pihr.server.engine.gains import TWO_SIDED
 from pihr.server.engine.importance import Closeness, Punishment, ResetAvoidance
 from pihr.server.scenes.scenario import generate
-from tests.engine.test_scorer import _degenerate, _placements, _scene, _two_users
+from tests.engine.test_scorer import _degenerate, _lookahead_cases, _placements, _scene
 from tests.support.beams import random_beam_case
 
 RULES = ["one-sided", TWO_SIDED]
@@ -188,18 +188,7 @@ def test_lookahead_decides_the_same_with_the_kernels_on_and_off(switch, method, 
     planner = make_planner(method, spec.thresholds, EngineSettings())
     scene = spec.engine_scene(planner.settings.footprint)
     rng = np.random.default_rng([len(method), rule == TWO_SIDED, 1])
-    for i in range(6):
-        up = _two_users(rng, scene, rest=i % 2 == 1) if i % 3 else None
-        obj, prop = int(rng.integers(scene.n_objects // 2, scene.n_objects)), int(rng.integers(scene.n_props))
-        target = rng.uniform(0.2, 1.8, 2)
-        hand = scene.props[prop] + rng.uniform(-0.1, 0.1, 2)
-
-        def decide(up=up, obj=obj, prop=prop, hand=hand, target=target):
-            kw = {} if up is None else {"upcoming": up}
-            sel = planner.select(scene, obj, hand, scene.objects[obj], **kw)
-            pl = planner.place(scene, prop, obj, target, origin_real=scene.props[prop],
-                               origin_virtual=scene.objects[obj], **kw)
-            return sel, pl
+    for decide in _lookahead_cases(planner, scene, rng):
 
         new, old = both(switch, decide)
         for a, b in zip(new, old):

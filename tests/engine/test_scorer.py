@@ -232,6 +232,25 @@ def test_moves_table_is_gains_passes(rule):
                                   passes(p[..., 0, None], p[..., 1, None], v[:, 0], v[:, 1], th))
 
 
+def _lookahead_cases(planner, scene, rng, n: int = 6):
+    """``n`` decisions to make, each a function giving (selection, placement): one user alone, or
+    two with known next tasks, with and without rest points."""
+    for i in range(n):
+        up = _two_users(rng, scene, rest=i % 2 == 1) if i % 3 else None
+        obj, prop = int(rng.integers(scene.n_objects // 2, scene.n_objects)), int(rng.integers(scene.n_props))
+        target = rng.uniform(0.2, 1.8, 2)
+        hand = scene.props[prop] + rng.uniform(-0.1, 0.1, 2)
+
+        def decide(up=up, obj=obj, prop=prop, hand=hand, target=target):
+            kw = {} if up is None else {"upcoming": up}
+            sel = planner.select(scene, obj, hand, scene.objects[obj], **kw)
+            pl = planner.place(scene, prop, obj, target, origin_real=scene.props[prop],
+                               origin_virtual=scene.objects[obj], **kw)
+            return sel, pl
+
+        yield decide
+
+
 def _two_users(rng, scene, rest):
     """An Upcoming for two users with known next tasks (script mode)."""
     m = scene.n_objects
@@ -257,18 +276,7 @@ def test_lookahead_decides_the_same_with_and_without_the_tables(monkeypatch, met
     real_init = search._NextPickTables.__init__
     monkeypatch.setattr(search._NextPickTables, "__init__",
                         lambda self, *a: built.append(1) or real_init(self, *a))
-    for i in range(6):
-        up = _two_users(rng, scene, rest=i % 2 == 1) if i % 3 else None
-        obj, prop = int(rng.integers(scene.n_objects // 2, scene.n_objects)), int(rng.integers(scene.n_props))
-        target = rng.uniform(0.2, 1.8, 2)
-        hand = scene.props[prop] + rng.uniform(-0.1, 0.1, 2)
-
-        def decide(up=up, obj=obj, prop=prop, hand=hand, target=target):
-            kw = {} if up is None else {"upcoming": up}
-            sel = planner.select(scene, obj, hand, scene.objects[obj], **kw)
-            pl = planner.place(scene, prop, obj, target, origin_real=scene.props[prop],
-                               origin_virtual=scene.objects[obj], **kw)
-            return sel, pl
+    for decide in _lookahead_cases(planner, scene, rng):
 
         new = decide()
         with monkeypatch.context() as mp:
