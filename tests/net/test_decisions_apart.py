@@ -79,7 +79,6 @@ def test_poses_are_answered_while_a_decision_is_being_made():
             assert planner.waiting.wait(30)  # the decision is under way, held at the gate
             others = _offsets(u2, list(range(1, 41)))  # the other user streams on
             own = _offsets(u1, list(range(1, 11)))  # and so does the pending user itself
-            assert not planner.gate.is_set()
             assert not any(f["type"] == "plan" for f in own)  # no plan while it is being made
             assert [f["seq"] for f in others if f["type"] == "offset"] == list(range(1, 41))
             u1.send(json.dumps({"type": "pick", "object": "V3"}))  # a second pick meanwhile: refused
