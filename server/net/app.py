@@ -35,7 +35,7 @@ from pihr.server.net.planning import planner_executor
 from pihr.server.store.eventlog import EventLog
 from pihr.server.store.journal import Journal
 from pihr.server.sync.limits import CLOSE_BACKOFF, CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
-from pihr.server.sync.manager import Outgoing, Received, SyncManager
+from pihr.server.sync.manager import Outgoing, Received, SyncManager, _echo
 from pihr.server.sync.spacing import Spacing
 from pihr.server.sync.view import view_state
 
@@ -47,8 +47,9 @@ CLOSE_FORBIDDEN = 4403
 """Close code for a viewer connection without the viewer token."""
 
 SWITCH_INTERVAL_S = 0.0005
-"""What ``pihr serve`` sets ``sys.setswitchinterval`` to: a thread that wants the interpreter gets
-it from the planner thread within this (CPython's default is 5 ms)."""
+"""What ``pihr serve`` sets ``sys.setswitchinterval`` to: the event loop gets the interpreter back
+from another thread (a planner thread, the threadpool of ``/events``) within this (CPython's
+default is 5 ms)."""
 
 EVENTS_LONGEST_WAIT_S = 10.0
 """An ``/events`` request whose turn is further away than this is answered 429."""
@@ -59,10 +60,6 @@ UVICORN_WS_SETTINGS = Limits().uvicorn_settings()
 COALESCED = ("offset", "state")
 """Frames a newer one of the same kind makes stale (an offset answers an old pose; a state is
 replaced by the next): dropped from a slow reader's queue, never plans, tasks or prompts."""
-
-
-def _short(text: str, limit: int = 200) -> str:
-    return text if len(text) <= limit else text[:limit] + "…"
 
 
 def _digits(value: object) -> object:
@@ -218,14 +215,14 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     """Decisions under way (strong references: the loop keeps only weak ones)."""
 
     async def decide(job) -> None:
-        """One job of ``Received.jobs``, made in the planner thread, applied back on the loop."""
+        """One job of ``Received.jobs``, made in the planner (process or thread), applied back on the loop."""
         try:
             decision, decision_ms, fitted = await asyncio.get_running_loop().run_in_executor(planner, job.compute)
             received = sync.complete(job, decision, decision_ms, fitted, time.monotonic() - t0)
         except asyncio.CancelledError:
             raise
         except Exception as e:  # noqa: BLE001 - a planner's failure is its user's error, not the server's end
-            received = sync.abandon(job, _short(f"{type(e).__name__}: {e}"), time.monotonic() - t0)
+            received = sync.abandon(job, _echo(f"{type(e).__name__}: {e}"), time.monotonic() - t0)
         await deliver(received)
 
     def start(jobs) -> None:

@@ -311,7 +311,7 @@ class Session:
             return []
         user.pending = None
         if job.kind == "pick":
-            if not self._pick_holds(user, job.obj, decision):
+            if not self._pick_holds(job.obj, decision):
                 return self._plan_pick(user, job.obj, job.t, move=job.move, target=job.target)
             return self._apply_pick(user, job, decision, decision_ms)
         if fitted and not self._place_holds(user, decision):
@@ -347,9 +347,10 @@ class Session:
             return [Planning(job)]
         return self.complete(job, *job.compute())
 
-    def _pick_holds(self, user: UserState, obj: int, decision: Decision) -> bool:
-        return (obj not in self.removed and not any(u.obj == obj for u in self.users.values() if u is not user)
-                and self.held.get(decision.prop, user.id) == user.id)
+    def _pick_holds(self, obj: int, decision: Decision) -> bool:
+        """What may have changed since the job was made: the prop taken by another user, the object
+        taken off the board. (No other user can have picked the object: a pending one is busy.)"""
+        return obj not in self.removed and self.held.get(decision.prop) is None
 
     def _place_holds(self, user: UserState, decision: Decision) -> bool:
         view, _ = self._view(user)

@@ -133,9 +133,9 @@ class SyncManager:
         self.hand_z: dict[str, float] = {}
         self.limits = limits
         self._buckets: dict[str, list[float]] = {}
+        """conn → [tokens left, time of the last refill, time of the last rate_limited error]."""
         self._jobs: list[DecisionJob] = []
         """Decisions handed out by the session while one frame was handled (``Received.jobs``)."""
-        """conn → [tokens left, time of the last refill, time of the last rate_limited error]."""
         self.version = 0
         """Counts the frames that reached the session and the departures: the live view is sent
         again when it moves."""
@@ -205,22 +205,21 @@ class SyncManager:
     def complete(self, job: DecisionJob, decision, decision_ms: float, fitted: bool, now: float) -> Received:
         """The result of a job from ``Received.jobs`` (``job.compute()``): its plan, or the job made
         again when the decision no longer holds; to commit and send like a frame's."""
-        return self._done(job, self.session.complete(job, decision, decision_ms, fitted), now)
+        return self._done(job.user, self.session.complete(job, decision, decision_ms, fitted), now)
 
     def abandon(self, job: DecisionJob, reason: str, now: float) -> Received:
         """A job whose computation failed: its user is told."""
-        return self._done(job, self.session.abandon(job, reason), now)
+        return self._done(job.user, self.session.abandon(job, reason), now)
 
     def resume(self, now: float) -> Received:
         """After a restart from the log: the decisions that were under way, made again."""
-        frames = self._translate(self.session.resume_pending())
-        self.version += 1
-        return Received(frames, Record(now, None, None, frames), jobs=self._take_jobs())
+        return self._done(None, self.session.resume_pending(), now)
 
-    def _done(self, job: DecisionJob, outs: list, now: float) -> Received:
+    def _done(self, user: str | None, outs: list, now: float) -> Received:
+        """The session's answer outside any frame (a decision's), as a frame's would be."""
         frames = self._translate(outs)
         self.version += 1
-        return Received(frames, Record(now, job.user, None, frames), jobs=self._take_jobs())
+        return Received(frames, Record(now, user, None, frames), jobs=self._take_jobs())
 
     def _take_jobs(self) -> list[DecisionJob]:
         jobs, self._jobs = self._jobs, []
