@@ -4,11 +4,12 @@ they name (``Phase``, ``PlanPhase``). Nothing else."""
 
 from pihr.protocol.messages import (CLIENT_MESSAGES, PROTOCOL_VERSION, SERVER_MESSAGES, Bye, ErrorMsg, GrabbedMsg,
                                     Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg, PlanMsg, PoseMsg, ResetClearMsg,
-                                    ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Thresholds, UserStatus, Welcome,
+                                    ResetDoneMsg, ResetPromptMsg, SessionDoneMsg, StateMsg, TaskMsg, Thresholds, UserFigures,
+                                    UserStatus, Welcome,
                                     parse_client, parse_server)
 from pihr.protocol.phases import Phase, PlanPhase
 
 __all__ = ["CLIENT_MESSAGES", "PROTOCOL_VERSION", "SERVER_MESSAGES", "Bye", "ErrorMsg", "GrabbedMsg", "Hello",
            "OffsetMsg", "Phase", "PickMsg", "PlacedMsg", "PlaceMsg", "PlanMsg", "PlanPhase", "PoseMsg",
-           "ResetClearMsg", "ResetDoneMsg", "ResetPromptMsg", "StateMsg", "TaskMsg", "Thresholds", "UserStatus",
+           "ResetClearMsg", "ResetDoneMsg", "ResetPromptMsg", "SessionDoneMsg", "StateMsg", "TaskMsg", "Thresholds", "UserFigures", "UserStatus",
            "Welcome", "parse_client", "parse_server"]

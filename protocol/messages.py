@@ -177,6 +177,31 @@ class StateMsg(_FromServer):
     users: dict[str, UserStatus]
 
 
+class UserFigures(_FromServer):
+    """One user's figures at the end of a session (``session_done``)."""
+    moves: int
+    redirections: int
+    resets: int
+    reset_rate: float
+    """Resets over redirections (0 with no redirection)."""
+    hand_distance_m: float
+    """The real hand's path over the user's moves, in metres."""
+
+
+class SessionDoneMsg(_FromServer):
+    """To every user, once, when the session is over (every scripted move done), and again to a
+    user who connects after: the session is then read-only. A client may stop streaming and exit."""
+    type: Literal["session_done"] = "session_done"
+    participant: str | None = None
+    """The participant the session was run for (``pihr serve --participant``), if given."""
+    ended_at: str
+    """When it ended, ISO 8601 in UTC."""
+    completion_time_s: float
+    """From the first user's first move to the last user's last one."""
+    reset_rate: float
+    users: dict[str, UserFigures]
+
+
 class ErrorMsg(_FromServer):
     type: Literal["error"] = "error"
     code: str
@@ -186,12 +211,12 @@ class ErrorMsg(_FromServer):
 ClientMessage = Annotated[Union[Hello, PoseMsg, PickMsg, PlaceMsg, GrabbedMsg, PlacedMsg, ResetDoneMsg, Bye],
                           Field(discriminator="type")]
 ServerMessage = Annotated[Union[Welcome, TaskMsg, PlanMsg, OffsetMsg, ResetPromptMsg, ResetClearMsg, StateMsg,
-                                ErrorMsg], Field(discriminator="type")]
+                                SessionDoneMsg, ErrorMsg], Field(discriminator="type")]
 
 CLIENT_MESSAGES: tuple[type[BaseModel], ...] = (Hello, PoseMsg, PickMsg, PlaceMsg, GrabbedMsg, PlacedMsg,
                                                 ResetDoneMsg, Bye)
 SERVER_MESSAGES: tuple[type[BaseModel], ...] = (Welcome, TaskMsg, PlanMsg, OffsetMsg, ResetPromptMsg,
-                                                ResetClearMsg, StateMsg, ErrorMsg)
+                                                ResetClearMsg, StateMsg, SessionDoneMsg, ErrorMsg)
 
 client_message = TypeAdapter(ClientMessage)
 server_message = TypeAdapter(ServerMessage)

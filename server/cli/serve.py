@@ -19,7 +19,7 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Serve one session: users connect over WebSocket at /ws, say hello with "
                                    "their token, and get plans, offsets and reset prompts.")
     p.add_argument("--scene", type=scene_path, required=True, help="scene file (TOML), or the name of a shipped one")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback only)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1: loopback only)")
     p.add_argument("--port", type=int, default=8765)
     p.add_argument("--method", default="pihr", choices=sorted(METHODS))
     p.add_argument("--strategy", default="weighted", choices=STRATEGIES)
@@ -29,19 +29,26 @@ def add(sub: argparse._SubParsersAction) -> None:
     add_decision_budget(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
+    p.add_argument("--participant", default=None, type=participant_id, metavar="ID",
+                   help="the participant this session is run for (e.g. P07): kept in the log, shown in the view, "
+                        "and what `pihr report` pairs conditions by")
     p.add_argument("--db", type=Path, default=None,
-                   help="SQLite session log (default runs/<scene name>.db); a server started again on the "
-                        "same log resumes its session")
+                   help="SQLite session log; by default a new file per start, "
+                        "runs/<scene>[-<participant>]-<YYYYmmdd-HHMMSS>.db. Given an unfinished log, the server "
+                        "resumes its session (after a crash); a finished log is refused")
+    p.add_argument("--exit-when-done", action="store_true",
+                   help="exit once the session is over (every user has had session_done); by default the server "
+                        "stays up, read-only, for the view and the experimenter's API")
     p.add_argument("--echo", action="store_true", help="also serve /echo, a bare echo WebSocket (latency baseline)")
     p.add_argument("--decisions", default="process", choices=["process", "thread", "inline"],
-                   help="where decisions are made: a planner process (default) or thread, poses answered meanwhile; "
+                   help="where decisions are made: a planner process or thread, poses answered meanwhile; "
                         "or inline on the event loop, every pose waiting (the comparison of bench/during_decisions.py)")
     p.add_argument("--viewer-token", default=None,
-                   help="token of the read-only live view at /view (default: $PIHR_VIEWER_TOKEN, else made at start and "
+                   help="token of the read-only live view at /view (by default $PIHR_VIEWER_TOKEN, else made at start and "
                         "printed; never stored)")
     p.add_argument("--admin-token", default=None,
                    help="the experimenter's token, sent as 'Authorization: Bearer …' to /session, /events, /metrics, "
-                        "/docs, /openapi.json (default: $PIHR_ADMIN_TOKEN, else made at start and printed; never stored)")
+                        "/docs, /openapi.json (by default $PIHR_ADMIN_TOKEN, else made at start and printed; never stored)")
     p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
                    help="a further name clients may reach the server by (Host header; repeatable; '*' for any); "
                         "by default the --host address, localhost, 127.0.0.1, ::1 and this machine's names")
@@ -54,6 +61,18 @@ def add(sub: argparse._SubParsersAction) -> None:
     add_limits(p)
     p.set_defaults(func=run)
 
+
+
+PARTICIPANT_MAX = 64
+
+
+def participant_id(text: str) -> str:
+    """``--participant``: letters, digits, '_', '.', '-' (it goes into a file name), at most 64."""
+    import re
+    if not re.fullmatch(r"[A-Za-z0-9_.-]{1,%d}" % PARTICIPANT_MAX, text) or text.startswith("."):
+        raise argparse.ArgumentTypeError(f"{text!r}: a participant id is 1-{PARTICIPANT_MAX} letters, digits, "
+                                         "'_', '.' or '-', not starting with '.'")
+    return text
 
 
 def tls_settings(args: argparse.Namespace) -> dict[str, str]:
@@ -90,11 +109,12 @@ def run(args: argparse.Namespace) -> int:
     from pihr.server.store.eventlog import EventLog
     from pihr.server.store.journal import LogMismatch, identity, open_log, stored_token_hashes
     from pihr.server.sync.build import build_sync, new_token
+    from pihr.server.sync.manager import token_hash
 
     spec = with_rule(load_scene(args.scene), args)
     if args.mode == "script" and not spec.script:
         spec = spec.with_script(generate_script(spec, args.seed, args.moves))
-    db = args.db or Path("runs") / f"{spec.name}.db"
+    db = args.db or new_log_path(Path("runs"), spec.name, args.participant)
     log = EventLog(db)
     try:
         limits = limits_from(args)
@@ -104,17 +124,34 @@ def run(args: argparse.Namespace) -> int:
         log.close()
         print(f"pihr: {e}", file=sys.stderr)
         return 2
+    meta = log.meta()
+    if args.participant is not None and meta.get("participant", args.participant) != args.participant:
+        log.close()
+        print(f"pihr: {db} is participant {meta['participant']}'s log, not {args.participant}'s; use another --db",
+              file=sys.stderr)
+        return 2
+    sync.participant = args.participant or meta.get("participant")
     try:
         resumed = open_log(log, sync, identity(sync, args.method, args.strategy, args.mode))
     except LogMismatch as e:
         log.close()
         print(f"pihr: {e}", file=sys.stderr)
         return 2
+    if sync.session.done:
+        ended = next((e["data"].get("ended_at") for e in log.events(kind="session_done", limit=1)), None)
+        log.close()
+        print(f"pihr: {db} is a finished session (ended {ended or 'before this pihr logged the end'}); a finished log "
+              f"is never continued. Start without --db for a new log, or give a new file with --db; "
+              f"`pihr report {db}` analyses it", file=sys.stderr)
+        return 2
+    log.set_meta({"source": "live", **({"participant": sync.participant} if sync.participant else {})})
     s = sync.session
     print(f"pihr: session log {db}" + (f" (resumed: move {s.cursor + 1} of {len(spec.script)}, "
                                         f"{len(s.interactions)} redirections so far)" if resumed else ""))
     print(f"pihr: session {spec.name!r}, {args.method}/{args.strategy}, {args.mode} mode, "
-          f"{len(spec.script)} scripted moves")
+          f"{len(spec.script)} scripted moves" + (f", participant {sync.participant}" if sync.participant else ""))
+    if not resumed and args.db is None:
+        print(f"pihr: after a crash, resume this session with --db {db}")
     print(f"pihr: listening on {ws_scheme}://{args.host}:{args.port}/ws  (health: {http_scheme}://{args.host}:{args.port}/health)")
     for user, token in tokens.items():  # printed here once, never again
         if token is None:
@@ -130,8 +167,14 @@ def run(args: argparse.Namespace) -> int:
     # environment) it holds over restarts; else a new one is made at each start and printed once.
     log.delete_meta(["viewer_token"])  # a log of an older pihr kept it in clear
     viewer = args.viewer_token or os.environ.get("PIHR_VIEWER_TOKEN") or new_token()
-    print(f"pihr: live view (read-only) {http_scheme}://{args.host}:{args.port}/view?token={viewer}")
     admin = args.admin_token or os.environ.get("PIHR_ADMIN_TOKEN") or new_token()
+    users_tokens = {token_hash(t) for t in (viewer, admin)} & set(sync.token_hashes.values())
+    if users_tokens or viewer == admin:
+        log.close()
+        print("pihr: the viewer's and the experimenter's tokens must differ from each other and from every "
+              "user's token", file=sys.stderr)
+        return 2
+    print(f"pihr: live view (read-only) {http_scheme}://{args.host}:{args.port}/view?token={viewer}")
     if admin != args.admin_token and admin != os.environ.get("PIHR_ADMIN_TOKEN"):  # made here: say it once
         print(f"pihr: admin token {admin}  (Authorization: Bearer … on /session, /events, /metrics, /docs)")
     sys.stdout.flush()
@@ -142,11 +185,53 @@ def run(args: argparse.Namespace) -> int:
     # (CPython's default, 5 ms, would be half a 90 Hz frame).
     from pihr.server.net.app import SWITCH_INTERVAL_S
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    server: list = []
+
+    def finished(done) -> None:
+        """The session is over: its summary on the console; with --exit-when-done, the server stops
+        (uvicorn finishes sending what is queued, then closes every connection)."""
+        print(summary_table(done), flush=True)
+        if args.exit_when_done and server:
+            server[0].should_exit = True
+        else:
+            print("pihr: the session is over; the server stays up read-only (view, /session, /events). Ctrl-C ends it.",
+                  flush=True)
+
     app = create_app(sync, log, echo=args.echo, viewer_token=viewer, admin_token=admin, decisions=args.decisions,
-                     allow_hosts=default_hosts(args.host) | set(args.allow_host), allow_origins=args.allow_origin)
+                     allow_hosts=default_hosts(args.host) | set(args.allow_host), allow_origins=args.allow_origin,
+                     on_session_done=finished)
+    config = uvicorn.Config(app, host=args.host, port=args.port, log_level="warning",
+                            **uvicorn_settings(limits, app.state.pace), **tls)
+    server.append(uvicorn.Server(config))
     try:
-        uvicorn.run(app, host=args.host, port=args.port, log_level="warning", **uvicorn_settings(limits, app.state.pace), **tls)
+        server[0].run()
     finally:
         log.close()
     return 0
+
+
+def new_log_path(folder: Path, scene: str, participant: str | None, now=None) -> Path:
+    """``folder/<scene>[-<participant>]-<YYYYmmdd-HHMMSS>.db``, a file that does not exist yet (``-2``,
+    ``-3`` … added within one second): a new start never continues an old log by default."""
+    import datetime
+    stamp = (now or datetime.datetime.now()).strftime("%Y%m%d-%H%M%S")
+    stem = "-".join([scene] + ([participant] if participant else []) + [stamp])
+    path, n = folder / f"{stem}.db", 1
+    while path.exists():
+        n += 1
+        path = folder / f"{stem}-{n}.db"
+    return path
+
+
+def summary_table(done) -> str:
+    """The console's summary of ``session_done``: a line per user and the totals."""
+    rows = [("user", "moves", "redirections", "resets", "reset rate", "hand distance (m)")]
+    for uid, f in done.users.items():
+        rows.append((uid, str(f.moves), str(f.redirections), str(f.resets), f"{f.reset_rate:.3f}",
+                     f"{f.hand_distance_m:.2f}"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    who = f" for participant {done.participant}" if done.participant else ""
+    return "\n".join([f"pihr: session done{who} at {done.ended_at}: reset rate {done.reset_rate:.3f}, "
+                      f"completion {done.completion_time_s:.1f} s", *lines])
 

@@ -77,6 +77,11 @@ class TooSlow(Exception):
     """The connection's queue is over ``queue_hard`` even after coalescing."""
 
 
+DONE_DRAIN_S = 2.0
+"""At the session's end, how long the server waits for the users' queues to be sent before it says
+the session is over (and, with ``--exit-when-done``, stops)."""
+
+
 class Outbox:
     """One connection's way out. Its own replies go straight to the socket when nothing is waiting
     (no extra trip through the event loop for an offset); frames from other users' events, or
@@ -145,7 +150,7 @@ class Outbox:
 def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = False,
                viewer_token: str | None = None, admin_token: str | None = None,
                allow_hosts: Iterable[str] | None = None, allow_origins: Iterable[str] = (),
-               decisions: str = "process") -> FastAPI:
+               decisions: str = "process", on_session_done=None) -> FastAPI:
     """The app around ``sync`` (already resumed from ``log`` when it is a restart, see
     ``journal.open_log``). ``echo`` adds ``/echo``, a bare echo WebSocket on the same stack, the
     baseline of ``bench/server_rtt.py``. The live view (``/`` and ``/view``) reads the session over
@@ -163,7 +168,11 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     in a worker process (the default) or thread, on what the session handed out
     (``Received.jobs``), so that poses, other users' events and the pending user's own poses are
     answered meanwhile; a decision comes back to the loop (``SyncManager.complete``), is
-    committed, then sent. ``inline``: inside ``receive``, every pose waiting for it."""
+    committed, then sent. ``inline``: inside ``receive``, every pose waiting for it.
+
+    ``on_session_done(msg)`` is called once, with the ``session_done`` message, when the session
+    ends, after every user's queue has been sent (or ``DONE_DRAIN_S`` passed): ``pihr serve``
+    prints the summary there, and stops with ``--exit-when-done``."""
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI):
         # One throwaway decision before the first connection (docs/server.md): the worker started,
@@ -204,6 +213,7 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
     journal = Journal(log, sync) if log is not None else None
     # Session time goes on from where the log stopped, so that times stay monotonic over restarts.
     t0 = time.monotonic() - (log.last_time() if log is not None else 0.0)
+    sync.epoch = time.time() - (time.monotonic() - t0)  # the wall clock at session time 0 (``ended_at``)
     app.state.pace = lambda address: sync.pace(address, time.monotonic() - t0)
     """For the HTTP protocol (``guard.uvicorn_settings``): when a new connection from an address
     may be read."""
@@ -240,12 +250,24 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
         await dispatch(frames)
         start(received.jobs)
 
+    async def ended(msg) -> None:
+        """The session's end, once its ``session_done`` is on its way to every user."""
+        await asyncio.sleep(0.05)  # the frame's own replies (``dispatch``'s last loop) go out first
+        deadline = time.monotonic() + DONE_DRAIN_S
+        while any(box.queue for box in outboxes.values()) and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        on_session_done(msg)
+
     async def dispatch(frames: list[Outgoing], own: str | None = None) -> None:
         """Address each frame. The other connections' frames are queued first, then ``own`` (the
         connection whose message this answers) gets its replies directly: a connection that is
         slow to take its own replies never holds up what the others are owed."""
         mine: list[tuple[str, str]] = []
         for f in frames:
+            if f.message.type == "session_done" and f.conn is None and f.user is None and on_session_done:
+                task = asyncio.create_task(ended(f.message))  # after this frame's sends (below)
+                planning.add(task)
+                task.add_done_callback(planning.discard)
             text = f.message.model_dump_json()
             kind = f.message.type
             if f.conn is not None:

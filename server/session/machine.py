@@ -266,6 +266,8 @@ class Session:
         self.cursor = 0
         self.started = False
         self.done = False
+        self.ended_t: float | None = None
+        """Session time at which the last scripted move was done (None while it goes on)."""
         self.last_place: Decision | None = None
         """The last placement decided, with its candidates and scores (for the live view)."""
         self.last_place_user: str | None = None
@@ -381,7 +383,7 @@ class Session:
     def _next_task(self, t: float) -> list[Out]:
         script = self.spec.script
         if self.cursor >= len(script):
-            self.done = True
+            self.done, self.ended_t = True, t
             return [SessionDone()]
         move = script[self.cursor]
         user = self.users[move.user]

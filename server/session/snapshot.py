@@ -67,7 +67,8 @@ def snapshot(session: Session) -> dict:
         users[uid] = entry
     return {"version": SNAPSHOT_VERSION, "props": _arr(session.scene.props), "objects": _arr(session.scene.objects),
             "held": {str(k): v for k, v in session.held.items()}, "removed": sorted(session.removed),
-            "cursor": session.cursor, "started": session.started, "done": session.done, "users": users}
+            "cursor": session.cursor, "started": session.started, "done": session.done,
+            "ended_t": session.ended_t, "users": users}
 
 
 class SnapshotMismatch(ValueError):
@@ -91,6 +92,7 @@ def restore(session: Session, data: dict) -> Session:
     session.held = {int(k): v for k, v in data["held"].items()}
     session.removed = set(int(i) for i in data["removed"])
     session.cursor, session.started, session.done = int(data["cursor"]), bool(data["started"]), bool(data["done"])
+    session.ended_t = None if data.get("ended_t") is None else float(data["ended_t"])  # None in older logs
     for uid, entry in data["users"].items():
         u = session.users[uid]
         for k in _USER_ARRAYS:

@@ -23,7 +23,7 @@ from pihr.server.store.eventlog import EventLog
 from pihr.server.sync.manager import Outgoing, Record, SyncManager, _echo, public_scene, token_hash
 
 LOGGED_OUT = {"welcome": "join", "task": "task", "plan": "plan", "reset_prompt": "reset_prompt",
-              "reset_clear": "reset_done", "error": "error"}
+              "reset_clear": "reset_done", "error": "error", "session_done": "session_done"}
 """Frames the server sends that go to the log, and the event kind they are logged as."""
 LOGGED_IN = {"grabbed", "placed", "reset_done", "pick", "place", "bye"}
 """Client frames logged as events (poses go to the pose table)."""
@@ -114,8 +114,9 @@ class Journal:
         return notices
 
     def _commit(self, now: float, user: str | None, msg: BaseModel | None, frames: list[Outgoing]) -> None:
-        if msg is not None and msg.type == "pose" and len(frames) == 1 and frames[0].message.type == "offset":
-            self._pose(now, user, msg)  # the common case, every pose: no event, no change
+        if msg is not None and msg.type == "pose" and frames and frames[0].message.type == "offset" \
+                and all(f.refresh for f in frames[1:]):
+            self._pose(now, user, msg)  # the common case, every pose: no event, no change (a hands' refresh at most)
             return
         events: list[tuple[str | None, str, dict]] = []
         refused = any(f.message.type == "error" for f in frames)
@@ -128,7 +129,7 @@ class Journal:
             kind = LOGGED_OUT.get(f.message.type)
             if kind is not None:
                 events.append((f.user or self.sync.conn_user.get(f.conn or "") or user, kind, f.message.model_dump()))
-        changed = any(f.message.type not in STATELESS_OUT for f in frames) or \
+        changed = any(f.message.type not in STATELESS_OUT and not f.refresh for f in frames) or \
             (msg is not None and msg.type in LOGGED_IN - {"bye"} and not refused)
         session = self.sync.session
         fresh = session.interactions[self._logged_interactions:]

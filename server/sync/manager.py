@@ -10,6 +10,7 @@ an ``error`` and changes nothing else.
 
 from __future__ import annotations
 
+import datetime
 import hashlib
 import hmac
 from dataclasses import dataclass, field
@@ -19,14 +20,17 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from pihr.protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg,
-                           PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, StateMsg, TaskMsg, Thresholds,
-                           UserStatus, Welcome, parse_client)
+                           PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, SessionDoneMsg, StateMsg,
+                           TaskMsg, Thresholds, UserFigures, UserStatus, Welcome, parse_client)
 from pihr.server.scenes.scene_file import scene_to_dict
 from pihr.server.session import (DecisionJob, Error, Grabbed, Offset, Pick, Place, Placed, Plan, Planning, Pose,
-                                 ResetClear, ResetDone, ResetPrompt, Session, StateChanged, Task)
+                                 ResetClear, ResetDone, ResetPrompt, Session, SessionDone, StateChanged, Task)
 from pihr.server.sync.admission import Admission, Admit
 from pihr.server.sync.limits import CLOSE_AUTH, CLOSE_FULL, MAX_ECHO_BYTES, Limits
 
+HANDS_REFRESH_HZ = 30.0
+"""With two users or more, ``state`` goes to everybody at most this often while poses come in, so
+that each sees the partner's hand move (``users[].hand_virtual``) between the session's changes."""
 MAX_FRAME_BYTES = Limits.max_frame_bytes
 """Frames larger than this are refused (the app closes the connection with code 1009)."""
 
@@ -39,6 +43,9 @@ class Outgoing:
     message: BaseModel
     conn: str | None = None
     user: str | None = None
+    refresh: bool = False
+    """A ``state`` sent only to refresh the users' hands (``HANDS_REFRESH_HZ``): no change of the
+    session, so the log keeps no snapshot for it."""
 
 
 @dataclass(frozen=True)
@@ -112,10 +119,15 @@ def _v3(p, z: float = 0.0) -> tuple[float, float, float]:
 
 class SyncManager:
     def __init__(self, session: Session, tokens: dict[str, str], session_id: str = "default",
-                 limits: Limits | None = None, token_hashes: dict[str, str] | None = None) -> None:
+                 limits: Limits | None = None, token_hashes: dict[str, str] | None = None,
+                 participant: str | None = None, epoch: float = 0.0) -> None:
         """``tokens``: user → token; or, for users whose token is only known hashed (a resumed
-        log), ``token_hashes``: user → ``token_hash(token)``. Only the hashes are kept."""
+        log), ``token_hashes``: user → ``token_hash(token)``. Only the hashes are kept; two users
+        may not share a token. ``participant``: who the session is run for (``session_done``);
+        ``epoch``: the wall-clock time (Unix seconds) of session time 0, for ``ended_at``."""
         tokens = {**(token_hashes or {}), **{u: token_hash(t) for u, t in tokens.items()}}
+        if len(set(tokens.values())) != len(tokens):
+            raise ValueError("two users were given the same token; each user needs its own")
         missing = [u for u in session.users if u not in tokens]
         if missing:
             raise ValueError(f"no token for users {missing}")
@@ -124,6 +136,10 @@ class SyncManager:
             raise ValueError(f"{len(session.users)} users in the scene; this server takes at most "
                              f"{limits.max_users_per_session} per session")
         self.session = session
+        self.participant = participant
+        self.epoch = epoch
+        self._hands_t = -float("inf")
+        """Session time of the last ``state`` sent (any: a change's or a refresh)."""
         self.token_hashes = tokens
         """user → SHA-256 hex of its token (the token itself is never kept)."""
         self.admission = Admission(limits)
@@ -315,7 +331,9 @@ class SyncManager:
                                         move=u.pending.move), conn=conn))
         if u.plan is not None and u.redirection is not None:  # mid-redirection: its plan again (holding: none)
             out.append(Outgoing(self._plan(msg.user, u.plan, u.phase.plan, u.phase.is_reset), conn=conn))
-        if not s.started and all(uid in self.user_conn for uid in s.users):
+        if s.done:  # the session is over: read-only from now on
+            out.append(Outgoing(self.session_done(), conn=conn))
+        elif not s.started and all(uid in self.user_conn for uid in s.users):
             out += self._translate(s.start(now))
         return out
 
@@ -338,7 +356,14 @@ class SyncManager:
             event = ResetDone(user, now)
         else:  # pragma: no cover - every client message type is handled above
             return [Outgoing(ErrorMsg(code="bad_message", message=f"unexpected {msg.type}"), user=user)]
-        return self._translate(self.session.handle(event))
+        frames = self._translate(self.session.handle(event))
+        if isinstance(msg, PoseMsg) and len(self.session.users) > 1:
+            if any(f.message.type == "state" for f in frames):
+                self._hands_t = now
+            elif now - self._hands_t >= 1.0 / HANDS_REFRESH_HZ:
+                self._hands_t = now
+                frames.append(Outgoing(self.state(), refresh=True))
+        return frames
 
     def _plan(self, user: str, decision, phase: str, reset: bool, warp_real=None, warp_virtual=None) -> PlanMsg:
         s = self.session
@@ -353,7 +378,7 @@ class SyncManager:
 
     def _translate(self, outs: Iterable) -> list[Outgoing]:
         frames: list[Outgoing] = []
-        changed = False
+        changed = done = False
         for o in outs:
             if isinstance(o, Offset):  # every pose: built without re-validating the server's own floats
                 z = self.hand_z.get(o.user, 0.0)
@@ -374,9 +399,24 @@ class SyncManager:
                 changed = True
             elif isinstance(o, Planning):
                 self._jobs.append(o.job)
+            elif isinstance(o, SessionDone):
+                done = True
         if changed:
             frames.append(Outgoing(self.state()))
+        if done:  # after the last state: the figures it gives are final
+            frames.append(Outgoing(self.session_done()))
         return frames
+
+    def session_done(self) -> SessionDoneMsg:
+        """``session_done``: each user's figures, and when the session ended (``epoch`` + its time)."""
+        s = self.session
+        m = s.metrics()
+        ended = datetime.datetime.fromtimestamp(self.epoch + (s.ended_t or 0.0), datetime.timezone.utc)
+        users = {uid: UserFigures(moves=f["moves"], redirections=f["redirections"], resets=f["resets"],
+                                  reset_rate=f["reset_rate"], hand_distance_m=f["hand_distance_m"])
+                 for uid, f in m["users"].items()}
+        return SessionDoneMsg(participant=self.participant, ended_at=ended.isoformat(timespec="seconds"),
+                              completion_time_s=m["completion_time_s"], reset_rate=m["reset_rate"], users=users)
 
     def state(self) -> StateMsg:
         s = self.session

@@ -37,11 +37,12 @@ def joined(mode: str = "free", limits: Limits | None = None) -> SyncManager:
 
 
 def answered(m: SyncManager, conn: str, seq: int, now: float) -> bool:
-    """A good pose on ``conn`` gets its offset, with its seq, and nothing else."""
+    """A good pose on ``conn`` gets its offset, with its seq, and nothing else (but, at times, the
+    ``state`` that refreshes every user's hands: no change of the session)."""
     hand = m.session.users[m.conn_user[conn]].hand_real
     frames = m.receive(conn, json.dumps({"type": "pose", "seq": seq, "t": now, "hand": [*map(float, hand[:2]), 0.0]}),
                        now).frames
-    return [(f.message.type, f.message.seq) for f in frames] == [("offset", seq)]
+    return [(f.message.type, f.message.seq) for f in frames if not f.refresh] == [("offset", seq)]
 
 
 CASES = ([pytest.param("free", True, f, c, id=i) for i, f, c in JOINED]
@@ -107,7 +108,7 @@ def flood(m: SyncManager, conn: str, n: int, now: float) -> list[str]:
     seen = []
     for _ in range(n):
         received = m.receive(conn, pose(seq=next(SEQ)), now)
-        kinds = [f.message.type for f in received.frames]
+        kinds = [f.message.type for f in received.frames if not f.refresh]
         if not kinds:
             assert received.record is None
             seen.append("dropped")
