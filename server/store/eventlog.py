@@ -42,6 +42,14 @@ CREATE TABLE IF NOT EXISTS poses (
     seq INTEGER NOT NULL,
     x REAL NOT NULL, y REAL NOT NULL, z REAL NOT NULL
 );
+CREATE TABLE IF NOT EXISTS prop_poses (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    t REAL NOT NULL,
+    user TEXT NOT NULL,
+    seq INTEGER NOT NULL,
+    prop TEXT NOT NULL,
+    x REAL NOT NULL, y REAL NOT NULL, z REAL NOT NULL
+);
 CREATE INDEX IF NOT EXISTS events_kind ON events(kind);
 CREATE TABLE IF NOT EXISTS state (
     id INTEGER PRIMARY KEY CHECK (id = 1),
@@ -73,6 +81,8 @@ class EventLog:
         for side in ("-wal", "-shm"):  # SQLite gives them the main file's mode; made sure of here
             _private(self.path.with_name(self.path.name + side))
         self._poses: list[tuple] = []
+        self._prop_poses: list[tuple] = []
+        """(t, user, seq, prop, x, y, z) of the tracked props a pose reported, written with the poses."""
         self._oldest_pose_t = 0.0
         self._lock = threading.Lock()
 
@@ -100,13 +110,19 @@ class EventLog:
             self._transaction(work)
         return last[0]
 
-    def pose(self, t: float, user: str, seq: int, hand) -> None:
+    def pose(self, t: float, user: str, seq: int, hand, props: dict | None = None) -> None:
+        """A hand pose, and the tracked props' positions it reported (``props``: id → [x, y, z])."""
         with self._lock:
             if not self._poses:
                 self._oldest_pose_t = t
             self._poses.append((t, user, seq, float(hand[0]), float(hand[1]), float(hand[2])))
             if len(self._poses) > POSE_BUFFER_MAX:
                 del self._poses[:len(self._poses) - POSE_BUFFER_MAX]
+            if props:
+                self._prop_poses.extend((t, user, seq, pid, float(p[0]), float(p[1]), float(p[2]))
+                                        for pid, p in props.items())
+                if len(self._prop_poses) > POSE_BUFFER_MAX:
+                    del self._prop_poses[:len(self._prop_poses) - POSE_BUFFER_MAX]
             if len(self._poses) >= POSE_BATCH or t - self._oldest_pose_t >= POSE_FLUSH_S:
                 self._oldest_pose_t = t  # (a failed write is tried again in POSE_FLUSH_S, not at once)
                 self._transaction(self._write_poses)
@@ -150,6 +166,9 @@ class EventLog:
         """Insert the waiting poses (the buffer is cleared by the caller once the commit is done)."""
         if self._poses:
             cur.executemany("INSERT INTO poses (t, user, seq, x, y, z) VALUES (?, ?, ?, ?, ?, ?)", self._poses)
+        if self._prop_poses:
+            cur.executemany("INSERT INTO prop_poses (t, user, seq, prop, x, y, z) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                            self._prop_poses)
 
     def _transaction(self, work) -> None:
         """``work(cursor)`` in one transaction; the poses it wrote leave the buffer on commit."""
@@ -163,6 +182,7 @@ class EventLog:
                 self._db.execute("ROLLBACK")
             raise
         self._poses.clear()
+        self._prop_poses.clear()
 
     def flush(self) -> None:
         """Write the waiting poses now."""

@@ -143,7 +143,7 @@ class Journal:
 
     def _pose(self, now: float, user: str, msg) -> None:
         try:
-            self.log.pose(now, user, msg.seq, msg.hand)
+            self.log.pose(now, user, msg.seq, msg.hand, msg.props)
         except sqlite3.Error as e:
             self._failed(now, e)
 

@@ -8,6 +8,7 @@ are documented in ``docs/study.md``:
   JSON; the most used fields are also columns of their own);
 - ``interactions.csv``: every redirection, with its gains and whether it needed a reset;
 - ``poses.csv``: every hand pose the server received;
+- ``prop_poses.csv``: every tracked prop's position a pose reported (user, seq: the pose's);
 - ``users.csv``: each user's figures at the end of the log (moves, redirections, resets, hand
   distance, first and last event times);
 - ``meta.csv``: what wrote the log (scene, its hash, method, strategy, mode) — never the tokens.
@@ -36,6 +37,10 @@ EVENT_COLUMNS = ("id", "t", "user", "kind", "seq", "phase", "object", "prop", "r
 INTERACTION_COLUMNS = ("id", "user", "move", "phase", "object", "prop", "needs_reset", "theta_deg", "gain",
                        "theta_from_reset_deg", "gain_from_reset", "over_from_reset", "decision_ms", "cut")
 POSE_COLUMNS = ("id", "t", "user", "seq", "x", "y", "z")
+PROP_POSE_COLUMNS = ("id", "t", "user", "seq", "prop", "x", "y", "z")
+OPTIONAL_TABLES = {"prop_poses"}
+"""Tables a log written by an older pihr may lack (and not yet opened by a newer server): exported
+empty."""
 USER_COLUMNS = ("user", "moves", "redirections", "resets", "reset_rate", "hand_distance_m",
                 "hand_distance_per_move_m", "post_reset_over_threshold", "post_reset_over_threshold_rate",
                 "first_t", "last_t")
@@ -62,6 +67,8 @@ COLUMN_TYPES: dict[str, dict[str, tuple[type, ...]]] = {
     "events": {"id": (int,), "t": (int, float), "user": (str, type(None)), "kind": (str,), "data": (str,)},
     "poses": {"id": (int,), "t": (int, float), "user": (str,), "seq": (int,), "x": (int, float),
               "y": (int, float), "z": (int, float)},
+    "prop_poses": {"id": (int,), "t": (int, float), "user": (str,), "seq": (int,), "prop": (str,),
+                   "x": (int, float), "y": (int, float), "z": (int, float)},
     "state": {"id": (int,), "event_id": (int, type(None)), "t": (int, float), "data": (str,)},
     "interactions": {"id": (int,), "data": (str,)},
     "meta": {"key": (str,), "value": (str,)},
@@ -104,6 +111,9 @@ def _check_schema(path: Path, db: sqlite3.Connection) -> None:
     got_tables = {n for k, n, _, _ in got if k == "table"}
     if got_tables - want_tables:
         raise ExportError(f"{path}: not a pihr session log (extra table {', '.join(sorted(got_tables - want_tables))})")
+    missing_optional = (want_tables - got_tables) & OPTIONAL_TABLES
+    want_tables -= missing_optional
+    want = {row for row in want if row[2] not in missing_optional}
     if want_tables - got_tables:
         raise ExportError(f"{path}: not a pihr session log (missing table "
                           f"{', '.join(sorted(want_tables - got_tables))})")
@@ -113,6 +123,10 @@ def _check_schema(path: Path, db: sqlite3.Connection) -> None:
     if got != want:
         odd = sorted(f"{k} {n}" for k, n, _, _ in got ^ want)
         raise ExportError(f"{path}: not a pihr session log (schema differs: {', '.join(odd)})")
+
+
+def _has(db: sqlite3.Connection, table: str) -> bool:
+    return db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?", (table,)).fetchone() is not None
 
 
 def _connect(path: Path) -> sqlite3.Connection:
@@ -139,7 +153,8 @@ def _input_size(path: Path) -> int:
 def _check_counts(path: Path, db: sqlite3.Connection) -> None:
     """Every stored cell takes at least one byte of its row's header, so rows × columns can be at
     most the file's size: more means the file is lying (what the schema check already prevents)."""
-    cells = sum(db.execute(f"SELECT count(*) FROM {t}").fetchone()[0] * len(cols) for t, cols in COLUMN_TYPES.items())
+    cells = sum(db.execute(f"SELECT count(*) FROM {t}").fetchone()[0] * len(cols) for t, cols in COLUMN_TYPES.items()
+                if _has(db, t))
     if cells > _input_size(path):
         raise ExportError(f"{path}: not a pihr session log ({cells} cells cannot be stored in "
                           f"{_input_size(path)} bytes)")
@@ -249,6 +264,8 @@ def export(db_path: str | Path, out: str | Path) -> dict[str, int]:
 
     files = (("events.csv", EVENT_COLUMNS, events), ("interactions.csv", INTERACTION_COLUMNS, interactions),
              ("poses.csv", POSE_COLUMNS, lambda: _rows(db_path, db, "poses")),
+             ("prop_poses.csv", PROP_POSE_COLUMNS, lambda: _rows(db_path, db, "prop_poses") if _has(db, "prop_poses")
+              else iter(())),
              ("users.csv", USER_COLUMNS, lambda: user_rows(db, db_path)),
              ("meta.csv", ("key", "value"),
               lambda: ((k, v) for k, v in _rows(db_path, db, "meta") if k not in SECRET_META)))
