@@ -10,12 +10,18 @@ from __future__ import annotations
 import argparse
 import json
 import secrets
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from pihr.server.cli.options import add_reset_aware, add_translation_rule, settings_from, with_rule
+from pihr.server.cli.options import (DEFAULT_METHOD, DEFAULT_STRATEGY, add_reset_aware, add_translation_rule,
+                                     settings_from, with_rule)
 from pihr.server.engine.methods import METHODS
 from pihr.server.engine.strategies import STRATEGIES
 from pihr.server.scenes.shipped import DEMO_SCENE, scene_path
+
+if TYPE_CHECKING:
+    from pydantic import BaseModel
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -23,19 +29,19 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Start the server on loopback and two scripted users that play the chess "
                                    "scene over real WebSockets, one line per move, then the summary table of "
                                    "`pihr simulate` beside the simulator's run of the same session.")
-    p.add_argument("--scene", type=scene_path, default=scene_path(DEMO_SCENE),
-                   help="scene file, or the name of a shipped one (default: chess)")
-    p.add_argument("--method", default="pihr", choices=sorted(METHODS))
-    p.add_argument("--strategy", default="weighted", choices=STRATEGIES)
+    p.add_argument("--scene", type=scene_path, default=DEMO_SCENE,  # a str default goes through scene_path too
+                   help="scene file, or the name of a shipped one")
+    p.add_argument("--method", default=DEFAULT_METHOD, choices=sorted(METHODS))
+    p.add_argument("--strategy", default=DEFAULT_STRATEGY, choices=STRATEGIES)
     add_translation_rule(p)
     add_reset_aware(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
     p.add_argument("--speed", type=float, default=8.0,
-                   help="how much faster than a person the bots move (default 8; 1 = real time)")
+                   help="how much faster than a person the bots move (1: real time)")
     p.add_argument("--rate", type=float, default=60.0, help="poses per second (bot time) while a hand moves")
-    p.add_argument("--port", type=int, default=0, help="port (default: any free one)")
-    p.add_argument("--viewer-token", default=None, help="token of the live view (default: a random one, printed)")
+    p.add_argument("--port", type=int, default=0, help="port (0: any free one)")
+    p.add_argument("--viewer-token", default=None, help="token of the live view (by default a random one, printed)")
     p.add_argument("--db", type=Path, default=Path("runs") / "demo.db", help="session log (started afresh)")
     p.add_argument("--json", type=Path, help="write the live run and the simulated ones to this JSON file")
     p.set_defaults(func=run)
@@ -57,6 +63,76 @@ def run(args: argparse.Namespace) -> int:
     return asyncio.run(_demo(spec, args))
 
 
+@dataclass
+class Move:
+    """One user's move as its bot heard of it: the task, then the pick and the place plans."""
+
+    move: int | None
+    object: str
+    prop: str = "?"
+    target: tuple[float, float] | None = None
+    resets: dict[str, bool] = field(default_factory=dict)
+    """Plan phase → whether its plan needs a reset (a plan sent again replaces its phase's entry)."""
+
+
+def move_line(m: Move, user: str, n: int, total: int, t: float) -> str:
+    """The live line of a move done: its pick and place resets and the running total over moves done."""
+    label = f"{m.move + 1:>3}/{n}" if m.move is not None else "  ?/" + str(n)
+    to = f"({m.target[0]:.2f}, {m.target[1]:.2f})" if m.target is not None else "(?, ?)"
+    pick, place = int(m.resets.get("pick", False)), int(m.resets.get("place", False))
+    return (f"  move {label}  {user}  {m.object:<6} prop {m.prop:<4} to {to}  "
+            f"resets pick {pick} place {place}  (total {total:>3})  t {t:6.1f} s")
+
+
+class MoveLines:
+    """The demo's per-move lines from the messages each bot gets (sans-I/O: messages and times in, lines
+    out). A move's line is made when its user's ``state`` counts the move done, so that it has both the
+    pick's and the place's reset; the total is that of the moves done so far."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.open: dict[str, list[Move]] = {}
+        """Per user, the moves begun and not yet done, oldest first (a task may come before the
+        ``state`` that ends the move before it)."""
+        self.done: dict[str, int] = {}
+        """Per user, the moves done as its last ``state`` counted them."""
+        self.total = 0
+
+    def feed(self, user: str, msg: BaseModel, t: float) -> str | None:
+        """``msg`` came to ``user``'s bot at ``t`` s: the line of the move it ends, if it ends one."""
+        kind = getattr(msg, "type", None)
+        moves = self.open.setdefault(user, [])
+        if kind == "task":
+            if not moves or moves[-1].move != msg.move:
+                moves.append(Move(msg.move, msg.object))
+        elif kind == "plan":
+            if not moves or moves[-1].object != msg.object:
+                moves.append(Move(None, msg.object))
+            m = moves[-1]
+            m.prop, m.resets[msg.phase] = msg.prop, bool(msg.reset)
+            if msg.phase == "place":
+                m.target = (float(msg.virtual_target[0]), float(msg.virtual_target[1]))
+        elif kind == "state" and user in msg.users:
+            count, before = msg.users[user].moves, self.done.get(user)
+            self.done[user] = count
+            if before is not None and count > before and moves:
+                return self._line(user, moves.pop(0), t)
+        return None
+
+    def finish(self, t: float) -> list[str]:
+        """The session is over: the lines of the moves whose end no ``state`` has told yet (they all
+        have their place plan; a move without one was never made)."""
+        out = []
+        for user, moves in self.open.items():
+            out += [self._line(user, m, t) for m in moves if "place" in m.resets]
+            moves.clear()
+        return out
+
+    def _line(self, user: str, m: Move, t: float) -> str:
+        self.total += sum(m.resets.values())
+        return move_line(m, user, self.n, self.total, t)
+
+
 async def _demo(spec, args) -> int:
     import asyncio
     import time
@@ -65,14 +141,14 @@ async def _demo(spec, args) -> int:
 
     from pihr.clients.bot import ScriptedUser
     from pihr.clients.netbot import play
-    from pihr.protocol import PlanMsg, TaskMsg
+    from pihr.server.cli.simulate import format_summary
     from pihr.server.net.app import create_app
     from pihr.server.net.guard import uvicorn_settings
     from pihr.server.store.eventlog import EventLog
     from pihr.server.store.journal import identity, open_log
     from pihr.server.study.simulator import RunConfig, UserModel, run_one
     from pihr.server.study.simulator.runner import run_record
-    from pihr.server.study.simulator.table import format_per_user, format_table
+    from pihr.server.study.simulator.table import format_per_user
     from pihr.server.sync.build import build_sync
 
     settings = settings_from(args)
@@ -99,21 +175,13 @@ async def _demo(spec, args) -> int:
     model = UserModel()
     bots = [ScriptedUser(u.id, tokens[u.id], movement_time=model.movement_time, reset_pause=model.reset_pause,
                          rate_hz=args.rate) for u in spec.users]
-    tasks: dict[str, TaskMsg] = {}
+    lines = MoveLines(n)
     t_start = time.monotonic()
 
     def live(bot, msg) -> None:
-        if isinstance(msg, TaskMsg):
-            tasks[bot.user] = msg
-        elif isinstance(msg, PlanMsg) and msg.phase == "place":
-            task = tasks.get(bot.user)
-            rec = bot.moves[-1]
-            move = task.move if task is not None else None
-            label = f"{(move or 0) + 1:>3}/{n}" if move is not None else "  ?"
-            print(f"  move {label}  {bot.user}  {msg.object:<6} prop {msg.prop:<4} "
-                  f"to ({msg.virtual_target[0]:.2f}, {msg.virtual_target[1]:.2f})  "
-                  f"resets {rec.resets}  (total {sum(u.stats['resets'] for u in sync.session.users.values())})  "
-                  f"t {time.monotonic() - t_start:6.1f} s", flush=True)
+        line = lines.feed(bot.user, msg, time.monotonic() - t_start)
+        if line is not None:
+            print(line, flush=True)
 
     try:
         nets = await play(url, bots, lambda: sync.session.done, speed=args.speed, on_message=live,
@@ -122,6 +190,9 @@ async def _demo(spec, args) -> int:
         server.should_exit = True
         await serving
         log.close()
+    if sync.session.done:  # the bots stop at once: the last move's state may not have reached its bot
+        for line in lines.finish(time.monotonic() - t_start):
+            print(line, flush=True)
     ms = [i.decision_ms for i in sync.session.interactions]
     live_run = run_record(sync.session, RunConfig(args.method, args.strategy, named_strategy=True,
                                                   settings=settings).condition + " (wire)", args.seed, ms)
@@ -131,16 +202,16 @@ async def _demo(spec, args) -> int:
     base["method"] += " (sim)"
     same = live_run["decisions"] == sim["decisions"]
     print()
-    print(format_table([live_run, sim, base], reference=live_run["method"],
-                       title=f"scene {spec.name}, thresholds {spec.thresholds.name} ({spec.thresholds.translation_rule}), "
-                             f"{n} moves, one session "
-                             f"(completion time: live at {args.speed:g}× speed; simulated at a person's speed)"))
+    print(format_summary([live_run, sim, base], reference=live_run["method"],
+                         title=f"scene {spec.name}, thresholds {spec.thresholds.name} "
+                               f"({spec.thresholds.translation_rule}), {n} moves, one session "
+                               f"(completion time: live at {args.speed:g}× speed; simulated at a person's speed)"))
     print("\n" + format_per_user([live_run, sim, base]))
     offsets = sum(len(b.offsets) for b in nets)
     in_order = all(b.offsets_in_order for b in nets)
     print(f"\nover the wire: {offsets} poses answered, each once and in order: {'yes' if in_order else 'NO'}; "
-          f"decision time warm p50 {live_run['decision_ms']['p50']:.2f} ms, p99 {live_run['decision_ms']['p99']:.2f} ms, "
-          f"first {live_run['decision_ms']['first']:.2f} ms")
+          f"decision time warm p50 {live_run['decision_ms']['p50']:.2f} ms, "
+          f"p99 {live_run['decision_ms']['p99']:.2f} ms, first {live_run['decision_ms']['first']:.2f} ms")
     print(f"same decisions as `pihr simulate` on this scene, method and seed: {'yes' if same else 'NO'} "
           f"({len(live_run['decisions'])} redirections, {live_run['resets']} resets)")
     if args.json:

@@ -48,9 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"recorded pairs, CSV ({POINTS_HELP} per row, metres) or TOML "
                              "([[points]] tracking = [...] table = [...]); at least 3")
     parser.add_argument("--max-residual", type=float, default=DEFAULT_MAX_RESIDUAL_MM, metavar="MM",
-                        help=f"RMS residual (mm) above which to warn, exit 1 and write nothing "
-                             f"(default {DEFAULT_MAX_RESIDUAL_MM:g})")
-    parser.add_argument("--scale", action="store_true", help="also fit a uniform scale (default: rigid)")
+                        help="RMS residual (mm) above which to warn, exit 1 and write nothing "
+                             "(default: %(default)g)")  # written out: main()'s parser has argparse's plain help
+    parser.add_argument("--scale", action="store_true", help="also fit a uniform scale (without: rigid)")
     parser.add_argument("--force", action="store_true", help="write the transform even above --max-residual")
     parser.add_argument("--dry-run", action="store_true", help="fit and print, write nothing")
     rec = parser.add_argument_group("recording the points first (OpenVR)")

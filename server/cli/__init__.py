@@ -4,7 +4,8 @@ entry points, one module each. The server's commands are here (``simulate``, ``s
 the benchmarks theirs, so that no server module imports a client module.
 
 A command module has ``add(subparsers)``, which adds its parser and sets ``func`` to the function
-that runs it and returns the exit status."""
+that runs it and returns the exit status. The parsers it adds show their defaults in ``--help``
+(:class:`~pihr.server.cli.options.CommandParser`), so no command writes "(default ...)" itself."""
 
 from __future__ import annotations
 
@@ -23,8 +24,11 @@ def commands() -> dict[str, object]:
 
 
 def parser() -> argparse.ArgumentParser:
-    top = argparse.ArgumentParser(prog="pihr", description="Proxy-importance haptic retargeting server and tools.")
-    sub = top.add_subparsers(dest="command", required=True)
+    from pihr.server.cli.options import CommandParser
+
+    top = CommandParser(prog="pihr", description="Proxy-importance haptic retargeting server and tools.")
+    # Every command's parser is a CommandParser, whichever module adds it: its --help shows its defaults.
+    sub = top.add_subparsers(dest="command", required=True, parser_class=CommandParser)
     found = commands()
     if not found:
         raise SystemExit("pihr: no commands are registered: install pihr (pip install -e .)")

@@ -20,7 +20,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--name", action="append", required=True, metavar="HOST-OR-IP",
                    help="a name the clients reach the server by (repeatable): an IP address becomes an IP SAN, "
                         "anything else a DNS SAN; the first is the subject's common name")
-    p.add_argument("--days", type=int, default=825, help="validity in days (default 825)")
+    p.add_argument("--days", type=int, default=825, help="validity in days")
     p.add_argument("--force", action="store_true", help="overwrite an existing cert.pem / key.pem")
     p.set_defaults(func=run)
 

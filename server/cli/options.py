@@ -1,13 +1,69 @@
-"""Flags more than one command takes, and what they turn into."""
+"""Flags more than one command takes, and what they turn into; the defaults the commands share,
+and the help formatter every ``pihr`` command's ``--help`` goes through."""
 
 from __future__ import annotations
 
 import argparse
+import copy
 
 from pihr.server.engine import EngineSettings, Thresholds
 from pihr.server.engine.gains import ONE_SIDED, TRANSLATION_RULES
 from pihr.server.scenes.scenario import SceneSpec
 from pihr.server.sync.limits import Limits
+
+DEFAULT_METHOD = "pihr"
+"""The method ``pihr serve`` and ``pihr demo`` run, and the one ``pihr simulate`` compares the baselines with."""
+DEFAULT_STRATEGY = "weighted"
+"""The strategy for several users of ``pihr serve``, ``pihr demo`` and ``pihr simulate``: the paper's
+multi-user strategy (docs/design.md §8). With one user every strategy weighs every object 1."""
+
+
+def shows_default(action: argparse.Action) -> bool:
+    """Whether ``--help`` shows ``action``'s default: an option's, unless it says nothing (None, False,
+    an empty list or string: what an unset option is; its help says what happens then)."""
+    d = action.default
+    if d is None or d is False or d is argparse.SUPPRESS or (isinstance(d, (str, list, tuple)) and not d):
+        return False
+    return bool(action.option_strings) or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE)
+
+
+def default_text(value: object) -> str:
+    """A default as it is typed: a list comma-separated (as ``csv_list`` reads it), a float without
+    trailing zeros."""
+    if isinstance(value, (list, tuple)):
+        return ",".join(default_text(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """argparse's ArgumentDefaultsHelpFormatter, but for the defaults that say nothing (:func:`shows_default`),
+    in the form a user types them (:func:`default_text`), and for options without a help text too."""
+
+    @staticmethod
+    def _suffix(action: argparse.Action) -> str:
+        return "(default: " + default_text(action.default).replace("%", "%%") + ")"
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        help = action.help or ""
+        if shows_default(action) and "%(default)" not in help and self._suffix(action) not in help:
+            help += (" " if help else "") + self._suffix(action)
+        return help
+
+    def _format_action(self, action: argparse.Action) -> str:
+        if not action.help and shows_default(action):  # argparse prints no help line for these otherwise
+            action = copy.copy(action)
+            action.help = self._suffix(action)
+        return super()._format_action(action)
+
+
+class CommandParser(argparse.ArgumentParser):
+    """The parser of ``pihr`` and of each of its commands (``add_subparsers(parser_class=...)``), so that
+    every command's ``--help`` shows its defaults, whichever module defines it."""
+
+    def __init__(self, *args, formatter_class: type[argparse.HelpFormatter] = DefaultsHelpFormatter, **kwargs) -> None:
+        super().__init__(*args, formatter_class=formatter_class, **kwargs)
 
 
 def csv_list(value: str) -> list[str]:
@@ -27,13 +83,13 @@ def thresholds_from(args: argparse.Namespace, rule: str = ONE_SIDED) -> Threshol
 def add_translation_rule(p: argparse.ArgumentParser) -> None:
     p.add_argument("--translation-rule", choices=TRANSLATION_RULES, default=None,
                    help="how the translation gain is read (docs/design.md §2): one-sided |v|/|p| or two-sided "
-                        "max(|v|/|p|, |p|/|v|) (default: the scene file's, one-sided when it says nothing)")
+                        "max(|v|/|p|, |p|/|v|) (by default the scene file's, one-sided when it says nothing)")
 
 
 def add_reset_aware(p: argparse.ArgumentParser, both: bool = False) -> None:
     p.add_argument("--reset-aware", choices=["on", "off", "both"] if both else ["on", "off"], default="on",
                    help="PIHR, beyond the paper: judge a candidate that needs a reset by its redirection from the "
-                        "reset point (default on; off: the paper's PIHR" + ("; both: each PIHR condition both "
+                        "reset point (off: the paper's PIHR" + ("; both: each PIHR condition both "
                         "ways, side by side" if both else "") + "; docs/ahead.md)")
 
 
@@ -51,7 +107,7 @@ def positive_ms(value: str) -> float:
 def add_decision_budget(p: argparse.ArgumentParser) -> None:
     d = EngineSettings()
     p.add_argument("--decision-budget-ms", type=positive_ms, default=d.decision_budget_ms, metavar="MS",
-                   help=f"time a decision may take (default {d.decision_budget_ms:g}; inf: none). At the budget "
+                   help="time a decision may take (inf: none). At the budget "
                         "the best so far is taken and the decision is marked cut; only past a fixed amount of work, "
                         "so that scenes of normal size are never cut (docs/design.md §6)")
 
@@ -72,7 +128,8 @@ def add_limits(p: argparse.ArgumentParser) -> None:
     lim = p.add_argument_group("limits (docs/reliability.md)")
     d = Limits()
     lim.add_argument("--max-connections", type=int, default=d.max_connections)
-    lim.add_argument("--rate-limit", type=float, default=d.messages_per_second, help="messages per second per connection")
+    lim.add_argument("--rate-limit", type=float, default=d.messages_per_second,
+                     help="messages per second per connection")
     lim.add_argument("--burst", type=float, default=d.burst, help="messages a connection may send at once")
     lim.add_argument("--hello-timeout", type=float, default=d.hello_timeout_s, help="s to join before being closed")
     lim.add_argument("--idle-timeout", type=float, default=d.idle_timeout_s, help="s of silence before being closed")

@@ -7,7 +7,8 @@ import os
 import sys
 from pathlib import Path
 
-from pihr.server.cli.options import (add_decision_budget, add_limits, add_reset_aware, add_translation_rule,
+from pihr.server.cli.options import (DEFAULT_METHOD, DEFAULT_STRATEGY, add_decision_budget, add_limits,
+                                     add_reset_aware, add_translation_rule,
                                      limits_from, settings_from, with_rule)
 from pihr.server.engine.methods import METHODS
 from pihr.server.engine.strategies import STRATEGIES
@@ -21,8 +22,8 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", type=scene_path, required=True, help="scene file (TOML), or the name of a shipped one")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1: loopback only)")
     p.add_argument("--port", type=int, default=8765)
-    p.add_argument("--method", default="pihr", choices=sorted(METHODS))
-    p.add_argument("--strategy", default="weighted", choices=STRATEGIES)
+    p.add_argument("--method", default=DEFAULT_METHOD, choices=sorted(METHODS))
+    p.add_argument("--strategy", default=DEFAULT_STRATEGY, choices=STRATEGIES)
     p.add_argument("--mode", default="script", choices=["script", "free"])
     add_translation_rule(p)
     add_reset_aware(p)
@@ -44,11 +45,12 @@ def add(sub: argparse._SubParsersAction) -> None:
                    help="where decisions are made: a planner process or thread, poses answered meanwhile; "
                         "or inline on the event loop, every pose waiting (the comparison of bench/during_decisions.py)")
     p.add_argument("--viewer-token", default=None,
-                   help="token of the read-only live view at /view (by default $PIHR_VIEWER_TOKEN, else made at start and "
-                        "printed; never stored)")
+                   help="token of the read-only live view at /view (by default $PIHR_VIEWER_TOKEN, else made at "
+                        "start and printed; never stored)")
     p.add_argument("--admin-token", default=None,
                    help="the experimenter's token, sent as 'Authorization: Bearer …' to /session, /events, /metrics, "
-                        "/docs, /openapi.json (by default $PIHR_ADMIN_TOKEN, else made at start and printed; never stored)")
+                        "/docs, /openapi.json (by default $PIHR_ADMIN_TOKEN, else made at start and printed; never "
+                        "stored)")
     p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
                    help="a further name clients may reach the server by (Host header; repeatable; '*' for any); "
                         "by default the --host address, localhost, 127.0.0.1, ::1 and this machine's names")

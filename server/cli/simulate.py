@@ -7,8 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
-from pihr.server.cli.options import (add_decision_budget, add_reset_aware, add_translation_rule, csv_list,
-                                     thresholds_from, with_rule)
+from pihr.server.cli.options import (DEFAULT_METHOD, DEFAULT_STRATEGY, add_decision_budget, add_reset_aware,
+                                     add_translation_rule, csv_list, thresholds_from, with_rule)
 from pihr.server.engine import EngineSettings
 from pihr.server.engine.gains import PRESETS
 from pihr.server.engine.methods import METHODS
@@ -18,6 +18,8 @@ from pihr.server.scenes.shipped import scene_path
 
 SIM_METHODS = (*METHODS, "oracle")
 """What ``pihr simulate`` runs: the engine's methods and the oracle bound (never a live method)."""
+BASELINES = ("cc1", "cc2")
+"""The paper's baselines, which ``pihr simulate`` compares the default method with unless --methods says."""
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -29,29 +31,31 @@ def add(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--generate", type=str.upper, choices=["U", "C", "TWO-USER"],
                      help="the paper's random scene, laid out from the seed: U, C (single user) or two-user")
     p.add_argument("--threshold", default=None, choices=sorted(PRESETS),
-                   help="gain thresholds preset (default: the scene's, T2 for generated scenes)")
+                   help="gain thresholds preset (by default the scene's, T2 for generated scenes)")
     p.add_argument("--angular", type=float, help="custom angular threshold (degrees)")
     p.add_argument("--translation", type=float, help="custom translation-gain threshold")
     add_translation_rule(p)
-    p.add_argument("--methods", type=csv_list, default=["pihr", "cc1", "cc2"],
+    p.add_argument("--methods", type=csv_list, default=[DEFAULT_METHOD, *BASELINES],
                    help="comma list of " + ",".join(SIM_METHODS) + " (oracle: the bound of a beam search over "
                         "the whole known script; docs/ahead.md)")
-    p.add_argument("--beam", type=int, default=64, help="oracle: beam width of its search (default 64)")
+    p.add_argument("--beam", type=int, default=64, help="oracle: beam width of its search")
     add_reset_aware(p, both=True)
     add_decision_budget(p)
     p.add_argument("--placement", choices=PLACEMENTS, default=EngineSettings.placement,
-                   help="PIHR's placement search: coarse-to-fine (default) or every grid point, as before "
-                        "(docs/design.md §6)")
+                   help="PIHR's placement search: coarse-to-fine, or full (every grid point, the search before "
+                        "coarse-to-fine; docs/design.md §6)")
     p.add_argument("--cell-rule", choices=CELL_RULES, default=EngineSettings.cell_rule,
-                   help="PIHR's placement grid cell: follows the scene's D (default) or the fixed 3 cm")
-    p.add_argument("--strategies", type=csv_list, default=["equivalent"], help="comma list of " + ",".join(STRATEGIES))
-    p.add_argument("--seeds", type=int, default=10, help="number of seeds (default 10)")
+                   help="PIHR's placement grid cell: follows the scene's D (scene) or the fixed 3 cm (fixed)")
+    p.add_argument("--strategies", type=csv_list, default=[DEFAULT_STRATEGY],
+                   help="comma list of " + ",".join(STRATEGIES) + " (PIHR's, for several users; with one user "
+                        "they are the same)")
+    p.add_argument("--seeds", type=int, default=10, help="number of seeds")
     p.add_argument("--seed-start", type=int, default=0)
     p.add_argument("--moves", type=int, default=None,
-                   help="moves per user (default 50; 25 for two-user, as in the paper's study 2)")
+                   help="moves per user (by default 50; 25 for two-user, as in the paper's study 2)")
     p.add_argument("--noise", type=float, default=0.0, help="placement noise σ of the simulated user (m)")
     p.add_argument("--json", type=Path, help="write runs and summary to this JSON file")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (by default all cores)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -60,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from pihr.server.scenes.scene_file import load_scene
     from pihr.server.study.simulator import RunConfig, UserModel, run_many, summarise
     from pihr.server.study.simulator.runner import FixedScene, GeneratedScene
-    from pihr.server.study.simulator.table import format_per_user, format_table
+    from pihr.server.study.simulator.table import format_per_user
 
     for m in args.methods:
         if m not in SIM_METHODS:
@@ -92,10 +96,13 @@ def run(args: argparse.Namespace) -> int:
         label = f"scene {kind}"
     model = UserModel(placement_noise=args.noise)
     several = len(factory(args.seed_start).users) > 1 or len(args.strategies) > 1
+    # With one user every strategy weighs every object 1 (object_weights: a scene's owners are its
+    # users): the same runs whichever is asked for, under the paper's name for the condition, `pihr`.
+    strategies = args.strategies if several else ["equivalent"]
     configs = []
     ways = {"off": [False], "on": [True], "both": [False, True]}[args.reset_aware]
     for m in args.methods:
-        for s in (args.strategies if m == "pihr" else ["equivalent"]):
+        for s in (strategies if m == "pihr" else ["equivalent"]):
             for aware in (ways if m == "pihr" else [False]):
                 configs.append(RunConfig(method=m, strategy=s, user_model=model, named_strategy=several,
                                          beam=args.beam, settings=EngineSettings(
@@ -109,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
             f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves" + ("" if args.scene else " per user")
     conditions = [c.condition for c in configs]
     reference = next((c for c in ("pihr/weighted+reset-aware", "pihr/weighted") if c in conditions), None)
-    print(format_table(runs, title=title, reference=reference))
+    print(format_summary(runs, title=title, reference=reference))
     if len(runs[0]["users"]) > 1:
         print("\n" + format_per_user(runs))
     if args.json:
@@ -121,3 +128,45 @@ def run(args: argparse.Namespace) -> int:
         args.json.write_text(json.dumps(doc, indent=1))
         print(f"\nwrote {args.json}")
     return 0
+
+
+SUMMARY_METRICS = ("reset_rate", "hand_distance_per_move_m", "completion_time_s", "post_reset_over_threshold_rate")
+"""The metrics of the summary, in its order (``format_table``'s)."""
+
+
+def format_summary(runs: list[dict], reference: str | None = None, title: str = "") -> str:
+    """The table ``pihr simulate`` and ``pihr demo`` print: ``format_table``'s, line for line, but a metric
+    shows the reduction, p, Cohen d and effect columns only when a condition has them: with a single
+    condition, or a single seed (``pihr demo``), nothing is compared and they would stand empty."""
+    from pihr.server.study.simulator.table import RATES, TITLES, comparison_rows, format_decision_times
+
+    methods = list(dict.fromkeys(r["method"] for r in runs))
+    reference = reference or next((m for m in methods if m.startswith("pihr")), methods[0])
+    w = max(22, *(len(m) for m in methods))
+    out = [title] if title else []
+    for metric in (m for m in SUMMARY_METRICS if all(m in r for r in runs)):  # older runs lack newer figures
+        digits = 1 if metric == "completion_time_s" else (3 if metric in RATES else 2)
+        rows = comparison_rows(runs, metric, reference)
+        compared = any("p" in row and row["n"] > 1 for row in rows)
+        if compared:
+            out.append(f"\n{TITLES.get(metric, metric)}  (reduction = (CC − {reference}) / CC; "
+                       "paired t-test over seeds)")
+            header = f"  {'condition':<{w}} {'mean ± sd':>18} {'reduction':>10} {'p':>9} {'Cohen d':>8}  effect"
+        else:
+            out.append(f"\n{TITLES.get(metric, metric)}")
+            header = f"  {'condition':<{w}} {'mean ± sd':>18}"
+        out += [header, "  " + "-" * (len(header) - 2)]
+        for row in rows:
+            ms = f"{row['mean']:.{digits}f} ± {row['std']:.{digits}f}"
+            if not compared:
+                out.append(f"  {row['condition']:<{w}} {ms:>18}")
+            elif "p" in row and row["n"] > 1:
+                p = "< 0.001" if row["p"] < 0.001 else f"{row['p']:.3f}"
+                star = "*" if row["p"] < 0.05 else " "
+                out.append(f"  {row['condition']:<{w}} {ms:>18} {row['reduction'] * 100:>9.1f}% {p:>8}{star} "
+                           f"{row['d']:>8.2f}  {row['effect']}")
+            else:
+                out.append(f"  {row['condition']:<{w}} {ms:>18} {'':>10} {'':>9} {'':>8}")
+    if all("decision_ms" in r or "oracle" in r for r in runs):
+        out.append("\n" + format_decision_times(runs))
+    return "\n".join(out)
