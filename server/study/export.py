@@ -344,4 +344,5 @@ def log_run(db_path: str | Path) -> dict:
     method, strategy = meta.get("method", "?"), meta.get("strategy", "equivalent")
     condition = method if method != "pihr" or strategy == "equivalent" else f"{method}/{strategy}"
     return {"method": condition, "seed": meta.get("scene", str(db_path)), "source": str(db_path),
+            "participant": meta.get("participant"),
             "translation_rule": meta.get("translation_rule"), **stats_metrics(stats)}

@@ -90,21 +90,28 @@ def test_report_figures_match_independent_computations(sim_json):
     path, runs = sim_json
     result = analyse(load_runs([path]))
     assert result["conditions"] == ["pihr", "cc1", "cc2"] and result["subjects"] == 6
+    assert result["source"] == "simulated" and result["reference"] == "pihr"
     by = {m: np.array([r["reset_rate"] for r in sorted((r for r in runs if r["method"] == m), key=lambda r: r["seed"])])
           for m in ("pihr", "cc1", "cc2")}
     m = result["metrics"]["reset_rate"]
     for s in m["summary"]:
         assert s["mean"] == pytest.approx(by[s["condition"]].mean())
         assert s["sd"] == pytest.approx(by[s["condition"]].std(ddof=1))
+    # only the comparisons with the reference (the first condition), by the test Shapiro–Wilk chose
     pairs = {(p["condition"], p["against"]): p for p in m["pairs"]}
-    assert len(pairs) == 6
+    assert set(pairs) == {("cc1", "pihr"), ("cc2", "pihr")}
+    test = stats.ttest_rel if m["parametric"] else stats.wilcoxon
     for (a, b), p in pairs.items():
         assert p["reduction"] == pytest.approx((by[b].mean() - by[a].mean()) / by[b].mean())
+        assert p["p"] == pytest.approx(test(by[a], by[b]).pvalue) and p["p_bonf"] == pytest.approx(min(1, 2 * p["p"]))
+    # forced parametric: the paired t-tests and the ANOVA, checked by hand
+    m = analyse(load_runs([path]), tests="parametric")["metrics"]["reset_rate"]
+    for p in m["pairs"]:
+        a, b = p["condition"], p["against"]
         t = stats.ttest_rel(by[a], by[b])
-        assert p["t"] == pytest.approx(t.statistic) and p["p"] == pytest.approx(t.pvalue)
+        assert p["statistic"] == pytest.approx(t.statistic) and p["p"] == pytest.approx(t.pvalue)
         d_avg = (by[a].mean() - by[b].mean()) / np.sqrt((by[a].var(ddof=1) + by[b].var(ddof=1)) / 2)
         assert p["d"] == pytest.approx(d_avg) and p["effect"] == effect_label(p["d"])
-        assert pairs[(b, a)]["d"] == pytest.approx(-p["d"])
     # the ANOVA's F from the sums of squares of a one-way repeated-measures design
     y = np.stack([by[c] for c in ("pihr", "cc1", "cc2")], axis=1)  # subjects × conditions
     n, k = y.shape
@@ -113,7 +120,8 @@ def test_report_figures_match_independent_computations(sim_json):
     ss_subj = k * ((y.mean(axis=1) - grand) ** 2).sum()
     ss_err = ((y - grand) ** 2).sum() - ss_cond - ss_subj
     f = (ss_cond / (k - 1)) / (ss_err / ((k - 1) * (n - 1)))
-    a = m["anova"]
+    a = m["omnibus"]
+    assert a["test"] == "RM-ANOVA"
     assert a["F"] == pytest.approx(f) and (a["df1"], a["df2"]) == (k - 1, (k - 1) * (n - 1))
     assert 1 / (k - 1) - 1e-9 <= a["eps"] <= 1 + 1e-9 and 0 <= a["p_gg"] <= 1
     assert a["p_gg"] >= a["p"] - 1e-12  # the correction can only make p larger
@@ -128,23 +136,23 @@ def test_effect_labels_are_the_paper_s(d, label):
 
 def test_report_writes_markdown_csv_and_box_plots(sim_json, demo_log, tmp_path, capsys):
     path, _ = sim_json
-    assert main(["report", str(path), "--out", str(tmp_path), "--title", "U at T2"]) == 0
+    assert main(["report", str(path), "--out", str(tmp_path), "--title", "U at T2", "--tests", "parametric"]) == 0
     md = (tmp_path / "report.md").read_text()
     assert md.startswith("# U at T2") and "Repeated-measures ANOVA" in md and "Greenhouse" in md
     for title in ("Reset rate", "Hand distance per move (m)", "Task completion time (s)"):
-        assert f"## {title}" in md
+        assert f"### {title}" in md
     header, rows = _csv(tmp_path / "pairs.csv")
-    # reset rate, distance, time and the post-reset rate; no gap for single-user runs
-    assert header[:3] == ["metric", "condition", "against"] and len(rows) == 4 * 6
-    assert "reset_rate_gap" not in {r[0] for r in rows}
-    header, rows = _csv(tmp_path / "anova.csv")
-    assert len(rows) == 4 and "eps" in header
-    assert (tmp_path / "boxplots.png").stat().st_size > 10_000
-    # a session log is a run too: the demo's log beside the demo's simulated runs
+    # reset rate, distance, time and the post-reset rate, each against the reference; no gap for single-user runs
+    assert header[:4] == ["source", "metric", "condition", "against"] and len(rows) == 4 * 2
+    assert "reset_rate_gap" not in {r[1] for r in rows} and {r[3] for r in rows} == {"pihr"}
+    header, rows = _csv(tmp_path / "omnibus.csv")
+    assert len(rows) == 4 and "eps" in header and {r[2] for r in rows} == {"RM-ANOVA"}
+    assert (tmp_path / "boxplots-simulated.png").stat().st_size > 10_000
+    # a session log is a run too: the demo's log, one session
     out2 = tmp_path / "logs"
     assert main(["report", str(demo_log / "demo.db"), "--out", str(out2)]) == 0
     md2 = (out2 / "report.md").read_text()
-    assert "pihr/weighted" in md2 and "ANOVA" not in md2  # one condition: no test
+    assert "pihr/weighted" in md2 and "ANOVA" not in md2 and "one session: no statistics" in md2
 
 
 def test_report_refuses_bad_input(tmp_path, capsys):
@@ -166,7 +174,7 @@ def test_equal_conditions_give_no_test_and_valid_json(tmp_path):
     path.write_text(json.dumps({"runs": runs}))
     assert main(["report", str(path), "--out", str(tmp_path / "o")]) == 0
     doc = json.loads((tmp_path / "o" / "report.json").read_text())  # strict JSON: no NaN
-    pair = doc["metrics"]["reset_rate"]["pairs"][0]
+    pair = doc["sections"][0]["metrics"]["reset_rate"]["pairs"][0]
     assert pair["p"] is None and pair["d"] == 0.0 and pair["effect"] == "Negligible"
     assert "n/a" in (tmp_path / "o" / "report.md").read_text()
 
