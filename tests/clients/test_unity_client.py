@@ -3,7 +3,8 @@ real server on loopback.
 
 With Mono's ``mcs``, against Newtonsoft.Json, each assembly as Unity builds it: the engine-free
 runtime (``Runtime/``, assembly ``Pihr``) alone, with no UnityEngine; the MonoBehaviours
-(``Runtime/Components/``) against stand-ins for the UnityEngine members they use; the editor
+(``Runtime/Components/``) and the sample ``Samples~/TwoUserChess`` against stand-ins for the
+UnityEngine members they use, then run on them (by reflection, as Unity calls them); the editor
 tests (``Tests/Editor/``) against NUnit (Debian's, when installed) or stand-ins for the NUnit
 attributes and asserts they use, run by a small reflection runner (and by ``nunit-console`` with
 the real NUnit), their sample of every message printed by a small driver and read with the
@@ -32,6 +33,7 @@ import pytest
 from pihr.clients.bot import ScriptedUser
 from pihr.clients.netbot import NetBot
 from pihr.protocol import PlanMsg, Thresholds, Welcome, parse_client, parse_server
+from pihr.protocol.messages import SessionDoneMsg, UserFigures
 from pihr.server.engine import make_planner
 from pihr.server.scenes.scenario import generate
 from pihr.server.session import Session, SessionConfig
@@ -43,6 +45,7 @@ from tests.support.servers import serve_in_thread
 UNITY = REPO / "clients" / "unity"
 RUNTIME, COMPONENTS = UNITY / "Runtime", UNITY / "Runtime" / "Components"
 EDITOR_TESTS, SAMPLE = UNITY / "Tests" / "Editor", UNITY / "Samples~" / "ConsoleClient"
+CHESS_SAMPLE = UNITY / "Samples~" / "TwoUserChess"
 SEED, MOVES = 3, 2
 """two-user seed 3: u1's first pick needs a reset, and so does its first place (an offset of
 object − prop carried to the reset point and unwound there)."""
@@ -160,6 +163,15 @@ def test_the_runtime_reads_and_writes_every_message_as_the_server_does(cli, samp
         assert back.returncode == 0, back.stderr
         assert parse_server(back.stdout.strip()) == want
         assert ("warp_origin_real" in back.stdout) == (want.warp_origin_real is not None)
+    # session_done as pydantic writes it (participant null or given; whole floats as 12.0): the same back
+    figures = {"u1": UserFigures(moves=2, redirections=4, resets=1, reset_rate=0.25, hand_distance_m=3.0),
+               "u2": UserFigures(moves=1, redirections=2, resets=0, reset_rate=0.0, hand_distance_m=1 / 3)}
+    for participant in (None, "P07"):
+        done = SessionDoneMsg(participant=participant, ended_at="2026-12-16T18:04:05+00:00", completion_time_s=12.0,
+                              reset_rate=1 / 6, users=figures)
+        back = _run([*cli, "--parse", done.model_dump_json()], timeout=30)
+        assert back.returncode == 0, back.stderr
+        assert parse_server(back.stdout.strip()) == done
 
 
 def test_the_runtime_keeps_the_welcomes_translation_rule(cli):
@@ -239,7 +251,7 @@ def test_the_csharp_client_plays_u1_and_its_local_warp_equals_the_servers_offset
         u2 = ScriptedUser("u2", tokens["u2"], rate_hz=100.0, movement_time=lambda d: 0.05)
         bot_thread, bot = _bot_in_thread(url, u2, lambda: sync.session.done, timeout=45)
         cmd = [*cli, "--url", url, "--user", "u1", "--token", tokens["u1"], "--moves", str(MOVES),
-               "--rate", "100", "--speed", "2.0", "--timeout", "30", "--tolerance", str(TOLERANCE)]
+               "--rate", "100", "--speed", "2.0", "--timeout", "30", "--tolerance", str(TOLERANCE), "--wait-done"]
         if drop_after_plans:
             cmd += ["--drop-after-plans", str(drop_after_plans)]
         if not events:
@@ -285,6 +297,9 @@ def test_the_csharp_client_plays_u1_and_its_local_warp_equals_the_servers_offset
         assert summary["offsets_received"] == summary["poses_sent"] == summary["offsets_compared"]
         assert summary["reset_prompts"] == summary["plans_with_reset"]
     assert sync.session.done
+    # --wait-done: the client read the session_done the server wrote, once, as the server has it
+    assert summary["session_done_events"] == 1
+    assert parse_server(json.dumps(summary["session_done"])) == sync.session_done()
     sim = run_one(spec, RunConfig("pihr", "equivalent"), SEED)
     assert [[i.phase, i.object, i.prop, bool(i.needs_reset)] for i in sync.session.interactions] == sim["decisions"]
 
@@ -358,9 +373,12 @@ def test_the_package_follows_unitys_layout():
     CHANGELOG.md, LICENSE.md; every asset with a .meta of its own GUID; no name that stutters."""
     package = json.loads((UNITY / "package.json").read_text())
     assert package["name"] == "com.pihr.client" and package["license"] == "MIT"
-    [sample_entry] = package["samples"]
-    assert sample_entry["displayName"] == "Console Client" and sample_entry["description"]
-    assert sample_entry["path"] == "Samples~/ConsoleClient" and (UNITY / sample_entry["path"] / "Program.cs").is_file()
+    console_entry, chess_entry = package["samples"]
+    assert console_entry["displayName"] == "Console Client" and console_entry["description"]
+    assert console_entry["path"] == "Samples~/ConsoleClient"
+    assert (UNITY / console_entry["path"] / "Program.cs").is_file()
+    assert chess_entry["displayName"] == "Two-User Chess" and chess_entry["description"]
+    assert chess_entry["path"] == "Samples~/TwoUserChess" and (UNITY / chess_entry["path"] / "README.md").is_file()
     changelog = (UNITY / "CHANGELOG.md").read_text()
     assert "keepachangelog.com" in changelog and "## [Unreleased]" in changelog
     assert re.search(rf"^## \[{re.escape(package['version'])}\] - \d{{4}}-\d\d-\d\d$", changelog, re.MULTILINE), \
@@ -369,7 +387,7 @@ def test_the_package_follows_unitys_layout():
     assert license_text.startswith("MIT License") and "Copyright (c) 2026 pihr contributors" in license_text
 
     runtime, components = _asmdef(RUNTIME), _asmdef(COMPONENTS)
-    tests, sample = _asmdef(EDITOR_TESTS), _asmdef(SAMPLE)
+    tests, sample, chess = _asmdef(EDITOR_TESTS), _asmdef(SAMPLE), _asmdef(CHESS_SAMPLE)
     assert runtime["name"] == "Pihr" and runtime["references"] == [] and runtime["noEngineReferences"] is True
     assert components["name"] == "Pihr.Components" and components["references"] == ["Pihr"]
     assert components["noEngineReferences"] is False
@@ -378,7 +396,11 @@ def test_the_package_follows_unitys_layout():
     assert "nunit.framework.dll" in tests["precompiledReferences"] and tests["overrideReferences"] is True
     assert tests["defineConstraints"] == ["UNITY_INCLUDE_TESTS"] and tests["autoReferenced"] is False
     assert sample["references"] == ["Pihr"] and sample["autoReferenced"] is False
-    for folder, asmdef in ((RUNTIME, runtime), (COMPONENTS, components), (EDITOR_TESTS, tests), (SAMPLE, sample)):
+    # the chess sample is scene scripts: for every platform, on the components
+    assert chess["references"] == ["Pihr", "Pihr.Components"] and chess["autoReferenced"] is False
+    assert chess["includePlatforms"] == [] and chess["noEngineReferences"] is False
+    for folder, asmdef in ((RUNTIME, runtime), (COMPONENTS, components), (EDITOR_TESTS, tests), (SAMPLE, sample),
+                           (CHESS_SAMPLE, chess)):
         for cs in folder.glob("*.cs"):
             text = cs.read_text()
             namespaces = re.findall(r"^namespace ([\w.]+)", text, re.MULTILINE)
@@ -413,20 +435,27 @@ def test_the_package_follows_unitys_layout():
 
 
 def test_the_components_type_check_against_unityengine_stand_ins(toolchain, tmp_path):
-    """Runtime/Components, as the assembly Pihr.Components, on the runtime and stand-ins for the
-    UnityEngine members it uses (a translation-only Transform); then their defaults, table-frame
-    conversion and the calibration's captures, run on the stand-ins."""
+    """Runtime/Components (HartAdapter, TableCalibration), as the assembly Pihr.Components, and the
+    sample Samples~/TwoUserChess, as its own assembly on them, against the runtime and stand-ins
+    for the UnityEngine members they use (a translation-only Transform); then, on the stand-ins:
+    the defaults, the table-frame conversion, the calibration's captures, and the adapter fed
+    server messages (Client.Handle) and its LateUpdate called as Unity would — a captured piece
+    hidden, the piece in hand moving with the virtual hand and put at the place plan's virtual
+    target, the partner's hand from the state (eased) with the piece it carries, session_done
+    raised once — and the sample's partner hand and "session over" panel."""
     engine = toolchain.compile(tmp_path / "UnityEngine.dll", [], text=UNITYENGINE_STAND_INS)
     for dll in (toolchain.runtime, Path(toolchain.newtonsoft)):
         shutil.copy(dll, tmp_path / dll.name)
     built = toolchain.compile(tmp_path / "Pihr.Components.dll", _sources(COMPONENTS),
                               refs=[toolchain.newtonsoft, toolchain.runtime, engine])
-    smoke = toolchain.compile(tmp_path / "ComponentsSmoke.exe", [], refs=[toolchain.runtime, engine, built],
+    chess = toolchain.compile(tmp_path / "Pihr.Samples.TwoUserChess.dll", _sources(CHESS_SAMPLE),
+                              refs=[toolchain.newtonsoft, toolchain.runtime, engine, built])
+    smoke = toolchain.compile(tmp_path / "ComponentsSmoke.exe", [], refs=[toolchain.runtime, engine, built, chess],
                               library=False, text=COMPONENTS_SMOKE)
     ran = _run([toolchain.mono, str(smoke)], timeout=30, cwd=tmp_path)
     print(ran.stdout)
     assert ran.returncode == 0 and ran.stdout.strip().splitlines()[-1] == "ok", ran.stdout + ran.stderr
-    assert ran.stdout.count("PASS ") == 8
+    assert ran.stdout.count("PASS ") == COMPONENTS_SMOKE.count("Check(") - 1  # every check ran (less its definition)
 
 
 def _editor_test_count() -> int:
@@ -476,8 +505,9 @@ def test_the_editor_tests_pass(toolchain, tmp_path, nunit):
 
 # --- C# stand-ins, written to tmp by the tests above ------------------------------------------------
 
-UNITYENGINE_STAND_INS = r"""// Stand-ins for the UnityEngine members the components use (type-checking only; Transform is
-// translation-only, Quaternion carries nothing).
+UNITYENGINE_STAND_INS = r"""// Stand-ins for the UnityEngine members the components and the chess sample use
+// (Transform is translation-only, Quaternion carries nothing; a component and its transform
+// share a GameObject).
 using System;
 
 namespace UnityEngine
@@ -489,8 +519,9 @@ namespace UnityEngine
 
     public class Component : Object
     {
-        private Transform _transform;
-        public Transform transform { get { return this as Transform ?? (_transform ?? (_transform = new Transform())); } }
+        internal GameObject _gameObject;
+        public GameObject gameObject { get { return _gameObject ?? new GameObject(this as Transform ?? new Transform(), this); } }
+        public Transform transform { get { return this as Transform ?? gameObject.transform; } }
     }
 
     public class Behaviour : Component
@@ -516,10 +547,23 @@ namespace UnityEngine
 
     public sealed class GameObject : Object
     {
-        private readonly Transform _transform = new Transform();
+        private readonly Transform _transform;
+        public GameObject() : this(new Transform(), null) { }
+        internal GameObject(Transform transform, Component component)
+        {
+            _transform = transform;
+            transform._gameObject = this;
+            if (component != null) component._gameObject = this;
+            activeSelf = true;  // as Unity makes them
+        }
         public Transform transform { get { return _transform; } }
         public bool activeSelf { get; private set; }
         public void SetActive(bool value) { activeSelf = value; }
+    }
+
+    public sealed class TextMesh : Component
+    {
+        public string text { get; set; }
     }
 
     public struct Vector3
@@ -646,10 +690,14 @@ namespace UnityEngine.Events
 
 
 COMPONENTS_SMOKE = r"""// The components on the stand-in UnityEngine: their defaults, the table frame conversion (an
-// unrotated table origin: what the stand-in Transform can do), and the calibration's captures.
+// unrotated table origin: what the stand-in Transform can do), the calibration's captures; the
+// adapter fed server messages with its LateUpdate called as Unity calls it (the world frame is
+// the table frame: world (x, h, y) is table (x, y) at height h); and the chess sample on it.
 using System;
+using System.Reflection;
 using Pihr;
 using Pihr.Components;
+using Pihr.Samples.TwoUserChess;
 using UnityEngine;
 
 public static class ComponentsSmoke
@@ -665,6 +713,135 @@ public static class ComponentsSmoke
     private static bool Near(Vector3 a, Vector3 b) { return (a - b).magnitude < 1e-6f; }
 
     private static bool Near(Vec3 a, Vec3 b) { return Vec3.Distance(a, b) < 1e-6; }
+
+    /// <summary>Within 10 µm: single-precision sums of a few positions.</summary>
+    private static bool Close(Vector3 a, Vector3 b) { return (a - b).magnitude < 1e-5f; }
+
+    /// <summary>A private Unity message (LateUpdate, OnEnable), called as Unity calls it.</summary>
+    private static void Call(object behaviour, string message)
+    {
+        behaviour.GetType().GetMethod(message, BindingFlags.Instance | BindingFlags.NonPublic).Invoke(behaviour, null);
+    }
+
+    private static SceneBinding Piece(string id, float x, float y)
+    {
+        var t = new GameObject().transform;
+        t.position = new Vector3(x, 0.02f, y);  // 2 cm above the table
+        return new SceneBinding { id = id, transform = t };
+    }
+
+    /// <summary>u2 in <paramref name="phase"/> with its virtual hand at (x, y); u1 in <paramref name="mine"/>,
+    /// its real hand at (1, 0.2) carrying the offset (ox, oy).</summary>
+    private static StateMessage State(string phase, double x, double y, bool connected = true, string mine = "idle",
+                                      double ox = 0, double oy = 0)
+    {
+        var s = new StateMessage();
+        s.Objects["wQd1"] = new Vec3(0.94, 0.58, 0);
+        s.Objects["bPe7"] = new Vec3(1.06, 1.3, 0);
+        s.Users["u1"] = new UserStatus { Phase = mine, Connected = true, HandReal = new Vec3(1, 0.2, 0), HandVirtual = new Vec3(1 + ox, 0.2 + oy, 0) };
+        s.Users["u2"] = new UserStatus { Phase = phase, Connected = connected, HandReal = new Vec3(x, y, 0), HandVirtual = new Vec3(x, y, 0) };
+        return s;
+    }
+
+    private static PlanMessage Plan(string phase, Vec3 physical, Vec3 shown, Vec3 originReal, Vec3 originVirtual)
+    {
+        return new PlanMessage { Phase = phase, Object = "wQd1", Prop = "R1", PhysicalTarget = physical, VirtualTarget = shown,
+                                 OriginReal = originReal, OriginVirtual = originVirtual, WarpOriginReal = originReal,
+                                 WarpOriginVirtual = originVirtual, Reset = false, ResetPoint = new Vec3(1.95, 0.05, 0) };
+    }
+
+    private static SessionDoneMessage Done()
+    {
+        var d = new SessionDoneMessage { Participant = "P07", EndedAt = "2026-12-16T18:04:05+00:00", CompletionTimeS = 312.25, ResetRate = 0.2 };
+        d.Users["u1"] = new UserFigures { Moves = 9, Redirections = 18, Resets = 4, ResetRate = 4.0 / 18.0, HandDistanceM = 21.5 };
+        d.Users["u2"] = new UserFigures { Moves = 8, Redirections = 16, Resets = 3, ResetRate = 0.1875, HandDistanceM = 19.0 };
+        return d;
+    }
+
+    /// <summary>The adapter in a session, fed its frames (no server: its connection never opens), and the sample.</summary>
+    private static void Session()
+    {
+        var a = new HartAdapter { serverUrl = "ws://127.0.0.1:9/ws", user = "u1", token = "t0k3n", otherHandEasing = 0f };
+        a.realHand = new GameObject().transform;
+        a.virtualHand = new GameObject().transform;
+        SceneBinding queen = Piece("wQd1", 0.94f, 0.58f), pawn = Piece("bPe7", 1.06f, 1.3f), knight = Piece("bNg8", 1.3f, 1.42f);
+        a.virtualObjects = new[] { queen, pawn, knight };
+        int over = 0;
+        SessionDoneMessage heard = null;
+        a.onSessionDone.AddListener(() => over++);
+        a.SessionDone += d => heard = d;
+        var view = new ChessStudyView { adapter = a, partnerHand = new GameObject(), sessionOverPanel = new GameObject(),
+                                        summaryText = new TextMesh() };
+        Call(view, "OnEnable");
+        Check(!view.sessionOverPanel.activeSelf, "sample: no session over panel before session_done");
+        a.Connect();
+        Client c = a.Client;
+        try
+        {
+            c.Handle(State("reaching", 1.0, 1.2));
+            Check(!knight.transform.gameObject.activeSelf && queen.transform.gameObject.activeSelf,
+                  "a piece the state no longer lists (captured) is hidden, the others not");
+
+            // u1 picks the queen: real hand on the prop R1, virtual hand on the piece
+            c.Handle(Plan("pick", new Vec3(0.3, 0.75, 0), new Vec3(0.94, 0.58, 0), new Vec3(1, 0.2, 0), new Vec3(1, 0.2, 0)));
+            a.realHand.position = new Vector3(0.3f, 0.03f, 0.75f);
+            Call(a, "LateUpdate");
+            Check(Close(a.virtualHand.position, new Vector3(0.94f, 0.03f, 0.58f)), "the virtual hand on the piece");
+            a.NotifyGrabbed();
+            Call(a, "LateUpdate");
+            a.realHand.position = new Vector3(0.5f, 0.13f, 0.85f);
+            Call(a, "LateUpdate");
+            Check(Close(queen.transform.position, new Vector3(1.14f, 0.12f, 0.68f)),
+                  "the piece in hand moves with the virtual hand: " + queen.transform.position);
+            c.Handle(State("reaching", 1.0, 1.2, true, "holding", 0.64, -0.17));
+            Check(Close(queen.transform.position, new Vector3(1.14f, 0.12f, 0.68f)), "a state leaves the piece in hand where it is");
+            c.Handle(Plan("place", new Vec3(0.5, 0.9, 0), new Vec3(0.94, 0.82, 0), new Vec3(0.3, 0.75, 0), new Vec3(0.94, 0.58, 0)));
+            Call(a, "LateUpdate");
+            a.NotifyPlaced();
+            Call(a, "LateUpdate");
+            Check(Close(queen.transform.position, new Vector3(0.94f, 0.02f, 0.82f)),
+                  "placed: at the place plan's virtual target, at its height above the table: " + queen.transform.position);
+
+            // u2 grabs the pawn (its virtual hand on it), carries it, places it
+            c.Handle(State("holding", 1.05, 1.29));
+            Call(a, "LateUpdate");
+            Call(view, "LateUpdate");
+            Vector3 hand;
+            Check(a.TryGetVirtualHand("u2", out hand) && Close(hand, new Vector3(1.05f, 0.05f, 1.29f)),
+                  "the partner's hand from the state, Other Hand Height above the table");
+            Check(view.Partner == "u2" && view.partnerHand.activeSelf && Close(view.partnerHand.transform.position, hand),
+                  "sample: the partner's hand shown there");
+            c.Handle(State("carrying", 1.25, 1.09));
+            Call(a, "LateUpdate");
+            Check(Close(pawn.transform.position, new Vector3(1.26f, 0.02f, 1.1f)), "the partner's piece moves with its hand");
+            StateMessage placed = State("returning", 1.25, 1.09);
+            placed.Objects["bPe7"] = new Vec3(1.3, 1.06, 0);
+            c.Handle(placed);
+            Call(a, "LateUpdate");
+            Check(Close(pawn.transform.position, new Vector3(1.3f, 0.02f, 1.06f)), "the partner's piece placed where the state says");
+
+            a.otherHandEasing = 0.05f;  // eased: one frame (1/90 s) goes 1 − e^(−(1/90)/0.05) of the way
+            c.Handle(State("returning", 1.55, 1.09));
+            Call(a, "LateUpdate");
+            double part = 1.0 - Math.Exp(-(1.0 / 90.0) / 0.05);
+            Check(a.TryGetVirtualHand("u2", out hand) && Math.Abs(hand.x - (1.25 + 0.3 * part)) < 1e-5,
+                  "the partner's hand eased to the frame rate: " + hand);
+            c.Handle(State("idle", 1.55, 1.09, false));
+            Call(view, "LateUpdate");
+            Check(!view.partnerHand.activeSelf, "sample: the partner's hand hidden while the partner is not connected");
+
+            c.Handle(Done());
+            c.Handle(Done());  // sent again on a reconnection
+            Check(over == 1 && heard != null && a.Done.Participant == "P07", "session_done: raised once, its figures in Done");
+            Check(view.sessionOverPanel.activeSelf && view.summaryText.text.StartsWith("Session over (P07)") &&
+                  view.summaryText.text.Contains("u2: 8 moves, 3 resets in 16 redirections, hand 19.00 m"),
+                  "sample: the session over panel, with the figures: " + view.summaryText.text.Replace("\n", " | "));
+        }
+        finally
+        {
+            a.Disconnect();
+        }
+    }
 
     public static int Main()
     {
@@ -694,6 +871,7 @@ public static class ComponentsSmoke
         calibration.trackedPoint.position = new Vector3(1.1f, 0.7f, 2.6f);
         calibration.CaptureYEdge();  // applies: the third capture
         Check(Near(calibration.tableOrigin.position, new Vector3(1f, 0.7f, 2f)), "calibrated: the table origin on the corner");
+        Session();
         Console.WriteLine(_failures == 0 ? "ok" : _failures + " failed");
         return _failures == 0 ? 0 : 1;
     }

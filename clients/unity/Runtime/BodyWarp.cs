@@ -123,6 +123,26 @@ namespace Pihr
         /// pending, else the plan's physical target (null without a redirection).</summary>
         public Vec3? CurrentRealTarget { get { return _active == null ? (Vec3?)null : _active.RealTarget; } }
 
+        /// <summary>
+        /// The virtual object in this user's hand, by its scene id: the pick plan's object from the
+        /// grab (<see cref="WarpStage.Holding"/>), the place plan's while that plan runs (its reset
+        /// included); null before the grab and from the placement on. A scene moves that object with
+        /// the virtual hand (the server's <c>state</c> moves it only once it is placed, to the place
+        /// plan's virtual target).
+        /// </summary>
+        public string CarriedObject
+        {
+            get
+            {
+                if (_plan == null)
+                    return null;
+                if (Stage == WarpStage.Holding)
+                    return _plan.IsPick ? _plan.Object : null;  // a place plan here is a move before's
+                bool placing = !_plan.IsPick && (Stage == WarpStage.ToReset || Stage == WarpStage.ToTarget);
+                return placing ? _plan.Object : null;
+            }
+        }
+
         /// <summary>Offset (virtual − real, z = 0) for the real hand at <paramref name="hand"/> (table frame).</summary>
         public Vec3 Offset(Vec3 hand)
         {

@@ -22,6 +22,10 @@ namespace Pihr
         public TaskMessage Task { get; private set; }
         public PlanMessage Plan { get; private set; }
         public StateMessage State { get; private set; }
+        /// <summary>The session is over: the last <c>session_done</c> (null until one comes).</summary>
+        public SessionDoneMessage Done { get; private set; }
+        /// <summary>The objects other users carry, inferred from the states (<see cref="CarriedObjectOf"/>).</summary>
+        public readonly CarriedObjects Carried = new CarriedObjects();
         /// <summary>A reset prompt is up (shown at <see cref="ResetPoint"/>) until reset_clear.</summary>
         public bool ResetPromptShown { get; private set; }
         public Vec3 ResetPoint { get; private set; }
@@ -42,6 +46,9 @@ namespace Pihr
         public event Action<Vec3> ResetPrompted;
         public event Action ResetCleared;
         public event Action<StateMessage> StateReceived;
+        /// <summary>The session is over (the figures in the message): raised once per ending, not
+        /// again for the same session_done sent on a reconnection.</summary>
+        public event Action<SessionDoneMessage> SessionDone;
         public event Action<ErrorMessage> ErrorReceived;
         public event Action<int> Connected;
         public event Action<string> Disconnected;
@@ -59,8 +66,8 @@ namespace Pihr
         {
             Connection = connection;
             User = connection.User;
-            connection.MessageReceived += OnMessage;
-            connection.Connected += n => { var h = Connected; if (h != null) h(n); };
+            connection.MessageReceived += Handle;
+            connection.Connected += n => { Carried.Clear(); var h = Connected; if (h != null) h(n); };
             connection.Disconnected += why => { var h = Disconnected; if (h != null) h(why); };
         }
 
@@ -77,6 +84,26 @@ namespace Pihr
         public Vec3 Offset(Vec3 hand) { return Warp.Offset(hand); }
 
         public Vec3 VirtualHand(Vec3 hand) { return Warp.VirtualHand(hand); }
+
+        /// <summary>The object this user carries (from its plans, <see cref="BodyWarp.CarriedObject"/>;
+        /// while holding after an app restart, which has no pick plan, the task's object).</summary>
+        public string CarriedObject
+        {
+            get
+            {
+                string obj = Warp.CarriedObject;
+                if (obj == null && Warp.Stage == WarpStage.Holding && Task != null)  // no pick plan: a restarted app
+                    obj = Task.Object;
+                return obj;
+            }
+        }
+
+        /// <summary>The object <paramref name="user"/> carries: this user's exactly, another's as
+        /// <see cref="CarriedObjects"/> infers it from the states (null: none, or not known).</summary>
+        public string CarriedObjectOf(string user)
+        {
+            return user == User ? CarriedObject : Carried.Of(user);
+        }
 
         /// <summary>Seconds since this client started (the pose's <c>t</c> by default).</summary>
         public double Clock { get { return _clock.Elapsed.TotalSeconds; } }
@@ -131,8 +158,11 @@ namespace Pihr
         /// <summary>Free mode: where the held object goes.</summary>
         public bool SendPlace(Vec3 target) { return Connection.Send(new PlaceMessage { Target = target }); }
 
-        private void OnMessage(Message m)
+        /// <summary>Take in one server message as <see cref="Poll"/> does (the events are raised);
+        /// for replaying a log, and for tests.</summary>
+        public void Handle(Message m)
         {
+            if (m == null) throw new ArgumentNullException("m");
             switch (m.Type)
             {
                 case "welcome":
@@ -192,7 +222,16 @@ namespace Pihr
                     var s = (StateMessage)m;
                     State = s;
                     Warp.ApplyState(s, User);
+                    Carried.ApplyState(s, User);
                     var h = StateReceived; if (h != null) h(s);
+                    break;
+                }
+                case "session_done":
+                {
+                    var d = (SessionDoneMessage)m;
+                    bool again = Done != null && Done.ToJson() == d.ToJson();
+                    Done = d;
+                    var h = SessionDone; if (h != null && !again) h(d);
                     break;
                 }
                 case "error":

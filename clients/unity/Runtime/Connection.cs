@@ -65,6 +65,7 @@ namespace Pihr
         public event Action<ResetPromptMessage> ResetPromptReceived;
         public event Action<ResetClearMessage> ResetClearReceived;
         public event Action<StateMessage> StateReceived;
+        public event Action<SessionDoneMessage> SessionDoneReceived;
         public event Action<ErrorMessage> ErrorReceived;
         /// <summary>A socket opened and hello went out (the count of connections so far).</summary>
         public event Action<int> Connected;
@@ -531,6 +532,7 @@ namespace Pihr
                 case "reset_prompt": { var h = ResetPromptReceived; if (h != null) h((ResetPromptMessage)m); break; }
                 case "reset_clear": { var h = ResetClearReceived; if (h != null) h((ResetClearMessage)m); break; }
                 case "state": { var h = StateReceived; if (h != null) h((StateMessage)m); break; }
+                case "session_done": { var h = SessionDoneReceived; if (h != null) h((SessionDoneMessage)m); break; }
                 case "error": { var h = ErrorReceived; if (h != null) h((ErrorMessage)m); break; }
             }
         }

@@ -1,6 +1,6 @@
 // Every message of pihr protocol 1.0 (protocol/messages.py, protocol/schema/*.json), both directions.
 // Client → server: Hello, Pose, Pick, Place, Grabbed, Placed, ResetDone, Bye.
-// Server → client: Welcome, Task, Plan, Offset, ResetPrompt, ResetClear, State, Error.
+// Server → client: Welcome, Task, Plan, Offset, ResetPrompt, ResetClear, State, SessionDone, Error.
 // Server frames may gain fields in later versions: the parsers ignore fields they do not know.
 using System;
 using System.Collections.Generic;
@@ -551,6 +551,102 @@ namespace Pihr
         }
     }
 
+    /// <summary>One user's figures at the end of a session (<c>session_done.users</c>).</summary>
+    public sealed class UserFigures
+    {
+        public long Moves;
+        public long Redirections;
+        public long Resets;
+        /// <summary>Resets over redirections (0 with no redirection).</summary>
+        public double ResetRate;
+        /// <summary>The real hand's path over the user's moves (m).</summary>
+        public double HandDistanceM;
+
+        public JObject ToJObject()
+        {
+            return new JObject { { "moves", Moves }, { "redirections", Redirections }, { "resets", Resets },
+                                 { "reset_rate", ResetRate }, { "hand_distance_m", HandDistanceM } };
+        }
+
+        internal static UserFigures Parse(JObject o, string where)
+        {
+            return new UserFigures
+            {
+                Moves = Json.Integer(Json.Field(o, "moves", true), where + ".moves"),
+                Redirections = Json.Integer(Json.Field(o, "redirections", true), where + ".redirections"),
+                Resets = Json.Integer(Json.Field(o, "resets", true), where + ".resets"),
+                ResetRate = Json.Number(Json.Field(o, "reset_rate", true), where + ".reset_rate"),
+                HandDistanceM = Json.Number(Json.Field(o, "hand_distance_m", true), where + ".hand_distance_m")
+            };
+        }
+    }
+
+    /// <summary>
+    /// The session is over (every scripted move done): to every user once, and again to a user who
+    /// connects after, the session then being read-only. A scene shows "session over" (and the
+    /// figures); the client may stop streaming.
+    /// </summary>
+    public sealed class SessionDoneMessage : Message
+    {
+        /// <summary>The participant the session was run for (<c>pihr serve --participant</c>); null if none.</summary>
+        public string Participant;
+        /// <summary>When it ended, ISO 8601 in UTC, as the server wrote it (see <see cref="EndedAtUtc"/>).</summary>
+        public string EndedAt;
+        /// <summary>From the first user's first move to the last user's last one (s).</summary>
+        public double CompletionTimeS;
+        /// <summary>Resets over redirections, over every user.</summary>
+        public double ResetRate;
+        public Dictionary<string, UserFigures> Users = new Dictionary<string, UserFigures>();
+
+        public override string Type { get { return "session_done"; } }
+        public override bool FromClient { get { return false; } }
+
+        /// <summary><see cref="EndedAt"/> as a time (null when it does not read as ISO 8601).</summary>
+        public DateTimeOffset? EndedAtUtc
+        {
+            get
+            {
+                DateTimeOffset t;
+                return DateTimeOffset.TryParse(EndedAt, System.Globalization.CultureInfo.InvariantCulture,
+                                               System.Globalization.DateTimeStyles.AssumeUniversal, out t)
+                    ? t.ToUniversalTime() : (DateTimeOffset?)null;
+            }
+        }
+
+        public override JObject ToJObject()
+        {
+            JObject o = base.ToJObject();
+            if (Participant != null)
+                o["participant"] = Participant;
+            o["ended_at"] = EndedAt;
+            o["completion_time_s"] = CompletionTimeS;
+            o["reset_rate"] = ResetRate;
+            var users = new JObject();
+            foreach (var kv in Users)
+                users[kv.Key] = kv.Value.ToJObject();
+            o["users"] = users;
+            return o;
+        }
+
+        internal static SessionDoneMessage Parse(JObject o)
+        {
+            var m = new SessionDoneMessage
+            {
+                Participant = Json.String(o, "participant", false), EndedAt = Json.String(o, "ended_at"),
+                CompletionTimeS = Json.Number(Json.Field(o, "completion_time_s", true), "completion_time_s"),
+                ResetRate = Json.Number(Json.Field(o, "reset_rate", true), "reset_rate")
+            };
+            foreach (var kv in Json.Object(o, "users"))
+            {
+                JObject u = kv.Value as JObject;
+                if (u == null)
+                    throw new ProtocolException("users." + kv.Key + ": expected an object");
+                m.Users[kv.Key] = UserFigures.Parse(u, "users." + kv.Key);
+            }
+            return m;
+        }
+    }
+
     public sealed class ErrorMessage : Message
     {
         /// <summary>bad_message, hello_first, auth, protocol, unknown_session, already_joined,
@@ -594,7 +690,7 @@ namespace Pihr
         public static readonly string[] ClientToServer =
             { "hello", "pose", "pick", "place", "grabbed", "placed", "reset_done", "bye" };
         public static readonly string[] ServerToClient =
-            { "welcome", "task", "plan", "offset", "reset_prompt", "reset_clear", "state", "error" };
+            { "welcome", "task", "plan", "offset", "reset_prompt", "reset_clear", "state", "session_done", "error" };
 
         /// <summary>One frame (either direction) as its message; an unknown type gives an
         /// <see cref="UnknownMessage"/>; a malformed frame throws <see cref="ProtocolException"/>.</summary>
@@ -619,6 +715,7 @@ namespace Pihr
                 case "reset_prompt": return ResetPromptMessage.Parse(o);
                 case "reset_clear": return new ResetClearMessage();
                 case "state": return StateMessage.Parse(o);
+                case "session_done": return SessionDoneMessage.Parse(o);
                 case "error": return ErrorMessage.Parse(o);
                 default: return new UnknownMessage { TypeName = type, Raw = o };
             }

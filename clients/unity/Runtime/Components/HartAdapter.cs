@@ -7,7 +7,10 @@
 // network). Every plan feeds a HaRT-style redirection target: the real target, the virtual target
 // and the warp origin transforms (e.g. the realPosition / virtualPosition of a HaRT
 // VirtualToRealConnection and the RedirectionManager's warpOrigin). A reset prompt object is
-// shown at the reset point from reset_prompt until reset_clear.
+// shown at the reset point from reset_prompt until reset_clear. The virtual objects stand where
+// every state says; the one in a hand moves with that hand from the grab to the placement. Other
+// users' virtual hands (state, up to 30 Hz while hands move) are eased to the frame rate
+// (TryGetVirtualHand). session_done raises SessionDone / onSessionDone.
 //
 // Coordinates: the table frame is right-handed and z-up (x right, y away from the user, z up);
 // Unity is left-handed and y-up. With `tableOrigin` calibrated on the table's corner (+x along
@@ -80,10 +83,22 @@ namespace Pihr.Components
         public float resendRadius = 0.02f;
 
         [Header("Scene")]
-        [Tooltip("Virtual objects moved to the positions of every state (x, y; their height is kept)")]
+        [Tooltip("Virtual objects moved to the positions of every state (x, y; each keeps the height above the table it first had)")]
         public SceneBinding[] virtualObjects = new SceneBinding[0];
+        [Tooltip("Move the object in a hand with that hand from the grab to the placement (yours from your plans; another " +
+                 "user's as inferred from the states), then put it where it was placed")]
+        public bool carryObjects = true;
+        [Tooltip("Hide a virtual object once the state no longer lists it (a captured chess piece)")]
+        public bool hideRemovedObjects = true;
         [Tooltip("Tracked real props sent with every pose (the real position wins on the server)")]
         public SceneBinding[] trackedProps = new SceneBinding[0];
+
+        [Header("Other users")]
+        [Tooltip("Height (m) above the table plane at which other users' hands are placed (state gives them on the plane)")]
+        public float otherHandHeight = 0.05f;
+        [Tooltip("Ease other users' hands to each new state over about this many seconds (0: jump to it)")]
+        [Range(0f, 0.5f)]
+        public float otherHandEasing = 0.05f;
 
         [Header("Poses")]
         [Range(1f, 200f)]
@@ -96,6 +111,8 @@ namespace Pihr.Components
         public UnityEvent onPlan = new UnityEvent();
         public UnityEvent onResetPrompt = new UnityEvent();
         public UnityEvent onResetClear = new UnityEvent();
+        [Tooltip("The session is over (session_done): e.g. show a \"session over\" panel; the figures are in Done")]
+        public UnityEvent onSessionDone = new UnityEvent();
 
         /// <summary>The runtime client (connection, local warp, last plan and state); null when disconnected.</summary>
         public Client Client { get; private set; }
@@ -106,8 +123,24 @@ namespace Pihr.Components
         /// <summary>The local warp's offset in the table frame, this frame.</summary>
         public Vec3 OffsetTable { get; private set; }
 
+        /// <summary>The session is over: the server's figures (null until session_done; kept after Disconnect).</summary>
+        public SessionDoneMessage Done { get; private set; }
+
+        /// <summary>The session is over (once per ending, not again on a reconnection): for code;
+        /// <see cref="onSessionDone"/> is the Inspector's.</summary>
+        public event Action<SessionDoneMessage> SessionDone;
+
         private float _poseDebt;
         private readonly Dictionary<string, Vec3> _props = new Dictionary<string, Vec3>();
+        /// <summary>Object id → its height above the table when it stood (first seen).</summary>
+        private readonly Dictionary<string, float> _restHeight = new Dictionary<string, float>();
+        /// <summary>Object id → (object − hand) in the world at the grab, while a hand carries it.</summary>
+        private readonly Dictionary<string, Vector3> _grip = new Dictionary<string, Vector3>();
+        /// <summary>Object id → the user carrying it.</summary>
+        private readonly Dictionary<string, string> _carrier = new Dictionary<string, string>();
+        private readonly HashSet<string> _hidden = new HashSet<string>();
+        /// <summary>Other users' hands as shown (world), eased towards each state's.</summary>
+        private readonly Dictionary<string, Vector3> _otherHands = new Dictionary<string, Vector3>();
 
         // --- lifecycle ----------------------------------------------------------------------------
 
@@ -126,18 +159,26 @@ namespace Pihr.Components
         public void Connect()
         {
             Disconnect();
+            _grip.Clear();
+            _carrier.Clear();
+            _otherHands.Clear();
             Client = new Client(serverUrl, user, token, string.IsNullOrEmpty(session) ? null : session);
             Client.Connection.TlsFingerprint = string.IsNullOrEmpty(tlsFingerprint) ? null : tlsFingerprint;
             Client.Connected += n => onConnected.Invoke();
-            Client.Disconnected += why =>
+            Client client = Client;
+            client.Disconnected += why =>
             {
-                Debug.LogWarning("pihr: connection lost (" + why + "); reconnecting");
+                if (client.Connection.FatalError != null)  // auth, protocol, unknown_session, replaced, tls_pin
+                    Debug.LogError("pihr: connection stopped for good (" + why + "); not reconnecting");
+                else
+                    Debug.LogWarning("pihr: connection lost (" + why + "); reconnecting");
                 onDisconnected.Invoke();
             };
             Client.PlanReceived += OnPlan;
             Client.ResetPrompted += p => onResetPrompt.Invoke();
             Client.ResetCleared += OnResetClear;
             Client.StateReceived += OnState;
+            Client.SessionDone += OnSessionDone;
             Client.ErrorReceived += e => Debug.LogWarning("pihr: error " + e.Code + ": " + e.Message);
             Client.Start();
         }
@@ -167,15 +208,19 @@ namespace Pihr.Components
 
         private void LateUpdate()
         {
-            if (Client == null || realHand == null)
+            if (Client == null)
                 return;
-            RealHandTable = WorldToTable(realHand.position);
-            OffsetTable = Client.Offset(RealHandTable);
-            if (applyWarp && virtualHand != null)
+            EaseOtherHands(Time.unscaledDeltaTime);
+            if (realHand != null)
             {
-                virtualHand.position = realHand.position + TableVectorToWorld(OffsetTable);
-                if (copyRotation)
-                    virtualHand.rotation = realHand.rotation;
+                RealHandTable = WorldToTable(realHand.position);
+                OffsetTable = Client.Offset(RealHandTable);
+                if (applyWarp && virtualHand != null)
+                {
+                    virtualHand.position = realHand.position + TableVectorToWorld(OffsetTable);
+                    if (copyRotation)
+                        virtualHand.rotation = realHand.rotation;
+                }
             }
             if (resetPrompt != null)
             {
@@ -184,6 +229,7 @@ namespace Pihr.Components
                 if (resetPrompt.activeSelf != Client.ResetPromptShown)
                     resetPrompt.SetActive(Client.ResetPromptShown);
             }
+            CarryObjects();
         }
 
         // --- what the interaction system says (call from grab/release/touch scripts or UnityEvents) --
@@ -234,15 +280,18 @@ namespace Pihr.Components
         {
             foreach (SceneBinding b in virtualObjects)
             {
+                if (b == null || b.transform == null || string.IsNullOrEmpty(b.id) || _grip.ContainsKey(b.id))
+                    continue;  // one in a hand follows the hand (CarryObjects)
                 Vec3 p;
-                if (b == null || b.transform == null || !state.Objects.TryGetValue(b.id, out p))
+                if (!state.Objects.TryGetValue(b.id, out p))
+                {
+                    if (hideRemovedObjects && b.transform.gameObject.activeSelf && _hidden.Add(b.id))
+                        b.transform.gameObject.SetActive(false);  // off the board (a capture)
                     continue;
-                Vector3 now = b.transform.position;
-                Vector3 there = TableToWorld(p, 0f);
-                // keep the object's height above the table: move it on the table plane only
-                Vector3 up = tableOrigin != null ? tableOrigin.up : Vector3.up;
-                float height = Vector3.Dot(now - TableToWorld(Vec3.Zero, 0f), up);
-                b.transform.position = there + up * height;
+                }
+                if (_hidden.Remove(b.id))
+                    b.transform.gameObject.SetActive(true);
+                PutDown(b, p);
             }
             UserStatus me;
             if (restMarker != null && Client.Me != null && Client.Me.RestPoint.HasValue &&
@@ -253,6 +302,127 @@ namespace Pihr.Components
                     restMarker.transform.position = TableToWorld(Client.Me.RestPoint.Value, targetHeight);
                 restMarker.SetActive(returning);
             }
+        }
+
+        private void OnSessionDone(SessionDoneMessage done)
+        {
+            Done = done;
+            Debug.Log("pihr: session over (" + done.Users.Count + " users, completion " + done.CompletionTimeS.ToString("F1") +
+                      " s, reset rate " + done.ResetRate.ToString("F3") + ")");
+            var h = SessionDone;
+            if (h != null) h(done);
+            onSessionDone.Invoke();
+        }
+
+        // --- hands and the objects they carry -------------------------------------------------
+
+        /// <summary>Where <paramref name="uid"/>'s virtual hand is shown (world): this user's, the
+        /// Virtual Hand (or real hand + offset without one); another's, from the states, <see cref="otherHandHeight"/> above the
+        /// table and eased over <see cref="otherHandEasing"/>. False when not known (no state yet, or
+        /// the user is not in the scene).</summary>
+        public bool TryGetVirtualHand(string uid, out Vector3 world)
+        {
+            world = Vector3.zero;
+            if (Client == null)
+                return false;
+            if (uid == user)
+            {
+                if (virtualHand != null)
+                    world = virtualHand.position;  // the rendered hand (ours, or HaRT's with Apply Warp off)
+                else if (realHand != null)
+                    world = realHand.position + TableVectorToWorld(OffsetTable);
+                else
+                    return false;
+                return true;
+            }
+            return _otherHands.TryGetValue(uid, out world);
+        }
+
+        /// <summary>Whether <paramref name="uid"/> is connected, as the last state says.</summary>
+        public bool IsConnected(string uid)
+        {
+            UserStatus u;
+            return Client != null && Client.State != null && Client.State.Users.TryGetValue(uid, out u) && u.Connected;
+        }
+
+        private void EaseOtherHands(float dt)
+        {
+            StateMessage state = Client.State;
+            if (state == null)
+                return;
+            float follow = otherHandEasing > 0f ? 1f - (float)Math.Exp(-dt / otherHandEasing) : 1f;
+            foreach (var kv in state.Users)
+            {
+                if (kv.Key == user || !kv.Value.HandVirtual.HasValue)
+                    continue;
+                Vector3 target = TableToWorld(kv.Value.HandVirtual.Value, otherHandHeight);
+                Vector3 shown;
+                _otherHands[kv.Key] = _otherHands.TryGetValue(kv.Key, out shown) ? shown + (target - shown) * follow : target;
+            }
+        }
+
+        /// <summary>The object in a hand follows it: held at the grip it had at the grab; released,
+        /// it stands where it was placed (for this user at once at the place plan's virtual target,
+        /// as the next state will say), at its resting height.</summary>
+        private void CarryObjects()
+        {
+            foreach (SceneBinding b in virtualObjects)
+            {
+                if (b == null || b.transform == null || string.IsNullOrEmpty(b.id))
+                    continue;
+                string carrier = carryObjects ? Carrier(b.id) : null;
+                Vector3 hand;
+                if (carrier != null && TryGetVirtualHand(carrier, out hand))
+                {
+                    Vector3 grip;
+                    if (!_grip.TryGetValue(b.id, out grip))
+                    {
+                        RestHeight(b);
+                        grip = _grip[b.id] = b.transform.position - hand;
+                        _carrier[b.id] = carrier;
+                    }
+                    b.transform.position = hand + grip;
+                    continue;
+                }
+                if (!_grip.Remove(b.id))
+                    continue;
+                string was;
+                _carrier.TryGetValue(b.id, out was);
+                _carrier.Remove(b.id);
+                PlanMessage plan = Client.Warp.Plan;
+                Vec3 p;
+                if (was == user && plan != null && !plan.IsPick && plan.Object == b.id && Client.Warp.Stage == WarpStage.Placed)
+                    PutDown(b, plan.VirtualTarget);
+                else if (Client.State != null && Client.State.Objects.TryGetValue(b.id, out p))
+                    PutDown(b, p);
+                else
+                    PutDown(b, WorldToTable(b.transform.position));
+            }
+        }
+
+        /// <summary>Who carries <paramref name="obj"/>: this user (from its plans) or another (inferred).</summary>
+        private string Carrier(string obj)
+        {
+            return Client.CarriedObject == obj ? user : Client.Carried.HolderOf(obj);
+        }
+
+        /// <summary>The object on the table at <paramref name="table"/> (x, y), at the height above the
+        /// table it first had.</summary>
+        private void PutDown(SceneBinding b, Vec3 table)
+        {
+            Vector3 up = tableOrigin != null ? tableOrigin.up : Vector3.up;
+            b.transform.position = TableToWorld(table.XY, 0f) + up * RestHeight(b);
+        }
+
+        private float RestHeight(SceneBinding b)
+        {
+            float h;
+            if (!_restHeight.TryGetValue(b.id, out h))
+            {
+                Vector3 up = tableOrigin != null ? tableOrigin.up : Vector3.up;
+                h = _restHeight[b.id] = Vector3.Dot(b.transform.position - TableToWorld(Vec3.Zero, 0f), up);
+            }
+            return h;
         }
 
         private Dictionary<string, Vec3> TrackedProps()

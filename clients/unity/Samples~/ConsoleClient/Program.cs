@@ -9,6 +9,7 @@
 //
 //   mcs -r:Newtonsoft.Json.dll -out:ConsoleClient.exe Runtime/*.cs Samples~/ConsoleClient/Program.cs
 //   mono ConsoleClient.exe --url ws://127.0.0.1:8765/ws --user u1 --token T --moves 2
+//   (--wait-done: then wait for the server's session_done, printed in the summary)
 //   mono ConsoleClient.exe --parse FRAME   # a server frame, written back as this client reads it
 //
 // The runtime's self-checks and the sample of every message are the editor tests (Tests/Editor).
@@ -46,6 +47,8 @@ namespace Pihr.Samples.ConsoleClient
         /// <summary>Say reset_done / grabbed / placed (false: leave them to the server's pose
         /// detection; the local warp then follows reset_clear, the place plan and state alone).</summary>
         public bool SendEvents = true;
+        /// <summary>After its moves, wait (up to the timeout) for session_done, the other users' moves done.</summary>
+        public bool WaitDone = false;
         public double Tolerance = 1e-6;
         /// <summary>wss:// only: the SHA-256 of the server's certificate to trust (what `pihr cert` printed).</summary>
         public string TlsFingerprint;
@@ -78,6 +81,7 @@ namespace Pihr.Samples.ConsoleClient
                     case "--no-idle-poses": o.StreamIdle = false; break;
                     case "--no-events": o.SendEvents = false; break;
                     case "--restart-warp": o.RestartWarp = true; break;
+                    case "--wait-done": o.WaitDone = true; break;
                     case "--tls-fingerprint": o.TlsFingerprint = next(); break;
                     default: throw new ArgumentException("unknown option " + a);
                 }
@@ -122,7 +126,7 @@ namespace Pihr.Samples.ConsoleClient
         private readonly JArray _mismatches = new JArray();
         private long _lastOffsetSeq = -1;
 
-        private int _welcomes, _tasks, _plansReset, _planResends, _movesDone, _states;
+        private int _welcomes, _tasks, _plansReset, _planResends, _movesDone, _states, _sessionDones;
         private string _firstMessage;
         private readonly List<string> _errors = new List<string>();
         private readonly List<string> _disconnects = new List<string>();
@@ -143,6 +147,7 @@ namespace Pihr.Samples.ConsoleClient
             _client.StateReceived += OnState;
             _client.ResetCleared += () => _blind.ApplyResetClear();
             _client.ErrorReceived += e => _errors.Add(e.Code + ": " + e.Message);
+            _client.SessionDone += d => _sessionDones++;
             _client.Disconnected += OnDisconnected;
         }
 
@@ -166,7 +171,11 @@ namespace Pihr.Samples.ConsoleClient
                 if (_client.Connection.Status == ConnectionStatus.Stopped)
                     break;  // a fatal error (auth, …)
                 bool done = _movesDone >= _o.Moves && _steps.Count == 0;
-                if (done)
+                if (done && _o.WaitDone && _client.Done == null)
+                {
+                    // moves done: the others' are not yet (frames still come in below)
+                }
+                else if (done)
                 {
                     if (finishedAt < 0) finishedAt = now;
                     // every pose answered (or a second's grace for the ones a dropped link lost)
@@ -391,6 +400,8 @@ namespace Pihr.Samples.ConsoleClient
                 { "plans_with_reset", _plansReset }, { "plans_sent_again", _planResends },
                 { "reset_prompts", _client.ResetPrompts }, { "reset_clears", _client.ResetClears },
                 { "states", _states }, { "moves_done", _movesDone }, { "errors", new JArray(_errors.ToArray()) },
+                { "session_done", _client.Done != null ? (JToken)_client.Done.ToJObject() : JValue.CreateNull() },
+                { "session_done_events", _sessionDones },
                 { "plans", _plans }
             };
         }

@@ -114,6 +114,36 @@ namespace Pihr.Tests
         }
 
         [Test]
+        public void TheObjectIsInHandFromTheGrabToThePlacement()
+        {
+            var warp = new BodyWarp();
+            Assert.IsNull(warp.CarriedObject, "no plan");
+            warp.ApplyPlan(Pick());
+            Assert.IsNull(warp.CarriedObject, "reset before the pick");
+            warp.ResetDone();
+            Assert.IsNull(warp.CarriedObject, "reaching");
+            warp.Grabbed();
+            Assert.AreEqual("V1", warp.CarriedObject, "holding");
+            var place = Place();
+            place.Reset = true;
+            warp.ApplyPlan(place);
+            Assert.AreEqual("V1", warp.CarriedObject, "reset before the place: still in hand");
+            warp.ResetDone();
+            Assert.AreEqual("V1", warp.CarriedObject, "carrying");
+            warp.Placed();
+            Assert.IsNull(warp.CarriedObject, "placed");
+
+            var restarted = new BodyWarp();  // an app restarted while holding: no pick plan
+            restarted.ApplyPlan(Place());
+            restarted.Placed();
+            var held = new StateMessage();
+            held.Users["u1"] = new UserStatus { Phase = "holding", Connected = true, HandReal = Vec3.Zero, HandVirtual = Vec3.Zero };
+            restarted.ApplyState(held, "u1");
+            Assert.AreEqual(WarpStage.Holding, restarted.Stage);
+            Assert.IsNull(restarted.CarriedObject, "holding after a move before's place plan: not that plan's object");
+        }
+
+        [Test]
         public void WithoutAWarpOriginAPlanStartsAtOriginReal()
         {
             var place = Place();

@@ -55,8 +55,22 @@ namespace Pihr.Tests
                 new ResetPromptMessage { ResetPoint = new Vec3(1.9, 0.1, 0) },
                 new ResetClearMessage(),
                 state,
+                SessionDone("P07"),
+                SessionDone(null),
                 new ErrorMessage { Code = "busy", Message = "user u1 is reaching, not idle" },
             };
+        }
+
+        /// <summary>A session_done for two users (<paramref name="participant"/> may be null: none given).</summary>
+        internal static SessionDoneMessage SessionDone(string participant)
+        {
+            var done = new SessionDoneMessage { Participant = participant, EndedAt = "2026-12-16T18:04:05+00:00",
+                                                CompletionTimeS = 312.25, ResetRate = 0.2 };
+            done.Users["u1"] = new UserFigures { Moves = 9, Redirections = 18, Resets = 4, ResetRate = 4.0 / 18.0,
+                                                 HandDistanceM = 21.5 };
+            done.Users["u2"] = new UserFigures { Moves = 8, Redirections = 16, Resets = 3, ResetRate = 0.1875,
+                                                 HandDistanceM = 19.0 };
+            return done;
         }
 
         private const string Welcome = "{\"type\":\"welcome\",\"protocol\":\"1.0\",\"user\":\"u1\",\"scene\":{}," +
@@ -109,6 +123,54 @@ namespace Pihr.Tests
                 "\"reset\":false,\"reset_point\":[2,0,0],\"warp_origin_real\":null,\"warp_origin_virtual\":null}");
             Assert.IsFalse(plan.WarpOriginReal.HasValue);
             Assert.IsFalse(plan.WarpOriginVirtual.HasValue);
+        }
+
+        [Test]
+        public void ASessionDoneReadsAsTheServerWritesIt()
+        {
+            // as pydantic writes it: participant null, whole numbers of the float fields as 0.0
+            var done = (SessionDoneMessage)Protocol.Parse(
+                "{\"type\":\"session_done\",\"participant\":null,\"ended_at\":\"2026-12-16T18:04:05+00:00\"," +
+                "\"completion_time_s\":12,\"reset_rate\":0.0,\"users\":{\"u1\":{\"moves\":2,\"redirections\":4," +
+                "\"resets\":0,\"reset_rate\":0.0,\"hand_distance_m\":3.25,\"later_field\":1}},\"later\":true}");
+            Assert.IsNull(done.Participant);
+            Assert.AreEqual(12.0, done.CompletionTimeS, 0.0);
+            Assert.AreEqual(2L, done.Users["u1"].Moves);
+            Assert.AreEqual(4L, done.Users["u1"].Redirections);
+            Assert.AreEqual(3.25, done.Users["u1"].HandDistanceM, 0.0);
+            Assert.AreEqual(new DateTimeOffset(2026, 12, 16, 18, 4, 5, TimeSpan.Zero), done.EndedAtUtc.Value);
+            Assert.IsFalse(done.ToJson().Contains("participant"), "no participant: left out");
+            Assert.IsFalse(done.ToJson().Contains("later"));
+        }
+
+        [TestCase("{\"type\":\"session_done\",\"ended_at\":\"x\",\"completion_time_s\":1,\"reset_rate\":0}")]
+        [TestCase("{\"type\":\"session_done\",\"ended_at\":\"x\",\"completion_time_s\":1,\"reset_rate\":0," +
+                  "\"users\":{\"u1\":{\"moves\":1.5,\"redirections\":2,\"resets\":0,\"reset_rate\":0,\"hand_distance_m\":1}}}")]
+        [TestCase("{\"type\":\"session_done\",\"ended_at\":\"x\",\"completion_time_s\":1,\"reset_rate\":0," +
+                  "\"users\":{\"u1\":{\"moves\":1,\"redirections\":2,\"resets\":0,\"reset_rate\":0}}}")]
+        [TestCase("{\"type\":\"session_done\",\"ended_at\":5,\"completion_time_s\":1,\"reset_rate\":0,\"users\":{}}")]
+        public void AMalformedSessionDoneIsRefused(string frame)
+        {
+            Assert.Throws<ProtocolException>(() => Protocol.Parse(frame));
+        }
+
+        [Test]
+        public void TheClientSaysTheSessionIsOverOncePerEnding()
+        {
+            using (var client = new Client("ws://127.0.0.1:9/ws", "u1", "t0k3n"))
+            {
+                var heard = new List<SessionDoneMessage>();
+                client.SessionDone += heard.Add;
+                Assert.IsNull(client.Done);
+                client.Handle(SessionDone("P07"));
+                client.Handle(SessionDone("P07"));  // sent again on a reconnection: the same ending
+                Assert.AreEqual(1, heard.Count);
+                Assert.AreEqual("P07", client.Done.Participant);
+                Assert.AreEqual(0.2, client.Done.ResetRate, 0.0);
+                client.Handle(SessionDone("P08"));  // another session's ending
+                Assert.AreEqual(2, heard.Count);
+                Assert.AreEqual("P08", heard[1].Participant);
+            }
         }
 
         [Test]
