@@ -159,7 +159,8 @@ class ResetClearMsg(_FromServer):
 
 class UserStatus(_FromServer):
     """One user as ``state`` shows it to everybody: its phase, whether it is connected, its hands
-    (the offset carried between plans is ``hand_virtual`` − ``hand_real``) and its counters."""
+    (the offset carried between plans is ``hand_virtual`` − ``hand_real``; z is the height of the
+    user's last pose), its counters, and the object it holds."""
     phase: Phase
     connected: bool
     hand_real: ServerVec3
@@ -167,6 +168,9 @@ class UserStatus(_FromServer):
     moves: int
     resets: int
     redirections: int
+    holding: str | None = None
+    """The object in the user's hand (from its grab to its placement), else None: a client shows
+    the partner's carried object at the partner's virtual hand."""
 
 
 class StateMsg(_FromServer):

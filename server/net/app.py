@@ -34,7 +34,7 @@ from pihr.server.net.guard import HostOriginGuard, admin_guard, default_hosts
 from pihr.server.net.planning import planner_executor
 from pihr.server.store.eventlog import EventLog
 from pihr.server.store.journal import Journal
-from pihr.server.sync.limits import CLOSE_BACKOFF, CLOSE_FULL, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
+from pihr.server.sync.limits import CLOSE_BACKOFF, CLOSE_FULL, CLOSE_REPLACED, CLOSE_TIMEOUT, CLOSE_TOO_SLOW, Limits
 from pihr.server.sync.manager import Outgoing, Received, SyncManager, _echo
 from pihr.server.sync.spacing import Spacing
 from pihr.server.sync.view import view_state
@@ -258,12 +258,26 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
             await asyncio.sleep(0.01)
         on_session_done(msg)
 
+    async def close_replaced(conn: str) -> None:
+        """A user's old connection, once its ``replaced`` error is sent (or ``DONE_DRAIN_S`` passed):
+        closed, so that a client still on it learns it at once instead of being ignored."""
+        box = outboxes.get(conn)
+        deadline = time.monotonic() + DONE_DRAIN_S
+        while box is not None and box.queue and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        if box is not None and box.end is not None:
+            await box.end(CLOSE_REPLACED, "replaced: this user connected again on another connection")
+
     async def dispatch(frames: list[Outgoing], own: str | None = None) -> None:
         """Address each frame. The other connections' frames are queued first, then ``own`` (the
         connection whose message this answers) gets its replies directly: a connection that is
         slow to take its own replies never holds up what the others are owed."""
         mine: list[tuple[str, str]] = []
         for f in frames:
+            if f.message.type == "error" and f.message.code == "replaced" and f.conn is not None:
+                task = asyncio.create_task(close_replaced(f.conn))
+                planning.add(task)
+                task.add_done_callback(planning.discard)
             if f.message.type == "session_done" and f.conn is None and f.user is None and on_session_done:
                 task = asyncio.create_task(ended(f.message))  # after this frame's sends (below)
                 planning.add(task)
@@ -316,7 +330,7 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
             while not reader.done():
                 if sync.version != seen:
                     seen = sync.version
-                    text = json.dumps(view_state(sync.session, set(sync.user_conn)))
+                    text = json.dumps(view_state(sync.session, set(sync.user_conn), participant=sync.participant))
                     if text != last:
                         await websocket.send_text(text)
                         last = text

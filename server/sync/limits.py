@@ -17,6 +17,9 @@ CLOSE_FULL = 1013
 CLOSE_AUTH = 4401
 """Close code after a failed ``hello`` (wrong token, unknown user, other protocol or session, a
 hello that does not parse): one guess per connection (like HTTP 401)."""
+CLOSE_REPLACED = 4409
+"""Close code for a user's old connection once the same user joined on a new one (like HTTP 409):
+its ``replaced`` error is sent first."""
 CLOSE_BACKOFF = 4429
 """Close code for the oldest not-joined connection, closed to make room (like HTTP 429)."""
 MAX_ECHO_BYTES = 200

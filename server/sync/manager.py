@@ -19,8 +19,8 @@ from typing import Iterable
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from pihr.protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg,
-                           PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, SessionDoneMsg, StateMsg,
+from pihr.protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, Phase, PickMsg, PlacedMsg,
+                           PlaceMsg, PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, SessionDoneMsg, StateMsg,
                            TaskMsg, Thresholds, UserFigures, UserStatus, Welcome, parse_client)
 from pihr.server.scenes.scene_file import scene_to_dict
 from pihr.server.session import (DecisionJob, Error, Grabbed, Offset, Pick, Place, Placed, Plan, Planning, Pose,
@@ -28,6 +28,8 @@ from pihr.server.session import (DecisionJob, Error, Grabbed, Offset, Pick, Plac
 from pihr.server.sync.admission import Admission, Admit
 from pihr.server.sync.limits import CLOSE_AUTH, CLOSE_FULL, MAX_ECHO_BYTES, Limits
 
+HOLDS = frozenset({Phase.HOLDING, Phase.RESET_PLACE, Phase.CARRYING})
+"""The phases in which a user has its object in hand (``state``'s ``holding``)."""
 HANDS_REFRESH_HZ = 30.0
 """With two users or more, ``state`` goes to everybody at most this often while poses come in, so
 that each sees the partner's hand move (``users[].hand_virtual``) between the session's changes."""
@@ -422,8 +424,10 @@ class SyncManager:
         s = self.session
         props = {p.id: _v3(s.scene.props[i]) for i, p in enumerate(s.spec.props)}
         objects = {o.id: _v3(s.scene.objects[i]) for i, o in enumerate(s.spec.objects) if i not in s.removed}
-        users = {uid: UserStatus(phase=u.phase, connected=uid in self.user_conn, hand_real=_v3(u.hand_real),
-                                 hand_virtual=_v3(u.hand_virtual), moves=u.stats["moves"],
-                                 resets=u.stats["resets"], redirections=u.stats["redirections"])
+        users = {uid: UserStatus(phase=u.phase, connected=uid in self.user_conn,
+                                 hand_real=_v3(u.hand_real, self.hand_z.get(uid, 0.0)),
+                                 hand_virtual=_v3(u.hand_virtual, self.hand_z.get(uid, 0.0)), moves=u.stats["moves"],
+                                 resets=u.stats["resets"], redirections=u.stats["redirections"],
+                                 holding=s.spec.objects[u.obj].id if u.obj is not None and u.phase in HOLDS else None)
                  for uid, u in s.users.items()}
         return StateMsg(props=props, objects=objects, users=users)

@@ -26,11 +26,12 @@ def _num(x) -> float | None:
     return None if x is None or not math.isfinite(float(x)) else round(float(x), 5)
 
 
-def view_state(session: Session, connected: set[str] | None = None) -> dict:
+def view_state(session: Session, connected: set[str] | None = None, *, participant: str | None = None) -> dict:
     """The table, props, objects (by owner), each user's hands, plan, reset prompt and figures
     (with the resets still over the thresholds from the reset point, docs/design.md §4), the session's
-    thresholds and translation rule, and the last placement's candidates with the planner's
-    scores (its "why")."""
+    method, strategy, mode, thresholds and translation rule, the participant it is run for, whether it
+    is finished (every scripted move done: the page then stops saying "live"), and the last
+    placement's candidates with the planner's scores (its "why")."""
     spec, scene = session.spec, session.scene
     th = spec.thresholds
     users = list(session.users.values())
@@ -72,6 +73,8 @@ def view_state(session: Session, connected: set[str] | None = None) -> dict:
     return {
         "type": "view",
         "scene": spec.name, "method": planner.name + (" (reset-aware)" if planner.settings.reset_aware else ""),
+        "strategy": session.config.strategy, "mode": session.config.mode, "participant": participant,
+        "finished": bool(session.done),
         "table": {"origin": _xy(scene.table.lo), "size": [float(scene.table.size[0]), float(scene.table.size[1])]},
         "props": [{"id": p.id, "position": _xy(scene.props[i]), "size": float(sizes[i]),
                    "held_by": session.held.get(i)} for i, p in enumerate(spec.props)],

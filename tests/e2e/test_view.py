@@ -21,9 +21,20 @@ from websockets.sync.client import connect
 from pihr.server.engine import make_planner
 from pihr.server.scenes.scene_file import load_scene
 from pihr.server.scenes.shipped import shipped_scenes
-from pihr.server.session import (Error, Grabbed, MoveDone, Placed, Plan, Pose, ResetDone, Session, SessionConfig,
-                                 SessionDone)
+from pihr.server.session import (
+    Error,
+    Grabbed,
+    MoveDone,
+    Placed,
+    Plan,
+    Pose,
+    ResetDone,
+    Session,
+    SessionConfig,
+    SessionDone,
+)
 from pihr.server.sync.build import build_sync
+from pihr.server.sync.manager import SyncManager
 from pihr.server.sync.view import view_state
 from tests.support.servers import served_in_thread
 
@@ -192,13 +203,11 @@ def test_the_view_shows_the_resets_still_over_the_thresholds_the_gap_and_the_rul
 def test_the_viewer_needs_its_token_and_never_changes_the_scene():
     sync, tokens = _sync()
     with served_in_thread(sync, viewer_token=TOKEN) as port:
-        with connect(f"ws://127.0.0.1:{port}/view/ws?token=wrong") as ws:
-            with pytest.raises(ConnectionClosed) as e:
-                ws.recv(timeout=5)
-            assert e.value.rcvd.code == 4403
-        with connect(f"ws://127.0.0.1:{port}/view/ws") as ws:  # no token at all
-            with pytest.raises(ConnectionClosed):
-                ws.recv(timeout=5)
+        with connect(f"ws://127.0.0.1:{port}/view/ws?token=wrong") as ws, pytest.raises(ConnectionClosed) as e:
+            ws.recv(timeout=5)
+        assert e.value.rcvd.code == 4403
+        with connect(f"ws://127.0.0.1:{port}/view/ws") as ws, pytest.raises(ConnectionClosed):  # no token at all
+            ws.recv(timeout=5)
         before = json.dumps(view_state(sync.session))
         with connect(f"ws://127.0.0.1:{port}/view/ws?token={TOKEN}") as ws:
             first = json.loads(ws.recv(timeout=5))
@@ -224,12 +233,12 @@ def test_the_page_draws_the_session_moves_a_hand_and_shows_and_clears_a_reset(tm
         page = browser.new_page(viewport={"width": 1200, "height": 800})
         page.goto(f"http://127.0.0.1:{port}/view?token={TOKEN}")
         page.wait_for_selector("#status.live", timeout=10_000)
-        page.wait_for_function(f"document.querySelectorAll('.prop').length === {len(spec.props)}")
-        assert page.locator(".object").count() == len(spec.objects)
-        assert page.locator(".prop[data-id='R1'] text").text_content() == "R1"
+        page.wait_for_function(f"document.querySelectorAll('#table .prop').length === {len(spec.props)}")
+        assert page.locator("#table .object").count() == len(spec.objects)
+        assert page.locator("#table .prop-label[data-id='R1']").text_content() == "R1"
         owners = {o.id: o.owner for o in spec.objects}
         first = spec.objects[0].id
-        assert page.locator(f".object[data-id='{first}']").get_attribute("data-owner") == owners[first]
+        assert page.locator(f"#table .object[data-id='{first}']").get_attribute("data-owner") == owners[first]
         # both users join: the session starts, u1's first plan comes with a reset prompt
         u1 = connect(f"ws://127.0.0.1:{port}/ws")
         u2 = connect(f"ws://127.0.0.1:{port}/ws")
@@ -269,12 +278,12 @@ def test_the_page_draws_the_session_moves_a_hand_and_shows_and_clears_a_reset(tm
             want = users[uid]
             assert cells[5:] == [f"{want['post_reset_over_threshold']}/{want['resets']}",
                                  f"{want['post_reset_over_threshold_rate']:.3f}"], (uid, cells)
-        text = lambda sel: page.locator(sel).text_content()  # noqa: E731
+        text = lambda sel: page.locator(sel).text_content()
         assert text("#post-over") == str(total["post_reset_over_threshold"])
         assert text("#post-resets") == str(total["resets"])
         assert text("#post-rate") == f"{total['post_reset_over_threshold_rate']:.3f}"
         assert page.locator("#gap-box").is_visible() and text("#gap") == f"{total['reset_rate_gap']:.3f}"
-        assert text("#thresholds") == "T2: 15°, gain 1.2 (two-sided)"
+        assert text("#thresholds") == "T2: θ 15°, g 1.2, two-sided"
         assert [h.strip() for h in page.locator("#figures thead th").all_inner_texts()][5:] == \
             ["over after reset", "over rate"]
         live = page.evaluate("window.pihrView")
@@ -286,7 +295,7 @@ def test_the_page_draws_the_session_moves_a_hand_and_shows_and_clears_a_reset(tm
         bad = browser.new_page()
         bad.goto(f"http://127.0.0.1:{port}/view?token=nope")
         bad.wait_for_function("document.getElementById('status').textContent.startsWith('refused')")
-        assert bad.locator(".prop").count() == 0
+        assert bad.locator("#table .prop").count() == 0
         # that page, cut off from the server, draws states made here: every figure in its place...
         made = json.loads(json.dumps(live))
         made["users"][0]["figures"].update(redirections=11, resets=7, reset_rate=0.6364, post_reset_over_threshold=3,
@@ -300,16 +309,174 @@ def test_the_page_draws_the_session_moves_a_hand_and_shows_and_clears_a_reset(tm
         brows = bad.locator("#figures tbody tr")
         assert brows.nth(0).locator("td").all_inner_texts()[3:] == ["7/11", "0.636", "3/7", "0.429"]
         assert brows.nth(1).locator("td").all_inner_texts()[3:] == ["2/5", "0.400", "0/2", "0.000"]
-        btext = lambda sel: bad.locator(sel).text_content()  # noqa: E731
+        btext = lambda sel: bad.locator(sel).text_content()
         assert (btext("#post-over"), btext("#post-resets"), btext("#post-rate"), btext("#gap")) == \
             ("3", "9", "0.333", "0.236")
         assert bad.locator("#gap-box").is_visible()
-        assert btext("#thresholds") == "custom: 20.5°, gain 1.35 (one-sided)"
+        assert btext("#thresholds") == "custom: θ 20.5°, g 1.35, one-sided"
         # ...no gap with one user, and a name is shown as text, never run as markup
         made["users"] = made["users"][:1]
         made["thresholds"]["name"] = "<img src=x onerror=\"window.pwned=1\">"
         bad.evaluate("v => draw(v)", made)
         assert not bad.locator("#gap-box").is_visible()
-        assert btext("#thresholds") == "<img src=x onerror=\"window.pwned=1\">: 20.5°, gain 1.35 (one-sided)"
+        assert btext("#thresholds") == "<img src=x onerror=\"window.pwned=1\">: θ 20.5°, g 1.35, one-sided"
         assert bad.locator("img").count() == 0 and bad.evaluate("window.pwned === undefined")
+        browser.close()
+
+
+# ---- the page: finished, who and how, to scale, labels apart, hands off the table, a legend ----------
+LABELS = """() => [...document.querySelectorAll('#table .label')].map(t => {
+  const r = t.getBoundingClientRect();
+  return {text: t.textContent, cls: t.getAttribute('class'), x0: r.left, y0: r.top, x1: r.right, y1: r.bottom}; })"""
+BOX = """sel => { const r = document.querySelector(sel).getBoundingClientRect();
+  return {x0: r.left, y0: r.top, x1: r.right, y1: r.bottom}; }"""
+KINDS = "() => [...new Set([...document.querySelectorAll('#table [data-kind]')].map(e => e.dataset.kind))]"
+
+
+def _meet(a: dict, b: dict) -> bool:
+    return a["x0"] < b["x1"] and b["x0"] < a["x1"] and a["y0"] < b["y1"] and b["y0"] < a["y1"]
+
+
+def _inside(a: dict, b: dict, tol: float = 0.01) -> bool:
+    return a["x0"] >= b["x0"] - tol and a["y0"] >= b["y0"] - tol and a["x1"] <= b["x1"] + tol and a["y1"] <= b["y1"] + tol
+
+
+def _assert_labels_apart(page, v: dict) -> list[dict]:
+    """One label per prop and per object still on the board, no two label boxes meeting, all in the view."""
+    boxes = page.evaluate(LABELS)
+    ids = sorted(b["text"] for b in boxes if "prop-label" in b["cls"] or "object-label" in b["cls"])
+    assert ids == sorted([p["id"] for p in v["props"]] + [o["id"] for o in v["objects"] if not o["removed"]])
+    clashes = [(a["text"], b["text"]) for i, a in enumerate(boxes) for b in boxes[:i] if _meet(a, b)]
+    assert not clashes, clashes
+    view = page.evaluate(BOX, "#table")
+    assert all(_inside(b, view) for b in boxes)
+    assert page.locator("#table .label[data-overlap]").count() == 0
+    return boxes
+
+
+def _finished(participant: str = "P07"):
+    """The two-sided chess game played to its end, served by a SyncManager made for ``participant``;
+    and the view state late in the game (a plan under way, the last placement's candidates shown)."""
+    spec = _two_sided()
+    s = Session(spec, make_planner("pihr", spec.thresholds),
+                SessionConfig(strategy="weighted", mode="script", detect_from_pose=False))
+    late = []
+
+    def check(_paths):
+        if not late and s.cursor >= 26 and s.last_place is not None and any(u.plan for u in s.users.values()):
+            late.append(view_state(s, participant=participant))
+
+    _play(s, check)
+    assert late and not late[0]["finished"] and late[0]["candidates"]  # preconditions
+    return SyncManager(s, {"u1": "t1", "u2": "t2"}, participant=participant), late[0]
+
+
+@pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"),
+                    reason="Debian's chromium is not installed (.ci/run installs it; under CI this test never skips)")
+def test_the_page_says_finished_shows_who_and_how_to_scale_with_labels_apart_and_hands_kept_on_the_table():
+    from playwright.sync_api import sync_playwright
+    sync, late = _finished()
+    s, spec = sync.session, sync.session.spec
+    (w, h), (ox, oy) = spec.table.size, late["table"]["origin"]
+    with served_in_thread(sync, viewer_token=TOKEN) as port, sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        page = browser.new_page(viewport={"width": 1200, "height": 800})
+        errors = []
+        page.on("pageerror", errors.append)
+        text = lambda sel: page.locator(sel).text_content()
+        page.goto(f"http://127.0.0.1:{port}/view?token={TOKEN}")
+        # the served session is over: "finished", never "live"
+        page.wait_for_selector("#status.finished", timeout=10_000)
+        assert text("#status") == "finished" and page.locator("#status.live").count() == 0
+        served = page.evaluate("window.pihrView")
+        assert served["finished"] and text("#cursor") == text("#script") == str(len(spec.script))
+        # who and how: the method, strategy, mode and thresholds the session has, the participant the server sent
+        assert text("#method") == s.planner.name == served["method"]
+        assert (text("#strategy"), text("#mode")) == ("weighted", "script")
+        assert text("#thresholds") == "T2: θ 15°, g 1.2, two-sided"
+        assert text("#participant") == (served["participant"] or "—")
+        kinds = set(page.evaluate(KINDS))
+        # a scale bar of a round length in metres, as long as that length is at the table's scale
+        table = page.evaluate(BOX, "#table .table-area")
+        bar = page.evaluate(BOX, "#table .scale-bar-line")
+        metres = float(page.locator("#table .scale-bar").get_attribute("data-metres"))
+        px_per_m = (table["x1"] - table["x0"]) / w
+        assert (table["y1"] - table["y0"]) / h == pytest.approx(px_per_m, rel=1e-3)  # the table is to scale
+        assert bar["x1"] - bar["x0"] == pytest.approx(metres * px_per_m, abs=0.5)
+        assert 0 < metres <= w and any(math.isclose(metres / 10 ** math.floor(math.log10(metres)), m)
+                                       for m in (1, 2, 2.5, 5))
+        assert text("#table .scale-bar text") == f"{metres:g} m"
+        assert bar["y0"] > table["y1"]  # under the table, over nothing drawn on it
+        boxes = _assert_labels_apart(page, served)
+        props = {p["id"]: page.evaluate(BOX, f"#table .prop[data-id='{p['id']}'] rect") for p in served["props"]}
+        # no id lies under (or over) a prop other than its own: the first problem reported
+        assert not [(b["text"], k) for b in boxes for k, r in props.items() if b["text"] != k and _meet(b, r)]
+
+        # late in the game: "live", the participant, the state's own strategy and mode
+        made = json.loads(json.dumps(late))
+        made.update(strategy="ownership", mode="free")
+        page.evaluate("v => draw(v)", made)
+        assert text("#status") == "live" and page.locator("#status.finished").count() == 0
+        assert (text("#participant"), text("#strategy"), text("#mode")) == ("P07", "ownership", "free")
+        _assert_labels_apart(page, late)
+        kinds |= set(page.evaluate(KINDS))
+
+        # crowded: every object on one of three spots, every prop on the middle one: still apart
+        crowd = json.loads(json.dumps(late))
+        spots = [[ox + w / 2 + dx, oy + h / 2] for dx in (-0.05, 0.0, 0.05)]
+        for i, o in enumerate(crowd["objects"]):
+            o["position"] = spots[i % 3]
+        for p in crowd["props"]:
+            p["position"] = spots[1]
+        page.evaluate("v => draw(v)", crowd)
+        _assert_labels_apart(page, crowd)
+        assert page.locator("#table .leader").count() > len(crowd["objects"]) // 2  # most are led away
+        kinds |= set(page.evaluate(KINDS))
+
+        # hands off the table: drawn at its edge, hollow, an arrow outwards, and said so
+        off = json.loads(json.dumps(late))
+        u1, u2 = off["users"]
+        u1["hand_real"] = [ox - 0.3, oy + h / 2]  # off the left edge
+        u1["hand_virtual"] = [ox + w + 0.2, oy + h + 0.1]  # off the top right corner
+        u2["hand_real"], u2["hand_virtual"] = [ox + 0.4, oy + 0.3], [ox + 0.45, oy + 0.3]  # on the table
+        page.evaluate("v => draw(v)", off)
+        table = page.evaluate(BOX, "#table .table-area")
+        k = (table["x1"] - table["x0"]) / w
+        to_px = lambda p: (table["x0"] + (p[0] - ox) * k, table["y0"] + (oy + h - p[1]) * k)
+        for sel, true in ((".hand-real[data-user='u1']", u1["hand_real"]), (".hand-virtual[data-user='u1']", u1["hand_virtual"])):
+            hand = page.locator(f"#table {sel}")
+            assert "off-table" in hand.get_attribute("class") and hand.get_attribute("data-off-table") == "true"
+            assert float(hand.get_attribute("data-x")) == pytest.approx(true[0])  # the true position is kept
+            r = page.evaluate(BOX, f"#table {sel}")
+            assert _inside(r, table), (sel, r, table)
+            assert min(abs(r["x0"] - table["x0"]), abs(r["x1"] - table["x1"])) < 3  # at the edge it left by
+        real = page.evaluate(BOX, "#table .hand-real[data-user='u1']")
+        assert (real["y0"] + real["y1"]) / 2 == pytest.approx(to_px(u1["hand_real"])[1], abs=0.5)  # along the edge
+        arrows = page.evaluate("""() => [...document.querySelectorAll("#table .off-table-arrow[data-user='u1']")]
+                                   .map(a => { const r = a.getBoundingClientRect(); return [r.left, r.top, r.right, r.bottom]; })""")
+        assert len(arrows) == 2
+        centre = lambda r: np.array([(r["x0"] + r["x1"]) / 2, (r["y0"] + r["y1"]) / 2])
+        for sel, true in ((".hand-real[data-user='u1']", u1["hand_real"]), (".hand-virtual[data-user='u1']", u1["hand_virtual"])):
+            at = centre(page.evaluate(BOX, f"#table {sel}"))
+            out = np.asarray(to_px(true)) - at  # from the marker to where the hand is
+            # one arrow next to the marker points there
+            assert any(np.dot(c - at, out) / (np.linalg.norm(c - at) * np.linalg.norm(out)) > 0.98
+                       and np.linalg.norm(c - at) < 25 for c in (np.array([(a[0] + a[2]) / 2, (a[1] + a[3]) / 2]) for a in arrows)), sel
+        assert any(a[0] < real["x0"] for a in arrows)  # the real hand's over the left edge
+        assert page.locator("#table .off-table-label[data-user='u1']").text_content() == "u1 hands off table"
+        for sel, true in ((".hand-real[data-user='u2']", u2["hand_real"]), (".hand-virtual[data-user='u2']", u2["hand_virtual"])):
+            assert "off-table" not in page.locator(f"#table {sel}").get_attribute("class")
+            r = page.evaluate(BOX, f"#table {sel}")
+            assert ((r["x0"] + r["x1"]) / 2, (r["y0"] + r["y1"]) / 2) == pytest.approx(to_px(true), abs=0.5)
+        assert page.locator("#table .off-table-label").count() == 1
+        _assert_labels_apart(page, off)
+        kinds |= set(page.evaluate(KINDS))
+
+        # everything drawn is in the legend, the black ring (the chosen placement) by name
+        assert {"chosen", "candidate", "off-table", "scale-bar", "label", "prop", "object"} <= kinds  # precondition
+        legend = set(page.evaluate("() => [...document.querySelectorAll('#legend li')].map(li => li.dataset.kind)"))
+        assert kinds <= legend, kinds - legend
+        assert "black ring" in page.locator("#legend li[data-kind='chosen']").text_content()
+        assert page.evaluate("getComputedStyle(document.querySelector('#table .chosen')).stroke") == "rgb(0, 0, 0)"
+        assert not errors, errors  # no state above made the page's script fail
         browser.close()

@@ -52,18 +52,21 @@ def test_state_users_are_typed_and_sent_as_before():
     assert isinstance(msg, StateMsg) and all(isinstance(u, UserStatus) for u in msg.users.values())
     assert msg.users["u1"].phase is Phase.RESET_PICK and msg.users["u1"].phase.is_reset
     assert msg.users["u2"].phase is Phase.RETURNING and msg.users["u2"].connected is False
-    assert msg.model_dump_json() == BEFORE
+    # a frame of before ``holding`` parses; sent again, it has the new field, null
+    after = BEFORE.replace('"redirections":1}', '"redirections":1,"holding":null}').replace(
+        '"redirections":6}', '"redirections":6,"holding":null}')
+    assert after != BEFORE and msg.model_dump_json() == after
     built = StateMsg(props={"R1": (0.5, 0.5, 0.0)}, objects={"V1": (0.4, 0.5, 0.0)},
                      users={"u1": UserStatus(phase=Phase.RESET_PICK, connected=True, hand_real=(1.0, 0.2, 0.0),
                                              hand_virtual=(1.1, 0.25, 0.0), moves=0, resets=1, redirections=1),
                             "u2": UserStatus(phase="returning", connected=False, hand_real=(0.5, 0.2, 0.0),
                                              hand_virtual=(0.5, 0.2, 0.0), moves=3, resets=2, redirections=6)})
-    assert built.model_dump_json() == BEFORE
+    assert built.model_dump_json() == after
 
 
 def test_a_user_status_has_exactly_the_fields_sent():
     assert list(UserStatus.model_fields) == ["phase", "connected", "hand_real", "hand_virtual", "moves", "resets",
-                                             "redirections"]
+                                             "redirections", "holding"]
 
 
 def test_a_phase_no_server_sends_is_refused():
