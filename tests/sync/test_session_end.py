@@ -127,3 +127,20 @@ def test_one_user_gets_no_refresh():
     for seq in range(1, 10):
         frames = m.receive("c", pose(seq, hand), 1.0 + seq).frames
         assert [f.message.type for f in frames] == ["offset"]
+
+
+def test_state_says_which_object_a_user_holds_from_its_grab_to_its_placement(finished):
+    spec, _, heard, _ = finished
+    ids = {o.id for o in spec.objects}
+    seen_holding = set()
+    for uid in heard:
+        for msg in heard[uid]:
+            if not isinstance(msg, StateMsg):
+                continue
+            for who, u in msg.users.items():
+                if u.phase in ("holding", "reset_place", "carrying"):
+                    assert u.holding in ids
+                    seen_holding.add(who)
+                else:
+                    assert u.holding is None
+    assert seen_holding == {u.id for u in spec.users}
