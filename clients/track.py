@@ -7,7 +7,11 @@ skipped, never sent as garbage. What the server answers goes to the backend (a m
 plans) and to a compact live status line. When the server goes away it reconnects with
 exponential backoff and says ``hello`` again (the server sends the state and the plan again);
 it gives up, saying why, on a refusal (wrong token, wrong protocol) or after
-``max_attempts`` failed connections in a row.
+``max_attempts`` failed connections in a row. It ends when the server says ``session_done``
+(every scripted move is done): it says ``bye`` and :meth:`Streamer.run` returns "done".
+
+Several streamers run in one process side by side (:func:`run_all`): ``pihr track --backend mock
+--user u1 --user u2`` rehearses a two-user study on one mock table (``clients.trackers.mock``).
 
 ``net_delay`` adds a one-way delay to every frame in both directions (experiments on latency
 over loopback); ``trace`` records, per pose, what a client that applies the last ``offset`` and
@@ -17,6 +21,7 @@ one that warps locally from ``plan`` (``clients.local_warp``) would render.
 from __future__ import annotations
 
 import asyncio
+import shutil
 import ssl
 import sys
 import time
@@ -28,8 +33,9 @@ import websockets
 from pihr.clients.local_warp import LocalWarp
 from pihr.clients.tls import PinMismatch, check_pin
 from pihr.clients.trackers.base import TrackerBackend
-from pihr.protocol import (PROTOCOL_VERSION, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg, PlaceMsg,
-                           PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, Welcome, parse_server)
+from pihr.protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, PickMsg, PlacedMsg,
+                           PlaceMsg, PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, SessionDoneMsg,
+                           Welcome, parse_server)
 
 FATAL = {"auth", "protocol", "unknown_session"}
 """Errors after which reconnecting cannot help."""
@@ -97,25 +103,34 @@ class Streamer:
         self.skipped = 0
         self.connections = 0
         self.errors: list[ErrorMsg] = []
+        self.done: SessionDoneMsg | None = None
+        """The server's ``session_done``, once it came: the streamer has stopped."""
+        self._over: asyncio.Event | None = None
         self._t0 = time.monotonic()
         self._last_status = 0.0
 
     # --- the loop -----------------------------------------------------------------------------
 
     async def run(self, stop: asyncio.Event | None = None) -> str:
-        """Stream until ``stop`` is set (returns "stopped") or giving up (raises GiveUp)."""
+        """Stream until the server says ``session_done`` (returns "done"), ``stop`` is set (returns
+        "stopped") or giving up (raises GiveUp)."""
         stop = stop or asyncio.Event()
+        self._over = asyncio.Event()
         failures, last = 0, ""
         while not stop.is_set():
             try:
                 await self._connection(stop)
                 failures = 0
+                if self.done is not None:
+                    return "done"
                 if stop.is_set():
                     break
                 last = "the server closed the connection"
             except GiveUp:
                 raise
             except (OSError, websockets.WebSocketException, asyncio.TimeoutError) as e:
+                if self.done is not None:
+                    return "done"  # the connection went after session_done (a server that exits when done)
                 last = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
             failures += 1
             if failures >= self.max_attempts:
@@ -150,12 +165,19 @@ class Streamer:
             reader = asyncio.create_task(self._read(ws, outbox))
             streamer = asyncio.create_task(self._stream(outbox))
             stopper = asyncio.create_task(stop.wait())
-            done, _ = await asyncio.wait({reader, streamer, sender, stopper}, return_when=asyncio.FIRST_COMPLETED)
-            for t in (reader, streamer, sender, stopper):
+            over = asyncio.create_task(self._over.wait())
+            tasks = (reader, streamer, sender, stopper, over)
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for t in tasks:
                 t.cancel()
             for t in done:
-                if t is not stopper and not t.cancelled() and t.exception() is not None:
+                if over not in done and t is not stopper and not t.cancelled() and t.exception() is not None:
                     raise t.exception()
+            if over in done:  # the session is over: leave politely (the server unbinds the user)
+                try:
+                    await ws.send(Bye().model_dump_json())
+                except websockets.WebSocketException:
+                    pass  # gone already: nothing is lost
 
     def _queue(self, outbox: asyncio.Queue, msg) -> None:
         outbox.put_nowait((time.monotonic() + self.net_delay, msg.model_dump_json(exclude_none=True),
@@ -214,12 +236,21 @@ class Streamer:
                       force=True)
         elif isinstance(msg, PlanMsg):
             self.phase = f"{msg.phase} {msg.object}←{msg.prop}"
+            self._say(f"{self.user}: plan {msg.phase} {msg.object} with prop {msg.prop}, "
+                      f"reset {'yes' if msg.reset else 'no'}", force=True)
         elif isinstance(msg, ResetPromptMsg):
             self.reset_prompt = msg.reset_point
             self._say(f"{self.user}: RESET — touch the reset point at ({msg.reset_point[0]:.2f}, "
                       f"{msg.reset_point[1]:.2f})", force=True)
         elif isinstance(msg, ResetClearMsg):
             self.reset_prompt = None
+        elif isinstance(msg, SessionDoneMsg):
+            if self.done is None:
+                self.done = msg
+                self.phase = "session done"
+                self._say(f"{self.user}: the server says the session is done", force=True)
+            if self._over is not None:
+                self._over.set()
         elif isinstance(msg, ErrorMsg):
             self.errors.append(msg)
             if msg.code in FATAL:
@@ -297,9 +328,59 @@ def _event_message(ev: dict):
     return None  # connected / disconnected: nothing to tell the server
 
 
+async def run_all(streamers: list[Streamer], stop: asyncio.Event | None = None) -> list[str]:
+    """Several streamers side by side (one process, e.g. mock users sharing one table) until each
+    is done or ``stop`` is set; what each ``run`` returned. One that gives up stops the others and
+    its GiveUp is raised."""
+    stop = stop or asyncio.Event()
+    tasks = [asyncio.create_task(s.run(stop)) for s in streamers]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
+    finally:
+        stop.set()
+        results = await asyncio.gather(*tasks, return_exceptions=True)
+    for r in results:
+        if isinstance(r, BaseException):
+            raise r
+    return list(results)
+
+
+def done_lines(msg: SessionDoneMsg) -> list[str]:
+    """What ``session_done`` says, for people: the session's line, then one line per user."""
+    who = f" for participant {msg.participant}" if msg.participant else ""
+    moves = sum(u.moves for u in msg.users.values())
+    head = (f"session done{who} at {msg.ended_at}: {moves} moves in {msg.completion_time_s:.1f} s, "
+            f"reset rate {msg.reset_rate:.2f}")
+    lines = [head]
+    for uid, u in msg.users.items():
+        lines.append(f"  {uid}: {u.moves} moves, {u.redirections} redirections, {u.resets} resets "
+                     f"(reset rate {u.reset_rate:.2f}), hand {u.hand_distance_m:.2f} m")
+    return lines
+
+
+class StatusBoard:
+    """One status line for several streamers on a terminal: each user's part, side by side;
+    their plain lines (plans, prompts, errors) pass through as they are."""
+
+    def __init__(self, write: Callable[[str], None]) -> None:
+        self.write = write
+        self.parts: dict[str, str] = {}
+
+    def for_user(self, user: str) -> Callable[[str], None]:
+        def status(text: str) -> None:
+            if text.startswith("\r"):
+                self.parts[user] = text[1:].strip()
+                self.write("\r" + "  ‖  ".join(self.parts.values()) + "   ")
+            else:
+                self.write(text)
+        return status
+
+
 def print_status(text: str) -> None:
     """The live status line on a terminal (redrawn in place); plain lines otherwise."""
     if sys.stdout.isatty():
+        if text.startswith("\r"):  # redrawn in place: it must not wrap
+            text = "\r" + text[1:shutil.get_terminal_size().columns]
         sys.stdout.write(text)
     elif not text.startswith("\r"):
         sys.stdout.write(text.strip("\n") + "\n")

@@ -191,7 +191,7 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
         for task in list(planning):
             task.cancel()
         if planner is not None:
-            planner.shutdown(wait=False, cancel_futures=True)
+            planner.shutdown(wait=True, cancel_futures=True)  # the worker ends before the server (no leaked semaphores)
         if journal is not None:  # the refused frames still counted go in their rows
             journal.flush_due(time.monotonic() - t0, everything=True)
 

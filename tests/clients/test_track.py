@@ -66,8 +66,8 @@ def test_mock_streamers_complete_a_scripted_session_through_latency_jitter_and_d
             s.url = f"ws://127.0.0.1:{port}/ws"
         tasks = [asyncio.create_task(s.run(stop)) for s in streamers]
         try:
-            await _until(lambda: sync.session.done or any(t.done() for t in tasks), 60)
-            await asyncio.sleep(0.1)  # the last answers come back
+            # each ends on the server's session_done (or fails)
+            await _until(lambda: all(t.done() for t in tasks) or any(t.done() and t.exception() for t in tasks), 60)
         finally:
             stop.set()
             results = await asyncio.gather(*tasks, return_exceptions=True)
@@ -76,7 +76,7 @@ def test_mock_streamers_complete_a_scripted_session_through_latency_jitter_and_d
         return results
 
     results = asyncio.run(main())
-    assert results == ["stopped", "stopped"]
+    assert results == ["done", "done"]  # each stopped on the server's session_done
     s = sync.session
     assert s.done and s.metrics()["moves"] == len(spec.script)
     assert s.metrics()["resets"] > 0
@@ -108,14 +108,14 @@ def test_the_streamer_reconnects_when_the_server_comes_back_and_the_session_goes
         await serving
         await asyncio.sleep(0.3)
         server, serving = await _start(sync, port)  # ...and comes back with its state
-        await _until(lambda: sync.session.done, 60)
+        await _until(lambda: all(t.done() for t in tasks), 60)  # each ends on session_done
         stop.set()
         results = await asyncio.gather(*tasks, return_exceptions=True)
         server.should_exit = True
         await serving
         return results
 
-    assert asyncio.run(main()) == ["stopped", "stopped"]
+    assert asyncio.run(main()) == ["done", "done"]
     assert all(s.connections >= 2 for s in streamers)
     assert sync.session.metrics()["moves"] == len(spec.script)
 
