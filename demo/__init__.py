@@ -141,7 +141,7 @@ async def _demo(spec, args) -> int:
 
     from pihr.clients.bot import ScriptedUser
     from pihr.clients.netbot import play
-    from pihr.server.cli.simulate import format_summary
+    from pihr.server.study.simulator.table import format_table
     from pihr.server.net.app import create_app
     from pihr.server.net.guard import uvicorn_settings
     from pihr.server.store.eventlog import EventLog
@@ -202,7 +202,7 @@ async def _demo(spec, args) -> int:
     base["method"] += " (sim)"
     same = live_run["decisions"] == sim["decisions"]
     print()
-    print(format_summary([live_run, sim, base], reference=live_run["method"],
+    print(format_table([live_run, sim, base], reference=live_run["method"],
                          title=f"scene {spec.name}, thresholds {spec.thresholds.name} "
                                f"({spec.thresholds.translation_rule}), {n} moves, one session "
                                f"(completion time: live at {args.speed:g}× speed; simulated at a person's speed)"))

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from pihr.server.scenes.scene_file import load_scene
     from pihr.server.study.simulator import RunConfig, UserModel, run_many, summarise
     from pihr.server.study.simulator.runner import FixedScene, GeneratedScene
-    from pihr.server.study.simulator.table import format_per_user
+    from pihr.server.study.simulator.table import format_per_user, format_table
 
     for m in args.methods:
         if m not in SIM_METHODS:
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
             f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves" + ("" if args.scene else " per user")
     conditions = [c.condition for c in configs]
     reference = next((c for c in ("pihr/weighted+reset-aware", "pihr/weighted") if c in conditions), None)
-    print(format_summary(runs, title=title, reference=reference))
+    print(format_table(runs, title=title, reference=reference))
     if len(runs[0]["users"]) > 1:
         print("\n" + format_per_user(runs))
     if args.json:
@@ -128,45 +128,3 @@ def run(args: argparse.Namespace) -> int:
         args.json.write_text(json.dumps(doc, indent=1))
         print(f"\nwrote {args.json}")
     return 0
-
-
-SUMMARY_METRICS = ("reset_rate", "hand_distance_per_move_m", "completion_time_s", "post_reset_over_threshold_rate")
-"""The metrics of the summary, in its order (``format_table``'s)."""
-
-
-def format_summary(runs: list[dict], reference: str | None = None, title: str = "") -> str:
-    """The table ``pihr simulate`` and ``pihr demo`` print: ``format_table``'s, line for line, but a metric
-    shows the reduction, p, Cohen d and effect columns only when a condition has them: with a single
-    condition, or a single seed (``pihr demo``), nothing is compared and they would stand empty."""
-    from pihr.server.study.simulator.table import RATES, TITLES, comparison_rows, format_decision_times
-
-    methods = list(dict.fromkeys(r["method"] for r in runs))
-    reference = reference or next((m for m in methods if m.startswith("pihr")), methods[0])
-    w = max(22, *(len(m) for m in methods))
-    out = [title] if title else []
-    for metric in (m for m in SUMMARY_METRICS if all(m in r for r in runs)):  # older runs lack newer figures
-        digits = 1 if metric == "completion_time_s" else (3 if metric in RATES else 2)
-        rows = comparison_rows(runs, metric, reference)
-        compared = any("p" in row and row["n"] > 1 for row in rows)
-        if compared:
-            out.append(f"\n{TITLES.get(metric, metric)}  (reduction = (CC − {reference}) / CC; "
-                       "paired t-test over seeds)")
-            header = f"  {'condition':<{w}} {'mean ± sd':>18} {'reduction':>10} {'p':>9} {'Cohen d':>8}  effect"
-        else:
-            out.append(f"\n{TITLES.get(metric, metric)}")
-            header = f"  {'condition':<{w}} {'mean ± sd':>18}"
-        out += [header, "  " + "-" * (len(header) - 2)]
-        for row in rows:
-            ms = f"{row['mean']:.{digits}f} ± {row['std']:.{digits}f}"
-            if not compared:
-                out.append(f"  {row['condition']:<{w}} {ms:>18}")
-            elif "p" in row and row["n"] > 1:
-                p = "< 0.001" if row["p"] < 0.001 else f"{row['p']:.3f}"
-                star = "*" if row["p"] < 0.05 else " "
-                out.append(f"  {row['condition']:<{w}} {ms:>18} {row['reduction'] * 100:>9.1f}% {p:>8}{star} "
-                           f"{row['d']:>8.2f}  {row['effect']}")
-            else:
-                out.append(f"  {row['condition']:<{w}} {ms:>18} {'':>10} {'':>9} {'':>8}")
-    if all("decision_ms" in r or "oracle" in r for r in runs):
-        out.append("\n" + format_decision_times(runs))
-    return "\n".join(out)

@@ -7,7 +7,6 @@ import re
 
 from pihr.demo import MoveLines
 from pihr.protocol import Phase, PlanMsg, StateMsg, TaskMsg, UserStatus
-from pihr.server.cli.simulate import format_summary
 from pihr.server.study.simulator.table import format_table
 
 ORIGIN = (0.0, 0.0, 0.0)
@@ -101,7 +100,7 @@ def runs(conditions: dict[str, list[float]]) -> list[dict]:
 def test_the_summary_hides_the_comparison_columns_when_nothing_is_compared():
     for empty in (runs({"pihr (wire)": [0.3], "pihr (sim)": [0.3], "cc1 (sim)": [0.4]}),  # one seed: the demo
                   runs({"pihr": [0.2, 0.3, 0.4]})):  # a single condition
-        table = format_summary(empty, title="t")
+        table = format_table(empty, title="t")
         for column in ("reduction", "Cohen d", "effect", " p "):
             assert column not in table, (column, table)
         headers = [ln for ln in table.splitlines() if "condition" in ln]
@@ -110,8 +109,7 @@ def test_the_summary_hides_the_comparison_columns_when_nothing_is_compared():
         assert all(len(ln) == len(ln.rstrip()) for ln in table.splitlines())  # no blank cells left behind
 
 
-def test_the_summary_with_comparisons_is_the_simulators_table():
+def test_the_summary_with_comparisons_has_every_column():
     compared = runs({"pihr": [0.2, 0.3, 0.4], "cc1": [0.4, 0.4, 0.5], "cc2": [0.9, 1.0, 0.95]})
-    table = format_summary(compared, title="known")
-    assert table == format_table(compared, title="known")
+    table = format_table(compared, title="known")
     assert "reduction" in table and "Cohen d" in table and "30.8%" in table

@@ -72,6 +72,9 @@ def comparison_rows(runs: list[dict], metric: str, reference: str) -> list[dict]
 def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_move_m", "completion_time_s",
                                            "post_reset_over_threshold_rate"),
                  reference: str | None = None, title: str = "") -> str:
+    """Per metric, mean ± sd per condition and, against ``reference``, the reduction, the paired
+    t-test's p, Cohen's d and its label. A metric where nothing is compared (one condition, or
+    one seed as in ``pihr demo``) shows mean ± sd only: the other columns would stand empty."""
     methods = list(dict.fromkeys(r["method"] for r in runs))
     reference = reference or next((m for m in methods if m.startswith("pihr")), methods[0])
     w = _width(methods)
@@ -80,13 +83,21 @@ def format_table(runs: list[dict], metrics=("reset_rate", "hand_distance_per_mov
         out.append(title)
     for metric in (m for m in metrics if all(m in r for r in runs)):  # older runs lack newer figures
         digits = 1 if metric == "completion_time_s" else (3 if metric in RATES else 2)
-        out.append(f"\n{TITLES.get(metric, metric)}  (reduction = (CC − {reference}) / CC; paired t-test over seeds)")
-        header = f"  {'condition':<{w}} {'mean ± sd':>18} {'reduction':>10} {'p':>9} {'Cohen d':>8}  effect"
+        rows = comparison_rows(runs, metric, reference)
+        compared = any("p" in row and row["n"] > 1 for row in rows)
+        if compared:
+            out.append(f"\n{TITLES.get(metric, metric)}  (reduction = (CC − {reference}) / CC; paired t-test over seeds)")
+            header = f"  {'condition':<{w}} {'mean ± sd':>18} {'reduction':>10} {'p':>9} {'Cohen d':>8}  effect"
+        else:
+            out.append(f"\n{TITLES.get(metric, metric)}")
+            header = f"  {'condition':<{w}} {'mean ± sd':>18}"
         out.append(header)
         out.append("  " + "-" * (len(header) - 2))
-        for row in comparison_rows(runs, metric, reference):
+        for row in rows:
             ms = f"{row['mean']:.{digits}f} ± {row['std']:.{digits}f}"
-            if "p" in row and row["n"] > 1:
+            if not compared:
+                out.append(f"  {row['condition']:<{w}} {ms:>18}")
+            elif "p" in row and row["n"] > 1:
                 p = "< 0.001" if row["p"] < 0.001 else f"{row['p']:.3f}"
                 star = "*" if row["p"] < 0.05 else " "
                 out.append(f"  {row['condition']:<{w}} {ms:>18} {row['reduction']*100:>9.1f}% {p:>8}{star} "
