@@ -68,6 +68,8 @@ class PlaceMsg(_FromClient):
     """Free mode: where the held object goes."""
     type: Literal["place"] = "place"
     target: Vec3
+    promotion: Literal["q", "r", "b", "n"] | None = None
+    """A chess game: the piece a pawn reaching the last rank becomes (a queen when not given)."""
 
 
 class GrabbedMsg(_FromClient):
@@ -173,12 +175,35 @@ class UserStatus(_FromServer):
     the partner's carried object at the partner's virtual hand."""
 
 
+class GameStatus(_FromServer):
+    """A session that follows a game (``[game]`` in the scene file): where the game stands."""
+    kind: str
+    """The game: ``chess``."""
+    position: str
+    """The position in the game's own notation (chess: FEN)."""
+    to_move: str | None
+    """The user whose turn it is (None once the game is over)."""
+    last_move: str | None = None
+    """The last move in the game's notation (chess: SAN, e.g. ``Nxf7+``)."""
+    moves: int = 0
+    """Moves (plies) played."""
+    check: bool = False
+    result: str | None = None
+    """None while the game goes on; chess: ``1-0``, ``0-1`` or ``1/2-1/2``."""
+    termination: str | None = None
+    """Why it ended (chess: checkmate, stalemate, insufficient_material, fifty_moves, threefold_repetition …)."""
+    pending: dict[str, str] | None = None
+    """A part of the move still to make before the turn passes (chess castling: the rook),
+    as ``{"user", "object", "square"}``; its ``task`` is sent to that user."""
+
+
 class StateMsg(_FromServer):
     """To every user on every change."""
     type: Literal["state"] = "state"
     props: dict[str, ServerVec3]
     objects: dict[str, ServerVec3]
     users: dict[str, UserStatus]
+    game: GameStatus | None = None
 
 
 class UserFigures(_FromServer):
@@ -193,7 +218,7 @@ class UserFigures(_FromServer):
 
 
 class SessionDoneMsg(_FromServer):
-    """To every user, once, when the session is over (every scripted move done), and again to a
+    """To every user, once, when the session is over (every scripted move done, or the game over), and again to a
     user who connects after: the session is then read-only. A client may stop streaming and exit."""
     type: Literal["session_done"] = "session_done"
     participant: str | None = None
@@ -204,6 +229,8 @@ class SessionDoneMsg(_FromServer):
     """From the first user's first move to the last user's last one."""
     reset_rate: float
     users: dict[str, UserFigures]
+    game: GameStatus | None = None
+    """A game's last status, with its ``result``, when the session followed one."""
 
 
 class ErrorMsg(_FromServer):

@@ -54,7 +54,7 @@ def test_state_users_are_typed_and_sent_as_before():
     assert msg.users["u2"].phase is Phase.RETURNING and msg.users["u2"].connected is False
     # a frame of before ``holding`` parses; sent again, it has the new field, null
     after = BEFORE.replace('"redirections":1}', '"redirections":1,"holding":null}').replace(
-        '"redirections":6}', '"redirections":6,"holding":null}')
+        '"redirections":6}}', '"redirections":6,"holding":null}},"game":null')
     assert after != BEFORE and msg.model_dump_json() == after
     built = StateMsg(props={"R1": (0.5, 0.5, 0.0)}, objects={"V1": (0.4, 0.5, 0.0)},
                      users={"u1": UserStatus(phase=Phase.RESET_PICK, connected=True, hand_real=(1.0, 0.2, 0.0),
