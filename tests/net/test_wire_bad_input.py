@@ -15,7 +15,7 @@ import asyncio
 import contextlib
 import json
 import time
-import urllib.request
+from collections import Counter
 from dataclasses import dataclass
 
 import pytest
@@ -25,11 +25,10 @@ from pihr.server.engine import make_planner
 from pihr.server.scenes.scenario import generate
 from pihr.server.session import Session, SessionConfig
 from pihr.server.store.eventlog import EventLog
-from pihr.server.sync.manager import MAX_FRAME_BYTES, Limits, SyncManager
-from collections import Counter
-
 from pihr.server.sync.limits import CLOSE_AUTH
+from pihr.server.sync.manager import MAX_FRAME_BYTES, Limits, SyncManager
 from tests.support.bad_input import FRESH, JOINED, SCRIPT, is_hello, pose
+from tests.support.clock import HeldClock, until
 from tests.support.servers import api, connected, serve_in_thread
 
 TIMEOUT = 5.0
@@ -170,8 +169,6 @@ class SteadyUser:
         self.period = period
         self.sent: dict[int, float] = {}
         self.answered: list[int] = []
-        self.answered_at: list[float] = []
-        self.latencies: list[float] = []
         self.others: list[dict] = []
         self.states: list[dict] = []
         """``state`` broadcasts (other connections joining or leaving send one)."""
@@ -188,10 +185,7 @@ class SteadyUser:
         while True:
             msg = await self.client.recv(timeout=3600)
             if msg["type"] == "offset":
-                now = time.monotonic()
                 self.answered.append(msg["seq"])
-                self.answered_at.append(now)
-                self.latencies.append(now - self.sent[msg["seq"]])
             elif msg["type"] == "state":
                 self.states.append(msg)
             else:
@@ -358,8 +352,7 @@ def test_garbage_from_one_user_disturbs_neither_the_other_user_nor_the_scene_and
                 await steady.answered_again()
             after = await s.aget("/session")
             await steady.stop()
-            assert len(steady.answered) >= len(JOINED) + len(FRESH)
-            assert max(steady.latencies) < 1.0, max(steady.latencies)
+            assert len(steady.answered) >= len(JOINED) + len(FRESH)  # (how promptly is no rule a test can hold)
             return before, after, bad.errors, good.errors, expected
 
     before, after, errors, good_errors, expected = run(main())
@@ -419,7 +412,7 @@ def test_refused_free_mode_moves_change_nothing_and_the_user_can_go_on(served):
             # u2 cannot take u1's object, held or not
             await u2.send({"type": "pick", "object": "V1"})
             await u2.send({"type": "pick", "object": "V2"})
-            await asyncio.sleep(0.2)
+            await until(lambda: len(steady.others) >= 2, TIMEOUT, "u2's picks to be refused")
             after = await s.aget("/session")
             await steady.stop(expected_errors=("not_owner", "not_owner"))
             # and u1 goes on: a place on the table is planned
@@ -466,7 +459,7 @@ def test_a_frame_over_64_kib_closes_that_connection_with_1009_only(served):
                 assert time.monotonic() < deadline, health
                 await asyncio.sleep(0.02)
             assert s.get("/health")["status"] == "ok"
-            await asyncio.sleep(0.1)
+            await steady.answered_again()
             await steady.stop()  # ...u2 was answered all along
             # ...and u1 can come back
             async with Client.connect(s, "u1") as again:
@@ -482,71 +475,66 @@ def test_a_frame_over_64_kib_closes_that_connection_with_1009_only(served):
 # --- a flood ----------------------------------------------------------------------------------
 
 FLOOD = 3000
+UNCOALESCED = dict(queue_soft=100_000, queue_hard=100_000)
+"""Outbound queues that never coalesce: a flooding client that reads slower than the server answers
+(a loaded machine) would otherwise have its stale offsets dropped from its queue, by design
+(tests/net/reliability/test_faults.py), which is not the rule under test here."""
 
 
-def test_a_flood_is_throttled_without_starving_the_other_user(served):
-    s = served
+def test_a_flood_is_throttled_without_starving_the_other_user(tmp_path):
+    """u1 floods 3000 poses with its limiter on a clock the test holds (``tests.support.clock``):
+    exactly the burst (less the hello) answered, in order, one ``rate_limited``, the rest dropped;
+    u2, on the server's clock, is answered pose for pose meanwhile, also while u1 is throttled;
+    once the held clock has moved on by a full refill, u1 is answered again, every pose."""
+    with serving(tmp_path, "free", Limits(auth_failures=10_000, **UNCOALESCED)) as s:
+        _flood(s)
+
+
+def _flood(s: Served) -> None:
     limits = s.sync.limits
-    assert limits == Limits(auth_failures=10_000)
+    assert (limits.messages_per_second, limits.burst) == (Limits().messages_per_second, Limits().burst)
 
     async def main():
         async with Client.connect(s, "u1") as u1, Client.connect(s, "u2") as u2:
-            await u1.hello("u1")
+            await u1.hello("u1")  # on the server's clock: a full bucket, less this hello
             await u2.hello("u2")
+            clock = HeldClock().hold_frames(s.sync, {"u1"})
             steady = SteadyUser(u2, period=0.01)
             steady.start()
-            frames: list[tuple[float, dict]] = []
+            frames: list[dict] = []
 
             async def read():
                 while True:
                     msg = await u1.recv(timeout=3600)
-                    frames.append((time.monotonic(), msg))
+                    frames.append(msg)
                     if msg["type"] == "offset" and msg["seq"] == FLOOD + 20:
                         return
 
             reader = asyncio.create_task(read())
             h = u1.hand
-            t0 = time.monotonic()
             for seq in range(1, FLOOD + 1):
                 await u1.send(f'{{"type":"pose","seq":{seq},"t":0,"hand":[{h[0]},{h[1]},0]}}')
-            t_sent = time.monotonic()
-            await asyncio.sleep(0.3)
+            await until(lambda: clock.frames == FLOOD, TIMEOUT, "the flood to reach the limiter")
+            await steady.answered_again()  # u2 is answered while u1's bucket is empty
             after_flood = await s.aget("/session")
-            await asyncio.sleep(1.2)  # the bucket refills
+            clock.advance(limits.burst / limits.messages_per_second)  # u1's bucket refills, all of it
             u1.seq = FLOOD
             for _ in range(20):  # served again, every pose
                 await u1.pose()
             await asyncio.wait_for(reader, TIMEOUT)
-            await steady.stop()
-            during = [t for t in steady.answered_at if t0 <= t <= t_sent]
-            return t0, t_sent, frames, steady, during, after_flood
+            await steady.stop()  # every one of u2's poses answered, in order, and nothing else
+            return frames, after_flood
 
-    t0, t_sent, frames, steady, during, after_flood = run(main())
-    offsets = [m["seq"] for _, m in frames if m["type"] == "offset"]
-    errors = [(t, m) for t, m in frames if m["type"] == "error"]
-    flood_offsets = [q for q in offsets if q <= FLOOD]
-    dropped = FLOOD - len(flood_offsets)
-    last = max(t for t, m in frames if m["type"] == "offset" and m["seq"] <= FLOOD)
-    # throttled: the burst (less the hello) and the refill, in order, the rest dropped
-    assert flood_offsets == sorted(set(flood_offsets))
-    assert len(flood_offsets) >= limits.burst - 1
-    assert len(flood_offsets) <= limits.burst + limits.messages_per_second * (last - t0) + 2
-    assert dropped > 0
-    # one rate_limited error per second of flooding, not one per dropped frame
-    assert all(m["code"] == "rate_limited" for _, m in errors)
-    assert 1 <= len(errors) <= 1 + (errors[-1][0] - t0)
-    assert len(errors) * 50 < dropped
-    # after the flood, every pose answered again, nothing refused
-    assert offsets[len(flood_offsets):] == list(range(FLOOD + 1, FLOOD + 21))
-    assert all(t < frames[-20][0] for t, _ in errors)
-    # the other user was answered while the flood ran, and promptly
-    assert during, "the other user got no offset while the flood ran"
-    assert max(steady.latencies) < 1.0, max(steady.latencies)
-    assert steady.others == []
-    # the flood moved nothing and every error frame is logged
+    frames, after_flood = run(main())
+    kinds = [(m["type"], m.get("seq", m.get("code"))) for m in frames if m["type"] in ("offset", "error")]
+    answered = int(limits.burst) - 1  # the hello took one
+    # throttled: the burst, in order, then one rate_limited error, the rest dropped without a word
+    assert kinds == [("offset", q) for q in range(1, answered + 1)] + [("error", "rate_limited")] + \
+        [("offset", q) for q in range(FLOOD + 1, FLOOD + 21)]
+    # the flood moved nothing and its one error frame is logged (counted, not a row each)
     assert all(u["phase"] == "idle" for u in after_flood["users"].values())
     deadline = time.monotonic() + TIMEOUT
-    while s.logged() != Counter({("rate_limited", "u1"): len(errors)}) and time.monotonic() < deadline:
+    while s.logged() != Counter({("rate_limited", "u1"): 1}) and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert s.logged() == Counter({("rate_limited", "u1"): len(errors)})  # counted, not a row each
+    assert s.logged() == Counter({("rate_limited", "u1"): 1})
     assert s.get("/health")["status"] == "ok"

@@ -13,7 +13,6 @@ import sqlite3
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 from pihr.clients.bot import ScriptedUser
@@ -42,8 +41,10 @@ class Server:
                                       "--admin-token", ADMIN_TOKEN],
                                      cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         tokens, lines = {}, []
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60  # (a bound on a hang: a loaded machine starts it slowly)
         while True:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"pihr serve exited ({self.proc.returncode}): {self.proc.stdout.read()}")
             assert time.monotonic() < deadline, f"pihr serve did not start: {lines}"
             try:
                 if get(self.port, "/health")["status"] == "ok":
@@ -65,26 +66,34 @@ class Server:
 
 
 async def play_through_crashes(server: Server, bots: list[ScriptedUser], kill_at: list[int], moves: int) -> list:
-    """Bots play; the server is SIGKILLed once the script reaches each cursor in ``kill_at``, then
+    """Bots play; the server is SIGKILLed once the script reaches each cursor in ``kill_at`` (and
+    every bot has joined in that life: its welcome, and so its ``join`` row, committed), then
     started again; bots reconnect. Returns what each bot heard, per server life."""
     heard: list[list[dict]] = []
     for life in range(len(kill_at) + 1):
         frames: list[dict] = []
         heard.append(frames)
+        joined: set[int] = set()
+
+        def hear(bot, m, frames=frames, joined=joined) -> None:
+            frames.append(m.model_dump(mode="json"))
+            if m.type == "welcome":
+                joined.add(id(bot))
+
         stop = asyncio.Event()
-        nets = [NetBot(f"ws://127.0.0.1:{server.port}/ws", b, speed=1.0,
-                       on_message=lambda bot, m: frames.append(m.model_dump(mode="json"))) for b in bots]
+        nets = [NetBot(f"ws://127.0.0.1:{server.port}/ws", b, speed=1.0, on_message=hear) for b in bots]
         tasks = [asyncio.create_task(n.run(stop)) for n in nets]
         target = kill_at[life] if life < len(kill_at) else None
         deadline = time.monotonic() + 60
         while True:
             assert time.monotonic() < deadline, "stuck"
             state = await asyncio.to_thread(get, server.port, "/session")
-            if target is not None and state["cursor"] >= target:
-                server.kill()
-                break
-            if state["done"]:
-                break
+            if len(joined) == len(bots):  # (the cursor may be past the target at once: not before the joins)
+                if target is not None and state["cursor"] >= target:
+                    server.kill()
+                    break
+                if state["done"]:
+                    break
             for t in tasks:
                 if t.done():
                     t.result()

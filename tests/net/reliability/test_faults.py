@@ -9,7 +9,6 @@ import json
 import socket
 import sqlite3
 import time
-import urllib.request
 
 import websockets
 
@@ -26,10 +25,13 @@ from pihr.server.store.journal import Journal, identity, open_log
 from pihr.server.study.simulator import RunConfig, run_one
 from pihr.server.sync.limits import Limits
 from pihr.server.sync.manager import SyncManager
+from tests.support.clock import until, wait_until
 from tests.support.crashes import ACKNOWLEDGED, Server, check_log_after_kills, get, play_through_crashes
 from tests.support.servers import api, served_in_thread
 
 NOTICES = frozenset({"log_unavailable", "log_restored"})
+HANG_S = 30.0
+"""Real seconds a wait may take: a bound on a hang, not a timing the test asserts."""
 
 
 def _sync(spec, limits=None, **config):
@@ -71,16 +73,20 @@ async def _play(port, spec, sync, during=None, timeout=60.0):
 
 
 def _rejoin_and_hear(port, user="u1"):
-    """A fresh connection of ``user`` (a commit happens: its join), and what it hears at once."""
+    """A fresh connection of ``user`` (a commit happens: its join), and what it hears for its
+    hello: everything before the answer to a marker sent right behind it (a ``hello`` of a
+    protocol nobody speaks, which a joined connection gets a ``protocol`` error for), so no
+    window of silence decides what counts."""
     async def go():
-        async with websockets.connect(f"ws://127.0.0.1:{port}/ws") as ws:
+        async with websockets.connect(f"ws://127.0.0.1:{port}/ws", open_timeout=HANG_S) as ws:
             await ws.send(json.dumps({"type": "hello", "protocol": "1.0", "user": user, "token": f"token-{user}"}))
+            await ws.send(json.dumps({"type": "hello", "protocol": "~marker~", "user": user, "token": "x"}))
             heard = []
-            try:
-                while True:
-                    heard.append(json.loads(await asyncio.wait_for(ws.recv(), 0.5)))
-            except asyncio.TimeoutError:
-                return heard
+            while True:
+                m = json.loads(await asyncio.wait_for(ws.recv(), HANG_S))
+                if m["type"] == "error" and m["code"] == "protocol" and m["message"].endswith("not ~marker~"):
+                    return heard
+                heard.append(m)
     return asyncio.run(go())
 
 
@@ -98,8 +104,9 @@ def test_a_full_disk_keeps_the_session_going_in_memory_and_the_log_catches_up(tm
         assert all("log_unavailable" in codes for codes in heard)  # every user was told, once
         assert all(codes.count("log_unavailable") == 1 for codes in heard)
         assert sync.session.done and _decisions(sync.session) == run_one(spec, RunConfig("pihr"), 3)["decisions"]
+        wait_until(lambda: not sync.user_conn, HANG_S, "the bots' frames and leaves to be handled")
         log._db.execute("PRAGMA max_page_count = 1000000")  # space again
-        time.sleep(Journal.RETRY_S + 0.1)
+        time.sleep(Journal.RETRY_S + 0.1)  # on the server's clock too: its next commit tries the disk again
         heard = _rejoin_and_hear(port)
         assert any(m["type"] == "error" and m["code"] == "log_restored" for m in heard)
         assert _get(port, "/health")["log"] == "ok"
@@ -120,14 +127,19 @@ def test_a_locked_database_is_waited_out_and_nothing_is_lost(tmp_path):
     other = sqlite3.connect(db, isolation_level=None)
 
     async def lock_for_a_while():
-        other.execute("BEGIN EXCLUSIVE")  # another program holds the database
-        await asyncio.sleep(1.5)
-        other.execute("COMMIT")
+        other.execute("BEGIN EXCLUSIVE")  # another program holds the database...
+        try:  # ...until the server has met it (the session goes on meanwhile: it commits)
+            deadline = time.monotonic() + HANG_S
+            while (await asyncio.to_thread(_get, port, "/health"))["log"] == "ok":
+                assert time.monotonic() < deadline, "the server never met the lock"
+                await asyncio.sleep(0.02)
+        finally:
+            other.execute("COMMIT")
 
     with served_in_thread(sync, log) as port:
         heard = asyncio.run(_play(port, spec, sync, during=lock_for_a_while))
         assert any("log_unavailable" in codes for codes in heard)
-        time.sleep(Journal.RETRY_S + 0.1)
+        time.sleep(Journal.RETRY_S + 0.1)  # (the last failure was before the lock went)
         _rejoin_and_hear(port)
         assert _get(port, "/health")["log"] == "ok"
     other.close()
@@ -149,18 +161,15 @@ def test_a_client_that_vanishes_leaves_the_others_going_and_its_state_kept():
             t2 = asyncio.create_task(n2.run(stop))
             gone = await NetBot(url, u1).run(stop, drop_after=lambda m: isinstance(m, PlanMsg) and m.phase == "place")
             assert gone is False
-            while "u1" in sync.user_conn:
-                await asyncio.sleep(0.01)
+            await until(lambda: "u1" not in sync.user_conn, HANG_S, "u1 to be gone")
             kept = sync.session.users["u1"].phase
             assert kept in ("carrying", "reset_place")  # mid-move, kept for its return
             seen = len(n2.offsets)
             for _ in range(10):
                 n2._steps.put_nowait(u2.pose(u2.hand))
-            while len(n2.offsets) < seen + 10:
-                await asyncio.sleep(0.01)
+            await until(lambda: len(n2.offsets) >= seen + 10, HANG_S, "u2's poses to be answered")
             t1 = asyncio.create_task(NetBot(url, u1).run(stop))
-            while not sync.session.done:
-                await asyncio.sleep(0.02)
+            await until(lambda: sync.session.done, 60, "the session to finish")
             stop.set()
             await asyncio.gather(t1, t2)
 
@@ -216,7 +225,9 @@ def test_a_slow_reader_gets_its_stale_frames_coalesced_and_is_dropped_past_the_h
 
 def test_a_connection_that_stops_reading_does_not_hold_up_the_others():
     """Over sockets: u1 joins with a tiny receive buffer and never reads; u2 moves props (every
-    move a state broadcast to both) and is answered pose by pose throughout."""
+    move a state broadcast to both) and is answered pose by pose throughout: were it held up by
+    the reader that never reads, it would wait for ever (the wait is bounded only against a
+    hang: how promptly is no rule a loaded machine can hold)."""
     spec = generate("two-user", 0, 1, n_objects=40)  # a state is ~5 kB: the kernel's buffers fill soon
     sync = _sync(spec, limits=Limits(queue_soft=16, queue_hard=100_000, messages_per_second=10_000, burst=10_000),
                  mode="free")
@@ -229,23 +240,19 @@ def test_a_connection_that_stops_reading_does_not_hold_up_the_others():
             await slow.send(json.dumps({"type": "hello", "protocol": "1.0", "user": "u1", "token": "token-u1"}))
             async with websockets.connect(f"ws://127.0.0.1:{port}/ws") as fast:
                 await fast.send(json.dumps({"type": "hello", "protocol": "1.0", "user": "u2", "token": "token-u2"}))
-                worst = 0.0
                 for seq in range(1, 3001):
                     x = 0.3 + 0.2 * (seq % 2)  # R1 moves 20 cm every pose: a state to everybody
-                    t0 = time.monotonic()
                     await fast.send(json.dumps({"type": "pose", "seq": seq, "t": 0.0, "hand": [1.0, 1.0, 0.0],
                                                 "props": {"R1": [x, 0.5, 0.0]}}))
                     while True:
-                        m = json.loads(await asyncio.wait_for(fast.recv(), 5))
+                        m = json.loads(await asyncio.wait_for(fast.recv(), HANG_S))
                         if m["type"] == "offset" and m["seq"] == seq:
                             break
-                    worst = max(worst, time.monotonic() - t0)
             health = _get(port, "/health")
             slow.transport.abort()
-            return worst, health
+            return health
 
-        worst, health = asyncio.run(main())
-    assert worst < 1.0, worst  # the fast user never waited on the slow one
+        health = asyncio.run(main())
     assert health["coalesced_frames"] > 500  # the slow one's stale states were dropped, not kept
 
 

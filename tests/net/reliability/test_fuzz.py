@@ -26,8 +26,9 @@ sends must parse with ``pihr.protocol.parse_server``. No connection may close ex
 stays ``ok`` and its thread alive. Every error frame is logged as one ``error`` event.
 
 The fuzz runs with generous flood limits (the default limiter drops frames, which would blur the
-one-error-per-bad-frame property); ``test_the_default_limiter_under_fuzz`` checks the default
-limiter lightly on its own.
+one-error-per-bad-frame property) and no hello timeout (see ``GENEROUS``);
+``test_the_default_limiter_under_fuzz`` checks the default limiter lightly on its own, on a clock
+the test holds.
 
 Four bugs this fuzzer found are fixed; the regression tests at the end replay their exact
 inputs. The fuzz itself still keeps valid coordinates on joined connections within ``ENVELOPE``
@@ -43,7 +44,6 @@ import json
 import math
 import re
 import time
-import urllib.request
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +60,7 @@ from pihr.server.scenes.scenario import generate
 from pihr.server.session import Session, SessionConfig
 from pihr.server.store.eventlog import EventLog
 from pihr.server.sync.manager import MAX_FRAME_BYTES, Limits, SyncManager
+from tests.support.clock import HeldClock, until
 from tests.support.servers import api, connected, serve_in_thread
 
 TIMEOUT = 10.0
@@ -149,6 +150,8 @@ def _string(schema: dict) -> st.SearchStrategy:
 def _from_schema(s: dict, name: str | None) -> st.SearchStrategy:
     if "const" in s:
         return st.just(s["const"])
+    if "enum" in s:
+        return st.sampled_from(s["enum"])
     if "anyOf" in s:
         return st.one_of([from_schema(x, name) for x in s["anyOf"]])
     kind = s.get("type")
@@ -572,7 +575,10 @@ def serving(tmp_path, mode: str, limits: Limits | None):
         log.close()
 
 
-GENEROUS = Limits(messages_per_second=1e6, burst=1e6)
+GENEROUS = Limits(messages_per_second=1e6, burst=1e6, hello_timeout_s=3600.0)
+"""The fuzz's limits: no flood limit, and no hello timeout either: connections C and D never join,
+and are opened again only after a terminal frame, which may be many rounds (on a loaded machine
+more than the default 10 s) away. The timeouts are ``test_limits.py``'s."""
 
 
 class Violation(AssertionError):
@@ -920,9 +926,12 @@ def limiter_frames(draw):
 
 
 def test_the_default_limiter_under_fuzz(tmp_path, report_figures):
-    """1200 fuzz frames back to back on a joined connection of a server with the default limits:
-    the first burst's worth answered one for one, in order, the rest a subsequence, one
-    ``rate_limited`` per second of flooding; after the bucket refills, every frame answered."""
+    """1200 fuzz frames back to back on a joined connection of a server with the default flood
+    limits, the limiter on a clock the test holds (``tests.support.clock``): the burst's worth answered
+    one for one, in order, then one ``rate_limited`` and every other frame dropped unanswered;
+    once the clock has moved on by a full refill, every frame answered again. Exact counts: the
+    server's speed, on a loaded machine too, changes none of them (the rule itself, on other
+    clocks, is ``tests/sync/test_bad_input.py``'s)."""
     drawn: list[list[Frame]] = []
 
     @given(limiter_frames())
@@ -937,42 +946,38 @@ def test_the_default_limiter_under_fuzz(tmp_path, report_figures):
     figures = Figures()
 
     async def main(served: Served):
+        limits = served.sync.limits
+        clock = HeldClock().hold_frames(served.sync, {"u1"})
         conn = Conn(served, "A", "u1", figures)
         conn.rate_limited_ok = True
-        await conn.open()
-        limits = served.sync.limits
+        await conn.open()  # the hello (a full bucket, less one), then the check's pose and marker, held
+        before = clock.frames
         owed: list[tuple] = []
-        t0 = time.monotonic()
         for f in frames:
             owed += await conn.send(f)
-        got, limited = [], []
-        t_last = t0
-        with contextlib.suppress(asyncio.TimeoutError):
-            while True:
-                item = conn.received(await asyncio.wait_for(conn.ws.recv(), 1.0))
-                if item is None:
-                    continue
-                t_last = time.monotonic()  # (the server answers up to here: its bucket refills meanwhile)
-                if item[:2] == ("error", "rate_limited"):
-                    limited.append(t_last)
-                else:
-                    got.append(item[:2])
-        # answered in order: the first burst (less the join and the check) in full, then a subsequence
-        first = int(limits.burst) - 3
-        assert got[:first] == owed[:first]
-        it = iter(owed)
-        assert all(any(g == o for o in it) for g in got), "answers out of order"
-        assert len(got) <= limits.burst + limits.messages_per_second * (t_last - t0) + 2
-        assert len(got) < len(owed), "nothing was dropped"
-        assert 1 <= len(limited) <= 1 + (t_last - t0)
-        await asyncio.sleep(limits.burst / limits.messages_per_second + 0.2)  # the bucket refills
+        await until(lambda: clock.frames == before + len(frames), TIMEOUT, "the flood to reach the limiter")
+        first = int(limits.burst) - 3  # what the hello, the pose and the marker left in the bucket
+        assert len(owed) == len(frames) > first  # one answer owed each: more than the bucket holds
+        got: list[tuple] = []
+        while len(got) < first + 1:
+            item = conn.received(await asyncio.wait_for(conn.ws.recv(), TIMEOUT))
+            if item is not None:
+                got.append(item[:2])
+        # answered in order up to the empty bucket, then one error; the rest dropped without a word
+        # (an answer to any of them would come before the next burst's, which ``burst`` checks)
+        assert got == owed[:first] + [("error", "rate_limited")]
+        clock.advance(limits.burst / limits.messages_per_second)  # the bucket refills, all of it
         await conn.burst(frames[:200], None)  # every frame answered again, no rate_limited
         await conn.close()
-        return len(owed), len(got), len(limited)
+        return len(owed), first, 1
 
     t0 = time.monotonic()
-    with serving(tmp_path, "free", None) as served:
-        assert served.sync.limits.burst == Limits().burst
+    # the default limiter; outbound queues that never coalesce (the flood is sent before a byte is
+    # read: on a loaded machine its answers could pile up past ``queue_soft``, and a slow reader's
+    # stale offsets are dropped by design, see tests/net/reliability/test_faults.py)
+    with serving(tmp_path, "free", Limits(queue_soft=100_000, queue_hard=100_000)) as served:
+        limits = served.sync.limits
+        assert (limits.messages_per_second, limits.burst) == (Limits().messages_per_second, Limits().burst)
         sent, answered, limited = asyncio.run(asyncio.wait_for(main(served), 60))
         alive(served)
     figures.errors["rate_limited"] = limited
@@ -997,20 +1002,41 @@ def test_every_client_schema_has_a_strategy():
 
 # --- regressions: bugs the fuzzer found (fixed), replayed with their exact inputs ----------------
 
+DECIDED = ("pick", "place")
+"""Frames whose answer (a plan, or the session's error) is decided apart, in the planner thread."""
+
+
 def _steps(served: Served, frames: list[dict]) -> list[list]:
-    """Send each frame on a fresh u1 connection, collecting what comes back after each."""
+    """Send each frame on a fresh u1 connection, collecting what comes back after each. A step ends
+    at the answer to a marker sent right behind its frame (a ``hello`` of a protocol nobody speaks:
+    on a joined connection, a ``protocol`` error that names it, left out here), and a pick or place
+    only once its plan or error came too: no window of silence decides which step a frame is of."""
     async def main():
         out = []
         async with websockets.connect(served.url, max_size=None, open_timeout=TIMEOUT) as ws:
-            for f in [{"type": "hello", "protocol": PROTOCOL_VERSION, "user": "u1", "token": TOKENS["u1"]}] + frames:
+            hello = {"type": "hello", "protocol": PROTOCOL_VERSION, "user": "u1", "token": TOKENS["u1"]}
+            for n, f in enumerate([hello] + frames):
+                marker = f"~step {n}~"
                 await ws.send(json.dumps(f))
-                got = []
-                with contextlib.suppress(asyncio.TimeoutError):
-                    while True:
-                        got.append(await asyncio.wait_for(ws.recv(), 0.3))
+                await ws.send(json.dumps({"type": "hello", "protocol": marker, "user": "u1", "token": "x"}))
+                got, marked, decided = [], False, f["type"] not in DECIDED
+                while not (marked and decided):
+                    raw = await asyncio.wait_for(ws.recv(), TIMEOUT)
+                    msg = json.loads(raw)
+                    if msg["type"] == "error" and msg["code"] == "protocol" and msg["message"].endswith(marker):
+                        marked = True
+                        continue
+                    decided = decided or msg["type"] in ("plan", "error")
+                    got.append(raw)
                 out.append(got)
         return out
-    return asyncio.run(asyncio.wait_for(main(), 30))
+    return asyncio.run(asyncio.wait_for(main(), 60))
+
+
+def _kinds(step: list) -> list[str]:
+    """The frames of a step a frame is owed, in order: side frames (a ``state`` refresh of the
+    hands, say) may come at any time and are left out."""
+    return [t for t in (json.loads(a)["type"] for a in step) if t not in SIDE_FRAMES]
 
 
 FAR_POSE = {"type": "pose", "seq": 1, "t": 0.0, "hand": [10000.0, 10000.0, 0.0]}
@@ -1031,9 +1057,12 @@ def test_a_virtual_hand_past_the_bound_neither_kills_the_connection_nor_locks_th
         answers = _steps(served, [FAR_POSE, {"type": "pick", "object": "V1"}, NEAR_BOUND_POSE,
                                   {"type": "grabbed"}, {"type": "place", "target": [1.0, 1.0, 0.0]},
                                   {"type": "pose", "seq": 3, "t": 0.0, "hand": [1.0, 1.0, 0.0]}])
-        assert [json.loads(a)["type"] for a in answers[-1]] == ["offset"], answers[-2:]
+        assert _kinds(answers[-1]) == ["offset"], answers[-2:]
+        assert [m["seq"] for m in map(json.loads, answers[-1]) if m["type"] == "offset"] == [3]
+        for raw in (a for step in answers for a in step):
+            parse_server(raw)
         again = _steps(served, [{"type": "pose", "seq": 4, "t": 0.0, "hand": [1.0, 1.0, 0.0]}])
-        assert [json.loads(a)["type"] for a in again[0]][:1] == ["welcome"]
+        assert _kinds(again[0])[:1] == ["welcome"] and _kinds(again[1]) == ["offset"]
         alive(served)
 
 
@@ -1051,6 +1080,6 @@ def test_a_user_who_left_while_holding_a_prop_can_join_again(tmp_path):
             assert time.monotonic() < deadline
             time.sleep(0.01)
         again = _steps(served, [{"type": "pose", "seq": 1, "t": 0.0, "hand": [1.0, 1.0, 0.0]}])
-        assert [json.loads(a)["type"] for a in again[0]][:1] == ["welcome"], again
-        assert [json.loads(a)["type"] for a in again[1]] == ["offset"], again
+        assert _kinds(again[0])[:1] == ["welcome"], again
+        assert _kinds(again[1]) == ["offset"], again
         alive(served)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import time
 
 import pytest
 import websockets
@@ -15,6 +14,7 @@ from pihr.server.scenes.scenario import generate
 from pihr.server.session import Session, SessionConfig
 from pihr.server.sync.limits import CLOSE_FULL, CLOSE_TIMEOUT, Limits
 from pihr.server.sync.manager import SyncManager
+from tests.support.clock import WATCHDOG_NAP_S, HeldClock, until
 from tests.support.servers import served_in_thread
 
 
@@ -28,33 +28,65 @@ def _hello(user: str) -> str:
     return json.dumps({"type": "hello", "protocol": "1.0", "user": user, "token": f"token-{user}"})
 
 
-async def _closed_code(ws, timeout: float) -> int | None:
-    try:
+def _pose(seq: int) -> str:
+    return json.dumps({"type": "pose", "seq": seq, "t": 0.0, "hand": [1, 1, 0]})
+
+
+async def _offset(ws, seq: int) -> None:
+    """Wait for the offset of pose ``seq`` (broadcast states in between are skipped)."""
+    while (m := json.loads(await asyncio.wait_for(ws.recv(), HANG_S)))["type"] != "offset":
+        pass
+    assert m["seq"] == seq, m
+
+
+async def _close_of(ws) -> tuple[int | None, str]:
+    """The close code and reason the server ends ``ws`` with (frames before it are skipped)."""
+    with pytest.raises(websockets.ConnectionClosed) as closed:
         while True:
-            await asyncio.wait_for(ws.recv(), timeout)
-    except websockets.ConnectionClosed as e:
-        return e.rcvd.code if e.rcvd else None
+            await asyncio.wait_for(ws.recv(), HANG_S)
+    rcvd = closed.value.rcvd
+    return (rcvd.code, rcvd.reason) if rcvd else (None, "")
 
 
-def test_no_hello_and_silence_are_closed_with_4408_and_the_user_is_kept():
+HANG_S = 30.0
+"""Real seconds any one wait may take: only a bound on a hang, never a timing the test asserts."""
+
+
+def test_no_hello_and_silence_are_closed_with_4408_and_the_user_is_kept(monkeypatch):
+    """On the app's clock, held by the test (``tests.support.clock``): a connection that says no
+    hello is closed once the clock is past its hello deadline, not before; a joined one that keeps
+    talking stays open past the idle timeout, and once silent is closed when the clock is past
+    its last frame plus the idle timeout, not before; the user's state is kept."""
+    clock = HeldClock(100.0).hold_app(monkeypatch)
     sync = _sync(Limits(hello_timeout_s=0.4, idle_timeout_s=0.8))
     with served_in_thread(sync) as port:
         async def main():
             url = f"ws://127.0.0.1:{port}/ws"
-            async with websockets.connect(url) as mute:  # never says hello
-                t0 = time.monotonic()
-                assert await _closed_code(mute, 5) == CLOSE_TIMEOUT
-                assert 0.35 < time.monotonic() - t0 < 3
-            async with websockets.connect(url) as quiet:
+            async with websockets.connect(url) as mute, websockets.connect(url) as quiet:  # opened at 0
+                await until(lambda: len(sync.admission.pending) == 2, HANG_S, "both connections opened")
                 await quiet.send(_hello("u1"))
-                for seq in range(1, 4):  # talking keeps it open past the idle timeout...
-                    await asyncio.sleep(0.4)
-                    await quiet.send(json.dumps({"type": "pose", "seq": seq, "t": 0.0, "hand": [1, 1, 0]}))
+                await until(lambda: "u1" in sync.user_conn, HANG_S, "u1 to join")
+                clock.advance(0.39)
+                await quiet.send(_pose(1))  # its last frame at 0.39
+                await _offset(quiet, 1)
+                await asyncio.sleep(WATCHDOG_NAP_S)  # the watchdogs looked: just before the hello deadline
+                assert len(sync.admission.pending) == 1 and "u1" in sync.user_conn  # neither closed
+                clock.advance(0.02)  # 0.41: past the mute one's hello deadline
+                assert await _close_of(mute) == (CLOSE_TIMEOUT, "no hello within 0.4 s")
+                for seq in range(2, 5):  # talking keeps it open past the idle timeout...
+                    clock.advance(0.4)
+                    await quiet.send(_pose(seq))
+                    await _offset(quiet, seq)
+                # ...at 1.61, its last frame
+                await asyncio.sleep(WATCHDOG_NAP_S)
                 assert "u1" in sync.user_conn
-                t0 = time.monotonic()
-                assert await _closed_code(quiet, 5) == CLOSE_TIMEOUT  # ...silence closes it
-                assert 0.7 < time.monotonic() - t0 < 3
-            assert "u1" not in sync.user_conn and sync.session.users["u1"].hand_real[0] == 1.0  # state kept
+                clock.advance(0.79)  # 2.40: 0.79 s of silence
+                await asyncio.sleep(WATCHDOG_NAP_S)
+                assert "u1" in sync.user_conn
+                clock.advance(0.02)  # 2.42: silent for longer than the idle timeout
+                assert await _close_of(quiet) == (CLOSE_TIMEOUT, "idle for 0.8 s")
+            await until(lambda: "u1" not in sync.user_conn, HANG_S, "u1 to leave")
+            assert sync.session.users["u1"].hand_real[0] == 1.0  # state kept
 
         asyncio.run(main())
 
@@ -67,41 +99,36 @@ def test_connections_over_the_cap_are_closed_at_once():
             async with websockets.connect(url) as a, websockets.connect(url) as b:
                 await a.send(_hello("u1"))
                 await b.send(_hello("u2"))
+                await until(lambda: len(sync.user_conn) == 2, HANG_S, "both users to join")  # the cap is reached
                 async with websockets.connect(url) as c:
-                    assert await _closed_code(c, 5) == CLOSE_FULL
-                await a.send(json.dumps({"type": "pose", "seq": 1, "t": 0.0, "hand": [1, 1, 0]}))
-                while True:  # the two inside are unaffected
-                    m = json.loads(await asyncio.wait_for(a.recv(), 5))
-                    if m["type"] == "offset":
-                        break
+                    assert (await _close_of(c))[0] == CLOSE_FULL
+                await a.send(_pose(1))
+                await _offset(a, 1)  # the two inside are unaffected
+            await until(lambda: not sync.user_conn, HANG_S, "both users to leave")
             async with websockets.connect(url) as d:  # room again once they left
                 await d.send(_hello("u1"))
-                assert json.loads(await asyncio.wait_for(d.recv(), 5))["type"] == "welcome"
+                assert json.loads(await asyncio.wait_for(d.recv(), HANG_S))["type"] == "welcome"
 
         asyncio.run(main())
 
 
 def test_the_keepalive_ping_drops_a_peer_that_went_silent_at_the_tcp_level():
     """The client stops reading (its process hung, say): no pong comes back to the server's ping,
-    and the server drops the connection within ping_interval + ping_timeout, keeping the user."""
-    sync = _sync(Limits(ping_interval_s=0.3, ping_timeout_s=0.3, idle_timeout_s=60))
+    and the server drops the connection, keeping the user. The ``websockets`` keep-alive runs on
+    the event loop's real clock, so no timing is asserted: with the idle timeout at an hour, only
+    the ping (every 0.3 s, 0.3 s for its pong) can drop it within the wait's bound."""
+    sync = _sync(Limits(ping_interval_s=0.3, ping_timeout_s=0.3, idle_timeout_s=3600))
     with served_in_thread(sync) as port:
         async def main():
             ws = await websockets.connect(f"ws://127.0.0.1:{port}/ws", ping_interval=None)
             await ws.send(_hello("u1"))
-            await asyncio.sleep(0.2)
+            assert json.loads(await asyncio.wait_for(ws.recv(), HANG_S))["type"] == "welcome"
             assert "u1" in sync.user_conn
             ws.transport.pause_reading()  # pings are no longer read, so never answered
-            t0 = time.monotonic()
-            while "u1" in sync.user_conn:
-                assert time.monotonic() - t0 < 5, "the dead peer was not dropped"
-                await asyncio.sleep(0.05)
-            gone = time.monotonic() - t0
+            await until(lambda: "u1" not in sync.user_conn, HANG_S, "the dead peer to be dropped")
             ws.transport.abort()
-            return gone
 
-        gone = asyncio.run(main())
-    assert gone < 2.0
+        asyncio.run(main())
 
 
 def test_limits_are_checked_and_reach_uvicorn_and_the_cli():
