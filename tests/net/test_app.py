@@ -161,8 +161,9 @@ def test_a_user_who_vanishes_mid_move_gets_the_state_back_and_the_other_goes_on(
 
 
 def test_free_mode_two_users_at_once_with_one_dropping_out(tmp_path):
-    """Free mode: both users move their own pieces at the same time; u1 vanishes mid-move and comes
-    back; u2 finishes its moves meanwhile; every piece ends where its user put it."""
+    """Free mode: u1 vanishes mid-move; u2 then makes all its moves while u1 is away (its session goes
+    on, u1's state kept); u1 comes back and finishes; every piece ends where its user put it. (u2
+    starts once u1 is gone, so that "meanwhile" does not depend on how fast either bot runs.)"""
     spec = generate("two-user", 4, 1)
     session = Session(spec, make_planner("pihr", spec.thresholds), SessionConfig(strategy="weighted", mode="free"))
     sync = SyncManager(session, {u.id: f"token-{u.id}" for u in spec.users})
@@ -178,12 +179,12 @@ def test_free_mode_two_users_at_once_with_one_dropping_out(tmp_path):
 
     async def main():
         stop = asyncio.Event()
-        n2 = NetBot(url, bots["u2"])
-        t2 = asyncio.create_task(n2.run(stop))
         n1 = NetBot(url, bots["u1"])
         assert await n1.run(stop, drop_after=lambda m: isinstance(m, PlanMsg) and m.phase == "place"
                             and bots["u1"].free_next == 1) is False
+        await _wait(lambda: "u1" not in sync.user_conn)
         away = sync.session.users["u2"].stats["moves"]
+        t2 = asyncio.create_task(NetBot(url, bots["u2"]).run(stop))
         await _wait(lambda: sync.session.users["u2"].stats["moves"] == 4)  # u2 goes on alone
         assert "u1" not in sync.user_conn and sync.session.users["u1"].phase != "idle"
         t1 = asyncio.create_task(NetBot(url, bots["u1"]).run(stop))
@@ -197,7 +198,7 @@ def test_free_mode_two_users_at_once_with_one_dropping_out(tmp_path):
     finally:
         server.should_exit = True
         thread.join(10)
-    assert away < 4
+    assert away == 0
     s = sync.session
     for u, ms in moves.items():
         last = {}
