@@ -8,6 +8,10 @@ per run instead). Then the oracle's bound as its beam widens (scene U, T2).
 
     python bench/ahead.py --seeds 50 --out runs/bench          # the whole study
     python bench/ahead.py --quick                                 # a smoke run
+    python bench/ahead.py --seeds 50 --dask tcp://10.0.0.5:8786  # the study's runs on a Dask cluster
+
+With ``--dask`` the study's and the beam sweep's runs go to a Dask cluster's workers, with the same
+reset rates; ``--timing`` stays in this process (docs/results.md, "Sweeps on a Dask cluster").
 
 Goals (issue 8): expected below PIHR at every threshold; look-ahead within 10% of the oracle; each
 within one 90 Hz frame (11 ms) per decision; look-ahead k = 3 under 0.22 and expected under 0.38
@@ -29,6 +33,7 @@ REPO = Path(__file__).resolve().parent.parent
 from pihr.bench.charts import write_doc
 from pihr.server.engine import Thresholds
 from pihr.server.runtime import limit_threads, tune_allocator
+from pihr.server.study.simulator import cluster
 from pihr.server.study.simulator.runner import GeneratedScene, RunConfig, run_many
 
 METHODS = ("cc1", "pihr", "expected", "lookahead1", "lookahead2", "lookahead3", "oracle")
@@ -60,9 +65,10 @@ def cell(runs: list[dict]) -> dict:
 
 
 def study(seeds: int, beam: int, workers: int | None, scenes=SCENES, thresholds=THRESHOLDS,
-          only: list[tuple[str, str]] | None = None, checkpoint: Path | None = None) -> list[dict]:
+          only: list[tuple[str, str]] | None = None, checkpoint: Path | None = None,
+          dask: str | None = None) -> list[dict]:
     """Every (scene, threshold), or those in ``only``, in that order; each row written to
-    ``checkpoint`` (JSON) as soon as it is done."""
+    ``checkpoint`` (JSON) as soon as it is done. ``dask``: the runs on that Dask scheduler's workers."""
     rows = []
     moves_of = dict(scenes)
     cells = only or [(kind, th) for kind, _ in scenes for th in thresholds]
@@ -71,7 +77,7 @@ def study(seeds: int, beam: int, workers: int | None, scenes=SCENES, thresholds=
         t0 = time.monotonic()
         cfgs = configs(kind, beam)
         runs = run_many(GeneratedScene(kind, moves, Thresholds.preset(th)), cfgs, range(seeds), workers=workers,
-                        progress=False)
+                        progress=False, dask=dask)
         row = {"scene": kind, "threshold": th, "moves": moves, "seeds": seeds, "methods": {}}
         for i, c in enumerate(cfgs):
             row["methods"][c.method] = cell(runs[i * seeds:(i + 1) * seeds])
@@ -95,11 +101,11 @@ def _line(row: dict) -> str:
 
 
 def beam_sweep(seeds: int, beams: list[int], workers: int | None, kind: str = "U", threshold: str = "T2",
-               moves: int | None = None) -> list[dict]:
+               moves: int | None = None, dask: str | None = None) -> list[dict]:
     """The oracle's bound as its beam widens, on the same seeds."""
     moves = moves or dict(SCENES)[kind]
     runs = run_many(GeneratedScene(kind, moves, Thresholds.preset(threshold)), [RunConfig("oracle", beam=b) for b in beams],
-                    range(seeds), workers=workers, progress=False)
+                    range(seeds), workers=workers, progress=False, dask=dask)
     out = []
     for i, b in enumerate(beams):
         rs = runs[i * seeds:(i + 1) * seeds]
@@ -296,9 +302,18 @@ def main(argv=None) -> int:
                    help="also time the decisions of this many seeds per cell quietly (fastest of 3 each)")
     p.add_argument("--merge", nargs="+", type=Path, default=None,
                    help="combine the rows (and sweep) of these ahead JSON files instead of running")
+    cluster.add_argument(p)
     args = p.parse_args(argv)
+    cluster.check_workers(p, args)
     tune_allocator()
     limit_threads()
+    try:
+        return _main(args, argv)
+    except cluster.ClusterError as e:
+        raise SystemExit(f"ahead.py: {e}") from None
+
+
+def _main(args: argparse.Namespace, argv) -> int:
     t0 = time.monotonic()
     if args.merge:
         parts = [json.loads(p.read_text()) for p in args.merge]
@@ -307,14 +322,14 @@ def main(argv=None) -> int:
         sweep = next((d["beam_sweep"] for d in parts if d.get("beam_sweep")), [])
     elif args.quick:
         small = (("U", 6), ("C", 6), ("TWO-USER", 3))
-        rows = study(2, 4, args.workers, small, ("T2",))
-        sweep = beam_sweep(2, [1, 4], args.workers, moves=6)
+        rows = study(2, 4, args.workers, small, ("T2",), dask=args.dask)
+        sweep = beam_sweep(2, [1, 4], args.workers, moves=6, dask=args.dask)
     else:
         only = [tuple(c.split(":")) for c in args.rows.split(",")] if args.rows else None
         rows = study(args.seeds, args.beam, args.workers, only=only,
-                     checkpoint=args.out / f"{args.name}.partial.json")
+                     checkpoint=args.out / f"{args.name}.partial.json", dask=args.dask)
         sweep = [] if args.no_sweep else beam_sweep(args.sweep_seeds, [int(b) for b in args.sweep.split(",")],
-                                                    args.workers)
+                                                    args.workers, dask=args.dask)
     if args.timing:
         quiet = timing(args.timing)
     elif args.merge:

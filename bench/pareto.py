@@ -7,6 +7,9 @@ cm), RATIO_D (0.5–1.0), RATIO_R (0.3–0.8) and K (8–64); CC1 and CC2 as the
 expected-reset planner, the look-ahead k = 1..3, and the look-ahead k = 3 with beams 2, 4, 10.
 
     python bench/pareto.py --seeds 30 --out runs/bench
+
+With ``--dask ADDRESS`` the runs go to a Dask cluster's workers: the reset rates are the local
+pool's, the decision times the workers' machines' (docs/results.md, "Sweeps on a Dask cluster").
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ REPO = Path(__file__).resolve().parent.parent
 from pihr.bench.charts import write_doc
 from pihr.server.engine import EngineSettings, Thresholds
 from pihr.server.runtime import limit_threads, tune_allocator
+from pihr.server.study.simulator import cluster
 from pihr.server.study.simulator.runner import GeneratedScene, RunConfig, run_many
 
 DEFAULTS = EngineSettings()
@@ -63,12 +67,13 @@ def pareto_front(xs, ys) -> list[int]:
     return sorted(idx, key=lambda i: xs[i])
 
 
-def run(seeds: int, moves: int, workers: int | None, scene: str = "U", threshold: str = "T2") -> dict:
+def run(seeds: int, moves: int, workers: int | None, scene: str = "U", threshold: str = "T2",
+        dask: str | None = None) -> dict:
     grid = settings_grid()
     factory = GeneratedScene(scene, moves, Thresholds.preset(threshold))
     seed_list = list(range(seeds))
     t0 = time.monotonic()
-    runs = run_many(factory, [c for _, _, c in grid], seed_list, workers=workers, progress=False)
+    runs = run_many(factory, [c for _, _, c in grid], seed_list, workers=workers, progress=False, dask=dask)
     points = []
     for k, (label, family, config) in enumerate(grid):
         rs = runs[k * seeds:(k + 1) * seeds]
@@ -132,10 +137,15 @@ def main(argv=None) -> int:
     p.add_argument("--moves", type=int, default=50)
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
+    cluster.add_argument(p)
     args = p.parse_args(argv)
+    cluster.check_workers(p, args)
     tune_allocator()
     limit_threads()
-    doc = run(args.seeds, args.moves, args.workers)
+    try:
+        doc = run(args.seeds, args.moves, args.workers, dask=args.dask)
+    except cluster.ClusterError as e:
+        raise SystemExit(f"pareto.py: {e}") from None
     write_doc(doc, args.out, "pareto", "pareto.py", argv)
     chart(doc, args.out / "pareto.png")
     for q in doc["points"]:

@@ -13,6 +13,10 @@ slowest decision is kept against ``--decision-bound``. Whatever breaks one of th
 under ``problems`` in the JSON, and the script exits 1.
 
     python bench/stability.py --seeds 20 --out runs/bench
+    python bench/stability.py --seeds 20 --out runs/bench --dask tcp://10.0.0.5:8786   # on a Dask cluster
+
+On a cluster (``--dask``) the runs go to its workers with the same time bound each, and the figures
+are the local pool's (docs/results.md, "Sweeps on a Dask cluster").
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ REPO = Path(__file__).resolve().parent.parent
 from pihr.bench.charts import write_doc
 from pihr.server.engine import Thresholds
 from pihr.server.scenes.scenario import generate
+from pihr.server.study.simulator import cluster
 from pihr.server.study.simulator.runner import RunConfig, _worker_setup, run_one
 from pihr.server.study.simulator.user_model import UserModel
 
@@ -90,12 +95,20 @@ def cells() -> list[Cell]:
     return out
 
 
-def run(seeds: int, moves: int, workers: int | None, job_timeout: float, decision_bound: float) -> dict:
+def _pool(workers: int | None, dask: str | None):
+    """The local process pool, or the executor of the Dask cluster at ``dask`` (the same futures)."""
+    if dask:
+        return cluster.executor(dask, setup=_worker_setup)
+    return ProcessPoolExecutor(max_workers=workers or os.cpu_count(), initializer=_worker_setup)
+
+
+def run(seeds: int, moves: int, workers: int | None, job_timeout: float, decision_bound: float,
+        dask: str | None = None) -> dict:
     todo = [(cell, m, s) for cell in cells() for m in METHODS for s in range(seeds)]
     results: dict[tuple, list] = {}
     problems: list[dict] = []
     t0 = time.monotonic()
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count(), initializer=_worker_setup) as pool:
+    with _pool(workers, dask) as pool:
         futures = [(cell, m, s, pool.submit(_job, (cell.conditions(), m, s, moves))) for cell, m, s in todo]
         for cell, m, s, fut in futures:
             key = (cell.sweep, json.dumps(cell.values, sort_keys=True), m)
@@ -197,9 +210,14 @@ def main(argv=None) -> int:
     p.add_argument("--job-timeout", type=float, default=120.0, help="seconds one run may take before it is a hang")
     p.add_argument("--decision-bound", type=float, default=250.0, help="ms a decision may take")
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
+    cluster.add_argument(p)
     args = p.parse_args(argv)
+    cluster.check_workers(p, args)
     _worker_setup()
-    doc = run(args.seeds, args.moves, args.workers, args.job_timeout, args.decision_bound)
+    try:
+        doc = run(args.seeds, args.moves, args.workers, args.job_timeout, args.decision_bound, dask=args.dask)
+    except cluster.ClusterError as e:
+        raise SystemExit(f"stability.py: {e}") from None
     write_doc(doc, args.out, "stability", "stability.py", argv)
     chart(doc, args.out / "stability.png")
     for r in doc["cells"]:

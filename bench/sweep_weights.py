@@ -2,7 +2,7 @@
 values: sweep them, keep the best, publish the sweep).
 
     python bench/sweep_weights.py [--seeds 30] [--threshold T2] [--json runs/bench/sweep_weights.json]
-                                  [--markdown docs/weights-sweep.md]
+                                  [--markdown docs/weights-sweep.md] [--dask tcp://10.0.0.5:8786]
 
 Every cell runs the same seeds (scene and script) as every other; cells are ranked by the mean
 reset rate over seeds, ties by hand distance per move. Equivalent and ownership run beside them
@@ -23,7 +23,7 @@ import numpy as np
 from pihr.server.engine import Thresholds
 from pihr.server.engine.strategies import WeightedParams
 from pihr.server.runtime import tune_allocator
-from pihr.server.study.simulator import RunConfig, run_many
+from pihr.server.study.simulator import RunConfig, cluster, run_many
 from pihr.server.study.simulator.runner import GeneratedScene
 
 W1 = (0.3, 0.5, 0.8)
@@ -42,7 +42,15 @@ def main() -> int:
     ap.add_argument("--markdown", type=Path, default=None)
     ap.add_argument("--confirm-seeds", type=int, default=100,
                     help="re-run the best cells and the design's defaults on this many fresh seeds")
+    cluster.add_argument(ap)
     args = ap.parse_args()
+
+    def sweep(cfgs: list[RunConfig], on: range) -> list[dict]:
+        try:
+            return run_many(factory, cfgs, on, progress=False, dask=args.dask)
+        except cluster.ClusterError as e:
+            raise SystemExit(f"sweep_weights.py: {e}") from None
+
     tune_allocator()
     factory = GeneratedScene("TWO-USER", args.moves, Thresholds.preset(args.threshold))
     seeds = range(args.seeds)
@@ -50,7 +58,7 @@ def main() -> int:
     configs = [RunConfig("pihr", "weighted", weighted=c, named_strategy=True) for c in cells]
     refs = [RunConfig("pihr", s, named_strategy=True) for s in ("equivalent", "ownership")]
     t0 = time.perf_counter()
-    runs = run_many(factory, configs + refs, seeds, progress=False)
+    runs = sweep(configs + refs, seeds)
     elapsed = time.perf_counter() - t0
     per = len(seeds)
     rows = []
@@ -71,7 +79,7 @@ def main() -> int:
     top = weighted[0]
     extra = [WeightedParams(), WeightedParams(top["w1"], top["w2"], 1.0)]
     confirm_cfgs = [RunConfig("pihr", "weighted", weighted=c, named_strategy=True) for c in picks + extra] + refs
-    confirm_runs = run_many(factory, confirm_cfgs, fresh, progress=False)
+    confirm_runs = sweep(confirm_cfgs, fresh)
     confirm = []
     n = len(fresh)
     for i, cfg in enumerate(confirm_cfgs):

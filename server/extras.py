@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib.util
 
 EXTRAS = {"study": ("pandas", "pingouin", "matplotlib"), "tracker": ("openvr",), "tls": ("cryptography",),
-          "fast": ("numba",)}
+          "fast": ("numba",), "cluster": ("dask",)}
 """Each extra of pyproject.toml and the modules a command needs it for (``fast``: none needs it; the
 engine's kernels use it when it is there and asked for, server/engine/kernels.py)."""
 

@@ -56,6 +56,10 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise", type=float, default=0.0, help="placement noise σ of the simulated user (m)")
     p.add_argument("--json", type=Path, help="write runs and summary to this JSON file")
     p.add_argument("--workers", type=int, default=None, help="worker processes (by default all cores)")
+    p.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run on the workers of the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of "
+                        "local worker processes, with the same results; needs the cluster extra and the same pihr on "
+                        "every worker (docs/results.md)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -63,6 +67,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pihr.server.scenes.scene_file import load_scene
     from pihr.server.study.simulator import RunConfig, UserModel, run_many, summarise
+    from pihr.server.study.simulator.cluster import WORKERS_BESIDE_DASK, ClusterError
     from pihr.server.study.simulator.runner import FixedScene, GeneratedScene
     from pihr.server.study.simulator.table import format_per_user, format_table
 
@@ -78,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
         args.moves = 25 if (args.generate or "").upper() == "TWO-USER" else 50
     if args.seeds < 1 or args.moves < 1:
         raise SystemExit("pihr: --seeds and --moves must be at least 1")
+    if args.dask and args.workers is not None:
+        raise SystemExit(f"pihr: {WORKERS_BESIDE_DASK}")
     if args.scene:
         spec = load_scene(args.scene)
         if args.threshold or args.angular is not None:
@@ -109,7 +116,11 @@ def run(args: argparse.Namespace) -> int:
                                              reset_aware=aware, decision_budget_ms=args.decision_budget_ms,
                                              placement=args.placement, cell_rule=args.cell_rule)))
     seeds = range(args.seed_start, args.seed_start + args.seeds)
-    runs = run_many(factory, configs, seeds, workers=args.workers, progress=False if args.no_progress else None)
+    try:
+        runs = run_many(factory, configs, seeds, workers=args.workers, progress=False if args.no_progress else None,
+                        dask=args.dask)
+    except ClusterError as e:
+        raise SystemExit(f"pihr: {e}") from None
     summary = summarise(runs)
     title = f"{label}, thresholds {thresholds.name} ({thresholds.angular_deg:g}°, {thresholds.translation:g}, " \
             f"{thresholds.translation_rule}), " \

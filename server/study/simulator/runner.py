@@ -307,11 +307,19 @@ def _worker_setup() -> None:
 
 
 def run_many(factory: SceneFactory, configs: Iterable[RunConfig], seeds: Iterable[int],
-             workers: int | None = None, progress: bool | None = None) -> list[dict]:
-    """Every config on every seed, in parallel; results ordered by (config, seed)."""
+             workers: int | None = None, progress: bool | None = None, dask: str | None = None) -> list[dict]:
+    """Every config on every seed, in parallel; results ordered by (config, seed).
+
+    ``dask``: the address of a Dask scheduler whose workers run the jobs instead of a local pool
+    (``cluster.py``; ``workers`` is then unused): the same records in the same order."""
     jobs = [(factory, c, s) for c in configs for s in seeds]
-    workers = workers or min(len(jobs), os.cpu_count() or 1)
     from tqdm import tqdm
+    if dask:
+        from pihr.server.study.simulator.cluster import executor
+        with executor(dask, setup=_worker_setup) as pool:
+            return list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="simulate", leave=False,
+                             disable=(not progress) if progress is not None else None))
+    workers = workers or min(len(jobs), os.cpu_count() or 1)
     if workers <= 1:
         return [_job(j) for j in tqdm(jobs, desc="simulate", disable=progress is False if progress is not None else None,
                                       leave=False)]
