@@ -2,6 +2,10 @@
 loopback, one line per move, then the summary table beside the simulator's run of the same
 session and whether both made the same decisions.
 
+``pihr demo --game chess``: two chess bots (``clients.chessbot``) play a game of their own on the free
+chess scene (``chess-free``), choosing their moves with a player each (``--white``/``--black``: random,
+engine[:SKILL], replay:GAME), one line per move (its SAN and resets), then the result.
+
 The one module that runs both sides in one process: the server (``pihr.server``) and the bots
 (``pihr.clients``). It belongs to neither, so that the server never imports a client."""
 
@@ -35,7 +39,16 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--strategy", default=DEFAULT_STRATEGY, choices=STRATEGIES)
     add_translation_rule(p)
     add_reset_aware(p)
-    p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the script when the scene file has none; with --game, of white's player "
+                        "(black's is seed + 1)")
+    p.add_argument("--game", choices=["chess"], default=None,
+                   help="play a game instead of the script: two chess bots on a [game] scene (by default "
+                        "chess-free), free mode")
+    p.add_argument("--white", default="random", metavar="PLAYER",
+                   help="with --game: white's player: random, engine[:SKILL] (Stockfish, skill 0-20), "
+                        "replay:GAME[#N] (a PGN file or a shipped game: " + ", ".join(sorted(shipped_games())) + ")")
+    p.add_argument("--black", default="random", metavar="PLAYER", help="with --game: black's player (as --white)")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
     p.add_argument("--speed", type=float, default=8.0,
                    help="how much faster than a person the bots move (1: real time)")
@@ -55,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.speed <= 0 or args.rate <= 0:
         raise SystemExit("pihr: --speed and --rate must be positive")
+    if args.game is not None:
+        return _run_game(args)
     spec = with_rule(load_scene(args.scene), args)
     if not spec.script:
         spec = spec.with_script(generate_script(spec, args.seed, args.moves))
@@ -133,28 +148,16 @@ class MoveLines:
         return move_line(m, user, self.n, self.total, t)
 
 
-async def _demo(spec, args) -> int:
+async def _start_server(sync, log, args):
+    """The app on loopback (``--port``, 0: any free one), as a task of the running loop: (server, its task,
+    the port, the live view's token)."""
     import asyncio
-    import time
 
     import uvicorn
 
-    from pihr.clients.bot import ScriptedUser
-    from pihr.clients.netbot import play
-    from pihr.server.study.simulator.table import format_table
     from pihr.server.net.app import create_app
     from pihr.server.net.guard import uvicorn_settings
-    from pihr.server.store.eventlog import EventLog
-    from pihr.server.store.journal import identity, open_log
-    from pihr.server.study.simulator import RunConfig, UserModel, run_one
-    from pihr.server.study.simulator.runner import run_record
-    from pihr.server.study.simulator.table import format_per_user
-    from pihr.server.sync.build import build_sync
 
-    settings = settings_from(args)
-    sync, tokens = build_sync(spec, args.method, args.strategy, "script", settings=settings)
-    log = EventLog(args.db)
-    open_log(log, sync, identity(sync, args.method, args.strategy, "script"))
     viewer = args.viewer_token or secrets.token_urlsafe(12)
     app = create_app(sync, log, viewer_token=viewer)
     config = uvicorn.Config(app, host="127.0.0.1", port=args.port, log_level="warning",
@@ -166,7 +169,27 @@ async def _demo(spec, args) -> int:
             serving.result()
             raise SystemExit("pihr: the server did not start")
         await asyncio.sleep(0.01)
-    port = server.servers[0].sockets[0].getsockname()[1]
+    return server, serving, server.servers[0].sockets[0].getsockname()[1], viewer
+
+
+async def _demo(spec, args) -> int:
+    import time
+
+    from pihr.clients.bot import ScriptedUser
+    from pihr.clients.netbot import play
+    from pihr.server.study.simulator.table import format_table
+    from pihr.server.store.eventlog import EventLog
+    from pihr.server.store.journal import identity, open_log
+    from pihr.server.study.simulator import RunConfig, UserModel, run_one
+    from pihr.server.study.simulator.runner import run_record
+    from pihr.server.study.simulator.table import format_per_user
+    from pihr.server.sync.build import build_sync
+
+    settings = settings_from(args)
+    sync, tokens = build_sync(spec, args.method, args.strategy, "script", settings=settings)
+    log = EventLog(args.db)
+    open_log(log, sync, identity(sync, args.method, args.strategy, "script"))
+    server, serving, port, viewer = await _start_server(sync, log, args)
     url = f"ws://127.0.0.1:{port}/ws"
     n = len(spec.script)
     print(f"pihr demo: {spec.name!r}, {args.method}/{args.strategy}, {len(spec.users)} users, {n} moves; "
@@ -220,3 +243,160 @@ async def _demo(spec, args) -> int:
                                         indent=1))
         print(f"wrote {args.json}")
     return 0 if same and in_order else 1
+
+
+# --- pihr demo --game chess --------------------------------------------------------------------
+
+GAME_SCENE = "chess-free"
+"""The shipped scene ``pihr demo --game chess`` plays when no other ``--scene`` is given."""
+
+
+def shipped_games() -> dict[str, Path]:
+    """Name → file of every shipped PGN game (``config/games``, installed as ``pihr.config``)."""
+    from importlib.resources import files
+
+    folder = files("pihr.config").joinpath("games")
+    if not folder.is_dir():
+        return {}
+    return {Path(t.name).stem: Path(str(t)) for t in folder.iterdir() if t.name.endswith(".pgn")}
+
+
+def player_spec(value: str) -> str:
+    """A ``--white``/``--black`` value with a shipped game's name (``replay:opera-1858``) made its file's path."""
+    kind, _, arg = value.partition(":")
+    if kind != "replay" or not arg:
+        return value
+    name, hash_, index = arg.partition("#")
+    path = Path(name)
+    if not (path.suffix or len(path.parts) > 1 or path.exists()):
+        games = shipped_games()
+        if name not in games:
+            raise ValueError(f"player {value!r}: no file {name!r} and no shipped game of that name "
+                             f"(shipped: {', '.join(sorted(games))})")
+        path = games[name]
+    return f"replay:{path}{hash_}{index}"
+
+
+class GameLines:
+    """The chess demo's per-move lines from the messages a bot gets (sans-I/O: messages and times in, lines
+    out). A ply's line comes once it is complete (a castling's rook down too): its SAN, the resets its mover
+    made over it and the running total of everybody's."""
+
+    def __init__(self, players: dict[str, str]) -> None:
+        self.players = players
+        """Side (``white``/``black``) → user."""
+        self.plies = 0
+        self.sans: list[str] = []
+        self.counted: dict[str, int] = {}
+        """Per user, its resets when its last line was made."""
+
+    def feed(self, msg: BaseModel, t: float) -> list[str]:
+        import chess
+
+        game = getattr(msg, "game", None)
+        if game is None or game.pending is not None or game.moves <= self.plies or not hasattr(msg, "users"):
+            return []
+        self.plies = game.moves
+        san = game.last_move or "?"
+        self.sans.append(san)
+        after = chess.Board(game.position)
+        side = "black" if after.turn == chess.WHITE else "white"
+        user = self.players.get(side, "?")
+        now = {u: s.resets for u, s in msg.users.items()}
+        resets = now.get(user, 0) - self.counted.get(user, 0)
+        self.counted[user] = now.get(user, 0)
+        number = f"{after.fullmove_number}." if side == "white" else f"{after.fullmove_number - 1}..."
+        line = (f"  ply {game.moves:>3}  {number:<6} {side:<5} {user:<4} {san:<8} resets {resets} "
+                f"(total {sum(now.values()):>3})  t {t:6.1f} s")
+        return [line]
+
+
+def _run_game(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from pihr.clients.chess_players import make_player
+    from pihr.server.scenes.scene_file import load_scene
+
+    default = args.scene == scene_path(DEMO_SCENE)
+    spec = with_rule(load_scene(scene_path(GAME_SCENE) if default else args.scene), args)
+    if spec.game is None or spec.game.kind != args.game:
+        raise SystemExit(f"pihr demo: --game {args.game}: scene {spec.name!r} follows no {args.game} game "
+                         "(a [game] table); give --scene chess-free or a scene of your own with one")
+    if spec.game.white == spec.game.black:
+        raise SystemExit(f"pihr demo: --game: in scene {spec.name!r} one user ({spec.game.white}) plays both sides; "
+                         "the demo plays two bots")
+
+    def say(line: str) -> None:
+        print(f"pihr demo: {line}", flush=True)
+
+    players = {}
+    try:
+        for side, value, seed in (("white", args.white, args.seed), ("black", args.black, args.seed + 1)):
+            try:
+                players[side] = make_player(player_spec(value), seed, say=say)
+            except ValueError as e:  # a PGN file's GameFileError too: FILE: game N: PROBLEM
+                raise SystemExit(f"pihr demo: --{side}: {e}") from None
+        for suffix in ("", "-wal", "-shm"):
+            Path(str(args.db) + suffix).unlink(missing_ok=True)
+        return asyncio.run(_chess_demo(spec, args, players))
+    finally:
+        for p in players.values():
+            p.close()
+
+
+async def _chess_demo(spec, args, players: dict) -> int:
+    import asyncio
+    import time
+
+    from pihr.clients.chessbot import ChessBot
+    from pihr.clients.netbot import play
+    from pihr.server.store.eventlog import EventLog
+    from pihr.server.store.journal import identity, open_log
+    from pihr.server.study.simulator import UserModel
+    from pihr.server.sync.build import build_sync
+
+    settings = settings_from(args)
+    sync, tokens = build_sync(spec, args.method, args.strategy, "free", settings=settings)
+    log = EventLog(args.db)
+    open_log(log, sync, identity(sync, args.method, args.strategy, "free"))
+    server, serving, port, viewer = await _start_server(sync, log, args)
+    url = f"ws://127.0.0.1:{port}/ws"
+    sides = {"white": spec.game.white, "black": spec.game.black}
+    print(f"pihr demo: a chess game on {spec.name!r}, {args.method}/{args.strategy}; white {sides['white']}: "
+          f"{players['white'].name}, black {sides['black']}: {players['black'].name}; server {url}, log {args.db}; "
+          f"bots at {args.speed:g}× a person's speed")
+    print(f"pihr demo: live view http://127.0.0.1:{port}/view?token={viewer}", flush=True)
+    model = UserModel()
+    bots = [ChessBot(sides[side], tokens[sides[side]], players[side], movement_time=model.movement_time,
+                     reset_pause=model.reset_pause, rate_hz=args.rate) for side in ("white", "black")]
+    lines = GameLines(sides)
+    t_start = time.monotonic()
+
+    def live(bot, msg) -> None:
+        if bot is bots[0]:  # every state and the session's end come to both bots: one bot's say it all
+            for line in lines.feed(msg, time.monotonic() - t_start):
+                print(line, flush=True)
+
+    try:
+        await play(url, bots, lambda: all(b.finished is not None for b in bots), speed=args.speed, on_message=live,
+                   timeout=max(3600.0, 36000.0 / args.speed))
+        gone = time.monotonic() + 5.0  # the server sees the bots leave before it stops, not in its shutdown
+        while sync.user_conn and time.monotonic() < gone:
+            await asyncio.sleep(0.02)
+    finally:
+        server.should_exit = True
+        await serving
+        log.close()
+    status = sync.session.game_status() or {}
+    figures = sync.session.metrics()["users"]
+    per_user = ", ".join(f"{u} {f['resets']} resets over {f['redirections']} redirections"
+                         for u, f in figures.items())
+    print(f"\nresult {status.get('result')} ({status.get('termination')}) after {status.get('moves')} plies; "
+          f"{per_user}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"command": " ".join(["pihr"] + args.argv), "game": status,
+                                         "moves": lines.sans, "players": {s: p.name for s, p in players.items()},
+                                         "users": figures}, indent=1, default=str))
+        print(f"wrote {args.json}")
+    return 0 if sync.session.done and status.get("result") else 1

@@ -24,7 +24,9 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=8765)
     p.add_argument("--method", default=DEFAULT_METHOD, choices=sorted(METHODS))
     p.add_argument("--strategy", default=DEFAULT_STRATEGY, choices=STRATEGIES)
-    p.add_argument("--mode", default="script", choices=["script", "free"])
+    p.add_argument("--mode", default=None, choices=["script", "free"],
+                   help="script: the scene's script, turn by turn; free: users choose their moves (default: free for "
+                        "a scene with a [game], else script)")
     add_translation_rule(p)
     add_reset_aware(p)
     add_decision_budget(p)
@@ -114,6 +116,11 @@ def run(args: argparse.Namespace) -> int:
     from pihr.server.sync.manager import token_hash
 
     spec = with_rule(load_scene(args.scene), args)
+    args.mode = args.mode or ("free" if spec.game is not None else "script")
+    if spec.game is not None and args.mode != "free":
+        print(f"pihr serve: {args.scene}: a scene with a [game] is played in free mode (the players choose their "
+              "moves); leave out --mode script", file=sys.stderr)
+        return 2
     if args.mode == "script" and not spec.script:
         spec = spec.with_script(generate_script(spec, args.seed, args.moves))
     db = args.db or new_log_path(Path("runs"), spec.name, args.participant)
@@ -148,10 +155,14 @@ def run(args: argparse.Namespace) -> int:
         return 2
     log.set_meta({"source": "live", **({"participant": sync.participant} if sync.participant else {})})
     s = sync.session
-    print(f"pihr: session log {db}" + (f" (resumed: move {s.cursor + 1} of {len(spec.script)}, "
-                                        f"{len(s.interactions)} redirections so far)" if resumed else ""))
-    print(f"pihr: session {spec.name!r}, {args.method}/{args.strategy}, {args.mode} mode, "
-          f"{len(spec.script)} scripted moves" + (f", participant {sync.participant}" if sync.participant else ""))
+    progress = (f"move {s.cursor + 1} of {len(spec.script)}, " if args.mode == "script" else
+                f"{s.game.status()['moves']} plies played, " if s.game is not None else "")
+    print(f"pihr: session log {db}" + (f" (resumed: {progress}{len(s.interactions)} redirections so far)"
+                                        if resumed else ""))
+    what = f"a {spec.game.kind} game" if spec.game is not None else \
+        f"{len(spec.script)} scripted moves" if args.mode == "script" else "moves chosen by the users"
+    print(f"pihr: session {spec.name!r}, {args.method}/{args.strategy}, {args.mode} mode, {what}"
+          + (f", participant {sync.participant}" if sync.participant else ""))
     if not resumed and args.db is None:
         print(f"pihr: after a crash, resume this session with --db {db}")
     print(f"pihr: listening on {ws_scheme}://{args.host}:{args.port}/ws  (health: {http_scheme}://{args.host}:{args.port}/health)")

@@ -87,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"pihr: {WORKERS_BESIDE_DASK}")
     if args.scene:
         spec = load_scene(args.scene)
+        if spec.game is not None:
+            raise SystemExit(f"pihr simulate: {args.scene}: a scene with a [game] is played by its players, not "
+                             "by a script; the simulator does not play games yet")
         if args.threshold or args.angular is not None:
             spec = spec.with_thresholds(thresholds_from(args, spec.thresholds.translation_rule))
         spec = with_rule(spec, args)

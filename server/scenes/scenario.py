@@ -6,6 +6,7 @@ a :class:`SceneSpec`; the session and the simulator consume it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -56,6 +57,37 @@ class MoveSpec:
     target: Point
 
 
+CHESS_START = "rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1"
+"""The standard start position (FEN): a ``[game]`` without ``fen``."""
+
+
+@dataclass(frozen=True)
+class GameSpec:
+    """A game the session follows (``[game]`` in a scene file; docs/design.md §10): who plays which side, the
+    start position, and where the board lies on the table. ``origin`` is a1's outer corner; files run along +x,
+    ranks along +y (white's side at the near edge, y = 0); each square is ``square`` m wide. Squares are
+    numbered as python-chess numbers them (a1 = 0, b1 = 1, …, h8 = 63)."""
+
+    white: str
+    black: str
+    square: float
+    origin: Point
+    fen: str = CHESS_START
+    kind: str = "chess"
+
+    def centre(self, square: int) -> Point:
+        """The centre of ``square`` (0-63), to the µm (a scene file's numbers stay short)."""
+        f, r = square % 8, square // 8
+        return (round(self.origin[0] + self.square * (f + 0.5), 6), round(self.origin[1] + self.square * (r + 0.5), 6))
+
+    def square_at(self, point) -> int | None:
+        """The square containing ``point`` (x, y), or None off the board (a point on a line between two squares
+        is in the one above or to the right)."""
+        f = math.floor((float(point[0]) - self.origin[0]) / self.square)
+        r = math.floor((float(point[1]) - self.origin[1]) / self.square)
+        return r * 8 + f if 0 <= f < 8 and 0 <= r < 8 else None
+
+
 @dataclass(frozen=True)
 class SceneSpec:
     name: str
@@ -67,6 +99,8 @@ class SceneSpec:
     script: tuple[MoveSpec, ...] = ()
     captures: tuple[tuple[int, str], ...] = field(default=())
     """(move index, object id): after that move, the object leaves the board (chess captures)."""
+    game: GameSpec | None = None
+    """A game the session follows (free mode): its moves are the users', checked by its rules."""
 
     def engine_scene(self, footprint: float = 0.10) -> Scene:
         sizes = np.array([p.size if p.size is not None else footprint for p in self.props])

@@ -2,7 +2,8 @@
 
 Every problem is reported as ``FILE: KEY: PROBLEM`` (a :class:`SceneFileError`), never a
 traceback: wrong or unknown keys, missing fields, non-finite numbers, positions off the table,
-overlapping props, unknown users or objects, a script move of another user's object.
+overlapping props, unknown users or objects, a script move of another user's object, and for a ``[game]``
+(docs/design.md §10) its players, position, board and pieces.
 """
 
 from __future__ import annotations
@@ -17,9 +18,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from pihr.server.engine import Table, Thresholds
 from pihr.server.engine.gains import ONE_SIDED, PRESETS
-from pihr.server.scenes.scenario import OBJECT_SIZE, MoveSpec, ObjectSpec, PropSpec, SceneSpec, UserSpec
+from pihr.server.scenes.scenario import (CHESS_START, OBJECT_SIZE, GameSpec, MoveSpec, ObjectSpec, PropSpec,
+                                         SceneSpec, UserSpec)
+from pihr.server.session.game import GameError, piece_squares, start_board
 
 DEFAULT_PROP_SIZE = 0.10
+DEFAULT_SQUARE = 0.12
+"""A ``[game]``'s square side when not given (m): a 10 cm prop fits a square. The board is then centred on the
+table unless ``origin`` (a1's outer corner) says where."""
 
 
 class SceneFileError(ValueError):
@@ -94,6 +100,29 @@ class MoveModel(_Strict):
     """An object taken off the board when this move is done (chess)."""
 
 
+class GameModel(_Strict):
+    """``[game]``: a game the session follows (free mode); docs/design.md §10."""
+    kind: Literal["chess"]
+    white: Id | None = None
+    """White's player; the scene's first user when not given."""
+    black: Id | None = None
+    """Black's player; the scene's second user when not given (it may be white's: one user plays both)."""
+    fen: Annotated[str, Field(min_length=1, max_length=100)] | None = None
+    """The start position; the standard one when not given."""
+    square: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
+    origin: Point | None = None
+    """a1's outer corner on the table; files along +x, ranks along +y."""
+
+    def build(self, users: list[UserModel], table: tuple[float, float]) -> GameSpec:
+        """The game with its defaults filled in (players, square, a board centred on the table)."""
+        square = self.square if self.square is not None else DEFAULT_SQUARE
+        origin = tuple(self.origin) if self.origin is not None else \
+            tuple(round((t - 8 * square) / 2, 9) for t in table)
+        white = self.white if self.white is not None else users[0].id
+        black = self.black if self.black is not None else (users[1].id if len(users) > 1 else None)
+        return GameSpec(white, black, float(square), origin, self.fen or CHESS_START, self.kind)
+
+
 class SceneModel(_Strict):
     name: Annotated[str, Field(min_length=1)]
     table: TableModel = TableModel()
@@ -102,6 +131,7 @@ class SceneModel(_Strict):
     props: list[PropModel] = Field(min_length=1)
     objects: list[ObjectModel] = Field(min_length=1)
     script: list[MoveModel] = []
+    game: GameModel | None = None
 
 
 def _loc(loc: tuple) -> str:
@@ -165,7 +195,7 @@ def _semantic_checks(m: SceneModel) -> list[tuple[str, str]]:
         on_table(o.position, f"objects[{i}].position", cube)
         if o.owner is not None and o.owner not in users:
             errs.append((f"objects[{i}].owner", f"unknown user {o.owner!r}"))
-    if not m.script:
+    if not m.script and m.game is None:
         for i, u in enumerate(m.users):
             if not any(o.owner in (None, u.id) for o in m.objects):
                 errs.append((f"users[{i}]", f"user {u.id!r} owns no object, so no script can be generated"
@@ -187,6 +217,40 @@ def _semantic_checks(m: SceneModel) -> list[tuple[str, str]]:
             if mv.captures not in objects:
                 errs.append((f"script[{i}].captures", f"unknown object {mv.captures!r}"))
             gone.add(mv.captures)
+    if m.game is not None:
+        errs += _game_checks(m)
+    return errs
+
+
+def _game_checks(m: SceneModel) -> list[tuple[str, str]]:
+    """A ``[game]``'s problems: its players, its position, its board on the table, the pieces on it."""
+    errs: list[tuple[str, str]] = []
+    g = m.game.build(m.users, m.table.size)
+    users = {u.id for u in m.users}
+    if m.game.black is None and len(m.users) < 2:
+        errs.append(("game.black", "the scene has one user: name black's player (it may be white's)"))
+    for key in ("white", "black"):
+        given = getattr(m.game, key)
+        if given is not None and given not in users:
+            errs.append((f"game.{key}", f"unknown user {given!r}"))
+    if m.script:
+        errs.append(("script", "a [game] scene is played in free mode, by its users' moves: it has no [[script]]"))
+    w, h = m.table.size
+    side = 8 * g.square
+    if side > w + 1e-9 or side > h + 1e-9:
+        errs.append(("game.square", f"an 8 × {g.square:g} m board does not fit the {w:g} × {h:g} m table"))
+    elif not (-1e-9 <= g.origin[0] and g.origin[0] + side <= w + 1e-9 and -1e-9 <= g.origin[1]
+              and g.origin[1] + side <= h + 1e-9):
+        errs.append(("game.origin", f"the {side:g} m board from {tuple(g.origin)} runs off the {w:g} × {h:g} m table"))
+    try:
+        board = start_board(g.fen)
+    except GameError as e:
+        errs.append(("game.fen", str(e)))
+        return errs
+    if any(k.startswith("game.") for k, _ in errs):
+        return errs  # no board or no players to stand the pieces on: their own problems would only repeat it
+    objects = [ObjectSpec(o.id, tuple(o.position), o.owner) for o in m.objects]
+    errs += piece_squares(g, board, objects)[1]
     return errs
 
 
@@ -209,6 +273,7 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
         objects=tuple(ObjectSpec(o.id, tuple(o.position), o.owner) for o in m.objects),
         script=tuple(MoveSpec(mv.user, mv.object, tuple(mv.target)) for mv in m.script),
         captures=tuple((i, mv.captures) for i, mv in enumerate(m.script) if mv.captures is not None),
+        game=None if m.game is None else m.game.build(m.users, m.table.size),
     )
 
 
@@ -242,7 +307,7 @@ def scene_to_dict(spec: SceneSpec) -> dict:
         return {k: v for k, v in d.items() if v is not None}
 
     captured = dict(spec.captures)
-    return {
+    out = {
         "name": spec.name,
         "table": {"size": [float(x) for x in spec.table.size]},
         "thresholds": thresholds,
@@ -254,6 +319,13 @@ def scene_to_dict(spec: SceneSpec) -> dict:
         "script": [drop_none({"user": mv.user, "object": mv.object, "target": pt(mv.target),
                               "captures": captured.get(i)}) for i, mv in enumerate(spec.script)],
     }
+    g = spec.game
+    if g is not None:  # only then: the scene of a session without a game stays as it was
+        out["game"] = drop_none({"kind": g.kind, "white": g.white, "black": g.black, "square": float(g.square),
+                                 "origin": pt(g.origin), "fen": None if g.fen == CHESS_START else g.fen})
+        if not out["script"]:
+            del out["script"]  # a game has none
+    return out
 
 
 def dump_scene(spec: SceneSpec) -> str:

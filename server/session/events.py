@@ -34,6 +34,8 @@ class Place:
     user: str
     t: float
     target: tuple[float, float]
+    promotion: str | None = None
+    """A chess game: the piece (q, r, b, n) a pawn reaching its last rank becomes; a queen when None."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,7 @@ class ResetDone:
 
 @dataclass(frozen=True)
 class Task:
+    """What to move where: a script's move, or in a game the rook of a castling (``move``: the ply's index)."""
     user: str
     object: str
     target: tuple[float, float]
@@ -129,7 +132,7 @@ class MoveDone:
 
 @dataclass(frozen=True)
 class SessionDone:
-    """Script mode: every move of the script is done."""
+    """The session is over: every move of the script is done, or the game it follows is over."""
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,11 @@ detection is ignored. A user with a rest point goes back to it after each move (
 within ``reset_radius`` of it, seen from the pose): only then does the script go on, so that the
 next plan of every user starts from a known place (docs/design.md §8).
 
+A scene with a ``[game]`` (free mode only) is a game the session follows (``game.ChessGame``, docs/design.md
+§10): a pick or a place the game's rules refuse is an error that changes nothing, a place goes to its square's
+centre, and putting a piece down makes its move (captures leave the table, a castling's rook follows as a
+task); the session is done when the game is over.
+
 Every change of phase is one row of :data:`TRANSITIONS`; an event the table does not allow in the
 user's phase is refused (or, for the late duplicate of a detection, ignored).
 
@@ -38,6 +43,7 @@ from pihr.server.engine.geometry import footprint_fits
 from pihr.server.session.events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Planning, Pose,
                                         ResetClear, ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
 from pihr.server.session.figures import new_stats, stats_metrics, user_figures
+from pihr.server.session.game import ChessGame, GameError
 
 Out = Task | Plan | Planning | ResetPrompt | ResetClear | Offset | StateChanged | MoveDone | SessionDone | Error
 
@@ -280,6 +286,16 @@ class Session:
         self.to_resume: dict[str, dict] = {}
         """Set by ``snapshot.restore``: the decisions under way when the restored state was written
         (``DecisionJob.spec`` by user), for :meth:`resume_pending`."""
+        self.game: ChessGame | None = None
+        """The game the session follows (a scene with ``[game]``), else None."""
+        if spec.game is not None:
+            if self.config.mode != "free":
+                raise ValueError(f"scene {spec.name!r} follows a {spec.game.kind} game ([game]): it is played in "
+                                 f"free mode (pihr serve --mode free), not {self.config.mode} mode")
+            try:
+                self.game = ChessGame(spec.game, spec.objects)
+            except GameError as e:
+                raise ValueError(f"scene {spec.name!r}: game: {e}") from None
 
     # --- driving --------------------------------------------------------------------------
 
@@ -566,6 +582,13 @@ class Session:
         obj = self.object_index.get(ev.object)
         if obj is None:
             return [Error(user.id, "unknown_object", f"no object {ev.object!r}")]
+        if self.game is not None:  # the game's rules first: a refusal changes nothing
+            refused = self._refused(user, Trigger.PLAN_PICK)
+            if refused:
+                return refused
+            why = self.game.refuse_pick(user.id, ev.object)
+            if why is not None:
+                return [Error(user.id, *why)]
         return self._plan_pick(user, obj, ev.t, move=None)
 
     def _place(self, user: UserState, ev: Place) -> list[Out]:
@@ -575,6 +598,12 @@ class Session:
         if refused:
             return refused
         target = np.asarray(ev.target, dtype=float)
+        if self.game is not None:  # a legal destination, decided for its square's centre
+            move, why = self.game.destination(self.spec.objects[user.obj].id, target, ev.promotion)
+            if move is None:
+                return [Error(user.id, "illegal_move", why)]
+            self.game.choose(move)
+            target = np.asarray(self.spec.game.centre(move.to_square), dtype=float)
         half = 0.05
         if np.any(target - half < self.scene.table.lo) or np.any(target + half > self.scene.table.hi):
             return [Error(user.id, "off_table", f"target {tuple(target)} is off the table")]
@@ -696,6 +725,8 @@ class Session:
         user.obj, user.prop, user.plan, user.target, user.move = None, None, None, None, None
         user.late_event_ok = None
         out: list[Out] = [done, StateChanged()]
+        if self.game is not None:
+            out += self._game_move(user, done.object, t)
         if scripted:
             for idx, oid in self.spec.captures:
                 if idx == move and oid in self.object_index:
@@ -704,6 +735,25 @@ class Session:
             if user.rest_point is None:
                 out += self._next_task(t)
         return out
+
+    def _game_move(self, user: UserState, piece: str, t: float) -> list[Out]:
+        """``piece`` is down: its move is made; what it captured leaves the table, a castling's rook is the
+        user's next task, and a game over ends the session."""
+        made = self.game.put_down(piece)
+        for gone in made.captured:
+            self.removed.add(self.object_index[gone])
+        out: list[Out] = []
+        if made.task is not None:
+            uid, rook, centre = made.task
+            out.append(Task(uid, rook, centre, self.game.status()["moves"] - 1))
+        if made.over:
+            self.done, self.ended_t = True, t
+            out.append(SessionDone())
+        return out
+
+    def game_status(self) -> dict | None:
+        """Where the game stands (``GameStatus``'s fields), or None when the session follows no game."""
+        return None if self.game is None else self.game.status()
 
     def _at_rest(self, user: UserState, t: float) -> list[Out]:
         self._advance(user, Trigger.AT_REST)

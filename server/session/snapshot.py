@@ -5,7 +5,9 @@ cursor, each user's phase, plan, warp and carried offset, the counters), with ev
 was, so that a restored session answers the next pose exactly as the one that was killed would
 have. A decision being made apart (``Session.deferred``) is kept as what it was for, and made
 again after the restart (``Session.to_resume``). The plan is kept without its candidates (the "why" data is in the log, not needed to go
-on). The interactions are not part of it: the log keeps them one row each.
+on). The interactions are not part of it: the log keeps them one row each. A game the session follows is kept
+as its moves (``ChessGame.to_dict``) and made again from them; a snapshot without ``game`` (written before
+games, or of a session without one) restores a session without one.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 from pihr.protocol import Phase
 from pihr.server.engine import Decision, Redirection
 from pihr.server.session.figures import new_stats
+from pihr.server.session.game import ChessGame, GameError
 from pihr.server.session.machine import Session
 
 SNAPSHOT_VERSION = 1
@@ -68,7 +71,8 @@ def snapshot(session: Session) -> dict:
     return {"version": SNAPSHOT_VERSION, "props": _arr(session.scene.props), "objects": _arr(session.scene.objects),
             "held": {str(k): v for k, v in session.held.items()}, "removed": sorted(session.removed),
             "cursor": session.cursor, "started": session.started, "done": session.done,
-            "ended_t": session.ended_t, "users": users}
+            "ended_t": session.ended_t, "users": users,
+            "game": None if session.game is None else session.game.to_dict()}
 
 
 class SnapshotMismatch(ValueError):
@@ -83,6 +87,15 @@ def restore(session: Session, data: dict) -> Session:
     if props.shape != session.scene.props.shape or objects.shape != session.scene.objects.shape \
             or set(data["users"]) != set(session.users):
         raise SnapshotMismatch("the log was written for another scene (users, props or objects differ)")
+    stored = data.get("game")  # absent in snapshots written before games
+    if (stored is None) != (session.game is None):
+        raise SnapshotMismatch("the log was written for another scene (one follows a game, the other not)")
+    game = None
+    if stored is not None:
+        try:
+            game = ChessGame.from_dict(session.spec.game, session.spec.objects, stored)
+        except (GameError, ValueError, KeyError, TypeError) as e:
+            raise SnapshotMismatch(f"the log's game does not replay on this scene: {e}") from None
     scene = session.scene
     for i, p in enumerate(props):
         scene = scene.with_prop(i, p)
@@ -93,6 +106,8 @@ def restore(session: Session, data: dict) -> Session:
     session.removed = set(int(i) for i in data["removed"])
     session.cursor, session.started, session.done = int(data["cursor"]), bool(data["started"]), bool(data["done"])
     session.ended_t = None if data.get("ended_t") is None else float(data["ended_t"])  # None in older logs
+    if game is not None:
+        session.game = game
     for uid, entry in data["users"].items():
         u = session.users[uid]
         for k in _USER_ARRAYS:

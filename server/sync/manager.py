@@ -21,7 +21,7 @@ from pydantic import BaseModel, ValidationError
 
 from pihr.protocol import (PROTOCOL_VERSION, Bye, ErrorMsg, GrabbedMsg, Hello, OffsetMsg, Phase, PickMsg, PlacedMsg,
                            PlaceMsg, PlanMsg, PoseMsg, ResetClearMsg, ResetDoneMsg, ResetPromptMsg, SessionDoneMsg, StateMsg,
-                           TaskMsg, Thresholds, UserFigures, UserStatus, Welcome, parse_client)
+                           GameStatus, TaskMsg, Thresholds, UserFigures, UserStatus, Welcome, parse_client)
 from pihr.server.scenes.scene_file import scene_to_dict
 from pihr.server.session import (DecisionJob, Error, Grabbed, Offset, Pick, Place, Placed, Plan, Planning, Pose,
                                  ResetClear, ResetDone, ResetPrompt, Session, SessionDone, StateChanged, Task)
@@ -331,6 +331,11 @@ class SyncManager:
                 and u.pending.target is not None:  # its task's pick is being planned: the task again
             out.append(Outgoing(TaskMsg(object=s.spec.objects[u.pending.obj].id, target=_v3(u.pending.target),
                                         move=u.pending.move), conn=conn))
+        g = s.game
+        if g is not None and g.pending is not None and g.pending.user == msg.user and u.obj is None:
+            # a castling's rook still to move: its task again
+            out.append(Outgoing(TaskMsg(object=g.pending.piece, target=_v3(s.spec.game.centre(g.pending.square))),
+                                conn=conn))
         if u.plan is not None and u.redirection is not None:  # mid-redirection: its plan again (holding: none)
             out.append(Outgoing(self._plan(msg.user, u.plan, u.phase.plan, u.phase.is_reset), conn=conn))
         if s.done:  # the session is over: read-only from now on
@@ -349,7 +354,7 @@ class SyncManager:
         elif isinstance(msg, PickMsg):
             event = Pick(user, now, msg.object)
         elif isinstance(msg, PlaceMsg):
-            event = Place(user, now, (msg.target[0], msg.target[1]))
+            event = Place(user, now, (msg.target[0], msg.target[1]), msg.promotion)
         elif isinstance(msg, GrabbedMsg):
             event = Grabbed(user, now)
         elif isinstance(msg, PlacedMsg):
@@ -410,18 +415,23 @@ class SyncManager:
         return frames
 
     def session_done(self) -> SessionDoneMsg:
-        """``session_done``: each user's figures, and when the session ended (``epoch`` + its time)."""
+        """``session_done``: each user's figures, when the session ended (``epoch`` + its time), and the game's
+        last status (its result) when the session followed one."""
         s = self.session
+        game = s.game_status()
         m = s.metrics()
         ended = datetime.datetime.fromtimestamp(self.epoch + (s.ended_t or 0.0), datetime.timezone.utc)
         users = {uid: UserFigures(moves=f["moves"], redirections=f["redirections"], resets=f["resets"],
                                   reset_rate=f["reset_rate"], hand_distance_m=f["hand_distance_m"])
                  for uid, f in m["users"].items()}
         return SessionDoneMsg(participant=self.participant, ended_at=ended.isoformat(timespec="seconds"),
-                              completion_time_s=m["completion_time_s"], reset_rate=m["reset_rate"], users=users)
+                              completion_time_s=m["completion_time_s"], reset_rate=m["reset_rate"], users=users,
+                              game=None if game is None else GameStatus(**game))
 
     def state(self) -> StateMsg:
+        """Everything everybody sees: props, objects on the table, users, and the game (when one is followed)."""
         s = self.session
+        game = s.game_status()
         props = {p.id: _v3(s.scene.props[i]) for i, p in enumerate(s.spec.props)}
         objects = {o.id: _v3(s.scene.objects[i]) for i, o in enumerate(s.spec.objects) if i not in s.removed}
         users = {uid: UserStatus(phase=u.phase, connected=uid in self.user_conn,
@@ -430,4 +440,4 @@ class SyncManager:
                                  resets=u.stats["resets"], redirections=u.stats["redirections"],
                                  holding=s.spec.objects[u.obj].id if u.obj is not None and u.phase in HOLDS else None)
                  for uid, u in s.users.items()}
-        return StateMsg(props=props, objects=objects, users=users)
+        return StateMsg(props=props, objects=objects, users=users, game=None if game is None else GameStatus(**game))

@@ -31,7 +31,8 @@ def view_state(session: Session, connected: set[str] | None = None, *, participa
     (with the resets still over the thresholds from the reset point, docs/design.md §4), the session's
     method, strategy, mode, thresholds and translation rule, the participant it is run for, whether it
     is finished (every scripted move done: the page then stops saying "live"), and the last
-    placement's candidates with the planner's scores (its "why")."""
+    placement's candidates with the planner's scores (its "why"), and the game the session follows, if any
+    (``game``: its status as ``state`` gives it, the board's geometry and each piece's kind)."""
     spec, scene = session.spec, session.scene
     th = spec.thresholds
     users = list(session.users.values())
@@ -91,4 +92,15 @@ def view_state(session: Session, connected: set[str] | None = None, *, participa
                     "script": len(spec.script), "done": session.done},
         "thresholds": {"angular_deg": float(th.angular_deg), "translation": float(th.translation),
                        "name": th.name, "translation_rule": th.translation_rule},
+        "game": _game(session),
     }
+
+
+def _game(session: Session) -> dict | None:
+    """The game for the page: its status, who plays which side, where the board is, the pieces' kinds."""
+    game = session.game
+    if game is None:
+        return None
+    g = session.spec.game
+    return {**game.status(), "white": g.white, "black": g.black, "square": float(g.square),
+            "origin": _xy(g.origin), "kinds": dict(game.kinds)}
