@@ -57,6 +57,10 @@ EVENTS_LONGEST_WAIT_S = 10.0
 UVICORN_WS_SETTINGS = Limits().uvicorn_settings()
 """Passed to ``uvicorn.Config`` by default: see ``Limits.uvicorn_settings``."""
 
+REFRESH_QUEUE_MAX = 4
+"""A hands' refresh ``state`` (``Outgoing.refresh``) goes only to a connection with at most this
+many frames waiting: it is a courtesy, and never the frame that makes a slow reader's queue drop
+offsets."""
 COALESCED = ("offset", "state")
 """Frames a newer one of the same kind makes stale (an offset answers an old pose; a state is
 replaced by the next): dropped from a slow reader's queue, never plans, tasks or prompts."""
@@ -292,7 +296,7 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
                 targets = list(sync.user_conn.values())
             for conn in targets:
                 box = outboxes.get(conn)
-                if box is None:
+                if box is None or (f.refresh and len(box.queue) > REFRESH_QUEUE_MAX):
                     continue
                 if conn == own:
                     mine.append((kind, text))
@@ -464,8 +468,9 @@ def create_app(sync: SyncManager, log: EventLog | None = None, echo: bool = Fals
         except WebSocketDisconnect:
             pass
         except asyncio.CancelledError:
-            if not ended:  # not ours: the server is shutting down
-                raise
+            # ours (``end``), or the server shutting down with this connection still open: either way
+            # the connection is over, and the leave below is logged; nothing to report as an error
+            pass
         finally:
             for t in tasks:
                 t.cancel()
