@@ -60,13 +60,15 @@ def reset_rates(seeds: int, workers: int | None) -> dict:
     return out
 
 
-PATHS = {"scorer": True, "plain": False}
-"""How PIHR scores each lattice (``planners.SCORER``): with the decision's scorer (its tables built once), or
-by the plain functions on every lattice (the engine before it). Every condition is timed by both."""
+PATHS = {"scorer": (True, True), "scorer, before": (True, False), "plain": (False, False)}
+"""How PIHR scores each lattice (``planners.SCORER``, ``planners.FUSED``): with the fused scorer (the
+numpy path: per-candidate parts for the whole grid once, PC and PR fused per lattice), with the decision's
+scorer as before it (its tables built once, every part per lattice), or by the plain functions on every
+lattice (the engine before the scorer). Every condition is timed by each."""
 
 
 def placements(scene: str, n: int, seed: int = 0) -> dict:
-    """Every condition on the same ``n`` placements, interleaved, each by both paths (``PATHS``, rows
+    """Every condition on the same ``n`` placements, interleaved, each by every path (``PATHS``, rows
     ``condition / path``); warm (the first of each dropped). The ratios are to the full 3 cm grid by the
     plain path (the engine before issue 17); ``vs_same_path`` to the full grid by the same path."""
     import pihr.server.engine.planners as planners_mod
@@ -83,12 +85,12 @@ def placements(scene: str, n: int, seed: int = 0) -> dict:
         prop = int(rng.integers(scene_.n_props))
         target = rng.uniform(0.1, side - 0.1, 2)
         for name, (p, flag) in planners.items():
-            planners_mod.SCORER = flag
+            planners_mod.SCORER, planners_mod.FUSED = flag
             t0 = time.perf_counter()
             d = p.place(scene_, prop, obj, target, reset_point=np.zeros(2))
             times[name].append((time.perf_counter() - t0) * 1e3)
             scored[name].append(d.extra.get("scored", 0))
-    planners_mod.SCORER = True
+    planners_mod.SCORER = planners_mod.FUSED = True
     first = next(iter(CONDITIONS))
     base = f"{first} / plain"
     out = {}

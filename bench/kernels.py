@@ -1,8 +1,9 @@
 """The engine's optional compiled kernels (``server/engine/kernels.py``, numba) against its numpy path,
 end to end (issue 17, item 3): every figure of both paths measured in the same run.
 
-- Warm: the same decisions by both paths in one process, interleaved (kernels on, off, on, …; the
-  first of each dropped), p50 / p99 (ms) and the ratio numpy / numba:
+- Warm: the same decisions by every path in one process, interleaved (kernels on, off, the numpy path as
+  before issue 17's fixed-cost work (``PATHS``), on, …; the first of each dropped), p50 / p99 (ms), the
+  ratio numpy / numba and the ratio before / numpy:
   PIHR placements (reset-aware, coarse-to-fine, the default) on scene U at T2 and on the
   100-object / 20-prop / 3 m scene (and there on the full 3 cm grid too); the paper scene's placement
   (``bench/decisions.py``'s scene and target, the default coarse-to-fine grid); lookahead3's
@@ -34,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pihr.server.engine import EngineSettings, Thresholds, kernels, make_planner
+from pihr.server.engine import EngineSettings, Thresholds, kernels, make_planner, planners, search
 from pihr.server.scenes.scenario import generate
 
 REPO = Path(__file__).resolve().parent.parent
@@ -42,12 +43,20 @@ SETTINGS = EngineSettings(reset_aware=True)
 SCENES = {"U": {}, "100 objects, 20 props, 3 m": {"n_objects": 100, "n_props": 20, "table_size": (3.0, 3.0)}}
 
 
-def _switch(on: bool) -> None:
+PATHS = ("numba", "numpy", "numpy, before")
+"""The paths timed: the kernels; the numpy path; and the numpy path as before issue 17's fixed-cost work
+(``planners.FUSED`` and ``search.SCORER`` False: PIHR's decision scorer and ``_coarse_to_fine``, the
+look-ahead's plain pieces), the baseline of the fixed-cost figures, in the same run."""
+
+
+def _switch(path: str | bool) -> None:
+    on = path is True or path == "numba"
     kernels.ENABLED = on
     if on:
         os.environ.pop("PIHR_NO_NUMBA", None)
     else:
         os.environ["PIHR_NO_NUMBA"] = "1"
+    planners.FUSED = search.SCORER = path != "numpy, before"
 
 
 def _figures(times: dict[str, list[float]]) -> dict:
@@ -58,23 +67,27 @@ def _figures(times: dict[str, list[float]]) -> dict:
                      "mean_ms": float(a.mean()), "n": int(a.size)}
     for q in ("p50", "p99", "mean"):
         out[f"{q}_ratio_numpy_over_numba"] = out["numpy"][f"{q}_ms"] / out["numba"][f"{q}_ms"]
+        out[f"{q}_ratio_before_over_numpy"] = out["numpy, before"][f"{q}_ms"] / out["numpy"][f"{q}_ms"]
     return out
 
 
 def _interleaved(calls) -> tuple[dict, bool]:
-    """Each call by both paths (the order alternating), its time; whether both chose the same."""
-    times = {"numba": [], "numpy": []}
+    """Each call by every path (the order rotating), its time; whether all chose the same."""
+    times = {p: [] for p in PATHS}
     same = True
     for i, fn in enumerate(calls):
         got = {}
-        for path in (("numba", "numpy") if i % 2 == 0 else ("numpy", "numba")):
-            _switch(path == "numba")
+        for j in range(len(PATHS)):
+            path = PATHS[(i + j) % len(PATHS)]
+            _switch(path)
             t0 = time.perf_counter()
             d = fn()
             times[path].append((time.perf_counter() - t0) * 1e3)
             got[path] = d
-        a, b = got["numba"], got["numpy"]
-        same &= a.prop == b.prop and np.array_equal(a.location, b.location)
+        a = got["numpy"]
+        same &= all(b.prop == a.prop and np.array_equal(b.location, a.location) and b.needs_reset == a.needs_reset
+                    for b in got.values())
+    _switch("numpy")
     return times, bool(same)
 
 
@@ -104,7 +117,7 @@ def warm_paper(repeats: int) -> dict:
     d_valid, _ = full.scene_parameters(scene.props, scene.objects)
     obj = int(np.argmax((np.linalg.norm(scene.props[:, None] - scene.objects[None], axis=2) < d_valid).sum(axis=0)))
     prop = full.select(scene, obj, hand, hand).prop
-    _switch(False)
+    _switch("numpy")
     target, _ = choose_target(full, scene, prop, obj, rng)
     planner = PIHR(th, EngineSettings())
     times, same = _interleaved([lambda: planner.place(scene, prop, obj, target)] * (repeats + 1))
@@ -114,16 +127,19 @@ def warm_paper(repeats: int) -> dict:
 def warm_lookahead(seeds: int) -> dict:
     from pihr.server.study.simulator.runner import RunConfig, run_one
     config = RunConfig("lookahead3", keep_times=True)
-    times = {"numba": [], "numpy": []}
+    times = {p: [] for p in PATHS}
     same = True
     for seed in range(seeds):
         spec = generate("U", seed, 50, Thresholds.preset("T2"))
         rec = {}
-        for path in (("numba", "numpy") if seed % 2 == 0 else ("numpy", "numba")):
-            _switch(path == "numba")
+        for j in range(len(PATHS)):
+            path = PATHS[(seed + j) % len(PATHS)]
+            _switch(path)
             rec[path] = run_one(spec, config, seed)
             times[path] += rec[path]["decision_times_ms"][1:]  # each run's first dropped (after its warm-up)
-        same &= rec["numba"]["resets"] == rec["numpy"]["resets"]
+        same &= all(r["resets"] == rec["numpy"]["resets"] and r["decisions"] == rec["numpy"]["decisions"]
+                    for r in rec.values())
+    _switch("numpy")
     times = {p: [0.0] + t for p, t in times.items()}  # _figures drops the first
     return {**_figures(times), "same_resets": bool(same), "runs": seeds}
 
@@ -178,7 +194,7 @@ def main(argv=None) -> int:
     ap.add_argument("--placements", type=int, default=300, help="warm PIHR placements per scene")
     ap.add_argument("--paper-repeats", type=int, default=2000)
     ap.add_argument("--seeds", type=int, default=10, help="lookahead3 runs of U at T2")
-    ap.add_argument("--cold-repeats", type=int, default=3)
+    ap.add_argument("--cold-repeats", type=int, default=3, help="0: no cold figures")
     args = ap.parse_args(argv)
     try:
         import numba
@@ -202,12 +218,25 @@ def main(argv=None) -> int:
         "100 objects, 20 props, 3 m", max(20, args.placements // 6), settings=SETTINGS.full_grid())
     result["warm"]["pihr placement, paper scene"] = warm_paper(args.paper_repeats)
     result["warm"]["lookahead3 decisions, U, T2"] = warm_lookahead(args.seeds)
+    if args.cold_repeats:
+        _cold_figures(result, args.cold_repeats)
+    _switch(kernels.ENABLED)
+    text = json.dumps(result, indent=2)
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text + "\n")
+    print(text)
+    return 0
+
+
+def _cold_figures(result: dict, repeats: int) -> None:
+    """The cold figures, and the decisions that repay loading the kernels, into ``result``."""
     for method in ("pihr", "lookahead3"):
-        result["cold"][f"{method}, U, T2"] = cold(method, args.cold_repeats)
+        result["cold"][f"{method}, U, T2"] = cold(method, repeats)
     alone = "import time; t = time.perf_counter(); import numba; print((time.perf_counter() - t) * 1e3)"
     result["cold"]["import numba alone, ms"] = float(np.median([float(subprocess.run(
         [sys.executable, "-c", alone], check=True, capture_output=True, text=True).stdout)
-        for _ in range(args.cold_repeats)]))
+        for _ in range(repeats)]))
     # How many warm decisions repay what a fresh process spends loading the kernels (warm on-disk cache):
     # the run's decisions' extra time over numpy's, the warm savings of those added back.
     result["break_even_decisions"] = {}
@@ -219,13 +248,6 @@ def main(argv=None) -> int:
         saved = w["numpy"]["p50_ms"] - w["numba"]["p50_ms"]
         extra = run["all_decisions_extra_over_numpy_ms"] + saved * run["decisions"]
         result["break_even_decisions"][method] = extra / saved if saved > 0 else None
-    _switch(kernels.ENABLED)
-    text = json.dumps(result, indent=2)
-    out = Path(args.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text + "\n")
-    print(text)
-    return 0
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ candidate at once; they never return NaN.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -49,11 +50,11 @@ class Thresholds:
     def two_sided(self) -> bool:
         return self.translation_rule == TWO_SIDED
 
-    def with_rule(self, rule: str) -> "Thresholds":
+    def with_rule(self, rule: str) -> Thresholds:
         return self if rule == self.translation_rule else replace(self, translation_rule=check_rule(rule))
 
     @classmethod
-    def preset(cls, name: str, rule: str = ONE_SIDED) -> "Thresholds":
+    def preset(cls, name: str, rule: str = ONE_SIDED) -> Thresholds:
         try:
             return PRESETS[name.upper()].with_rule(rule)
         except KeyError:
@@ -97,6 +98,61 @@ def gains_of_moves(p: np.ndarray, v: np.ndarray, rule: str = ONE_SIDED, eps: flo
     theta = np.where(small_p | small_v, 0.0, theta)
     g = np.where(small_p & small_v, 1.0, np.where(small_p ^ small_v, np.inf, g))
     return theta, g
+
+
+ANGLE_BAND = 1e-7
+"""Radians: ``needs_reset_of_moves`` takes an angle's arccos only when its cosine is within this of θ_T's
+(far above any arccos's rounding, ~1e-16), and decides the others by the cosine alone."""
+
+
+@lru_cache(maxsize=64)
+def _cos_band(angular_deg: float) -> tuple[float, float]:
+    """The cosines of θ_T ± ``ANGLE_BAND``: below the first, θ > θ_T surely; above the second, θ ≤ θ_T."""
+    t = float(np.radians(angular_deg))
+    lo = float(np.cos(t + ANGLE_BAND)) if t + ANGLE_BAND < np.pi else -2.0  # -2, 2: no cosine is sure there
+    hi = float(np.cos(t - ANGLE_BAND)) if t - ANGLE_BAND > 0.0 else 2.0
+    return lo, hi
+
+
+def needs_reset_of_moves(p: np.ndarray, v: np.ndarray, thresholds: Thresholds, eps: float = EPS) -> np.ndarray:
+    """``needs_reset(*gains_of_moves(p, v, rule), thresholds)`` for real moves ``p`` (N, 2) and one virtual
+    move ``v`` (2,), the same booleans from the same expressions, but θ's arccos is taken only where the
+    cosine lies within ``ANGLE_BAND`` of θ_T's: elsewhere the cosine's side of the band decides (the
+    look-ahead tests thousands of placements a step)."""
+    return reset_and_length(p, v, thresholds, eps)[0]
+
+
+def reset_and_length(p, v, thresholds: Thresholds, eps: float = EPS) -> tuple[np.ndarray, np.ndarray]:
+    """``needs_reset_of_moves``, and the real moves' lengths |p| (``np.hypot``'s, as ``gains_of_moves``'s)."""
+    return reset_and_length_xy(np.array(p[..., 0]), np.array(p[..., 1]), v, thresholds, eps)
+
+
+def reset_and_length_xy(px: np.ndarray, py: np.ndarray, v, thresholds: Thresholds, eps: float = EPS
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """``reset_and_length`` of the real moves by coordinate, ``px``, ``py`` (N,)."""
+    return reset_and_length_of(px, py, np.array(v[..., 0]), np.array(v[..., 1]), thresholds, eps)
+
+
+def reset_and_length_of(px, py, vx, vy, thresholds: Thresholds, eps: float = EPS) -> tuple[np.ndarray, np.ndarray]:
+    """``needs_reset(*gains_of_moves(p, v, rule), thresholds)`` and |p| from the moves' components (any
+    broadcastable shapes), θ's arccos taken only within ``ANGLE_BAND`` of θ_T (``needs_reset_of_moves``)."""
+    lp = np.hypot(px, py)
+    lv = np.hypot(vx, vy)
+    small_p = lp < eps
+    small_v = lv < eps
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.minimum(np.maximum((px * vx + py * vy) / (lp * lv), -1.0), 1.0)  # np.clip's values
+        g = lv / lp
+        if thresholds.two_sided:
+            g = np.maximum(g, lp / lv)
+    lo, hi = _cos_band(thresholds.angular_deg)
+    over = (c <= lo) | (g > thresholds.translation)
+    band = (c > lo) & (c < hi)
+    if np.count_nonzero(band):
+        over[band] |= np.degrees(np.arccos(c[band])) > thresholds.angular_deg
+    if np.count_nonzero(small_v) or np.count_nonzero(small_p):  # θ = 0; g = 1 when neither moves, ∞ when one does
+        over = np.where(small_p | small_v, small_p ^ small_v, over)
+    return over, lp
 
 
 def needs_reset(theta, g, thresholds: Thresholds) -> np.ndarray:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from functools import lru_cache
+
 import numpy as np
 
 from pihr.server.engine.scene import Table
@@ -17,7 +20,23 @@ axes: squares that only touch do not overlap."""
 def on_table_axis(c, half, table: Table, axis: int) -> np.ndarray:
     """Where a footprint of half side ``half`` centred at coordinates ``c`` (along ``axis``) stays
     on the table: the one edge test every footprint check uses."""
-    return (c - half >= table.lo[axis] - EDGE_SLACK) & (c + half <= table.hi[axis] + EDGE_SLACK)
+    lo, hi = _bounds(table)[axis]
+    return (c - half >= lo) & (c + half <= hi)
+
+
+def _bounds(table: Table) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Per axis, (``table.lo`` − EDGE_SLACK, ``table.hi`` + EDGE_SLACK): the edge test's bounds, once per
+    table (the search tests thousands of placements against one)."""
+    try:
+        return _table_bounds(table)
+    except TypeError:  # a table of unhashable sizes
+        return _table_bounds.__wrapped__(table)
+
+
+@lru_cache(maxsize=64)
+def _table_bounds(table: Table) -> tuple[tuple[float, float], tuple[float, float]]:
+    lo, hi = table.lo - EDGE_SLACK, table.hi + EDGE_SLACK
+    return (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))
 
 
 def reach(size, other_sizes) -> np.ndarray:
@@ -64,15 +83,42 @@ def grid_lattice(centre, radius: float, cell: float, size: float, table: Table, 
     """``grid_candidates`` (N, 2), and each point's lattice index (N, 2) of ints: its offset from
     the centre in cells along x and y (for coarse-to-fine: a coarser lattice is the points whose
     indices are multiples of its step)."""
-    c = np.asarray(centre, dtype=float)
-    n = int(np.ceil(radius / cell))
-    index = np.arange(-n, n + 1)
-    steps = index.astype(float) * cell
-    in_disc = steps[None, :] ** 2 + steps[:, None] ** 2 <= radius * radius  # [row j (y), col i (x)]
-    xs, ys = c[0] + steps, c[1] + steps
-    keep = in_disc & _free_mask(xs, ys, size, table, others, other_sizes)
+    x, y, i, j = grid_axes(centre, radius, cell, size, table, others, other_sizes)
+    return np.stack([x, y], axis=1), np.stack([i, j], axis=1)
+
+
+def grid_axes(centre, radius: float, cell: float, size: float, table: Table, others, other_sizes
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``grid_lattice``'s points as four arrays (N,): x, y and the lattice indices i, j."""
+    keep, xy, n = grid_mask(centre, radius, cell, size, table, others, other_sizes)
     jj, ii = np.nonzero(keep)
-    return np.stack([xs[ii], ys[jj]], axis=1), np.stack([index[ii], index[jj]], axis=1)
+    return xy[0][ii], xy[1][jj], ii - n, jj - n
+
+
+def grid_mask(centre, radius: float, cell: float, size: float, table: Table, others, other_sizes
+              ) -> tuple[np.ndarray, np.ndarray, int]:
+    """The grid of ``grid_lattice`` as a mask over the square of its 2n + 1 rows (y) and columns (x):
+    (mask [row, column], the columns' x and the rows' y (2, 2n + 1), n). Its points, row by row, are
+    ``grid_lattice``'s in its order (lattice index i = column − n, j = row − n): the same points from
+    ``_free_mask``'s comparisons, both axes at once, for a caller where each numpy call counts (PIHR's
+    placement)."""
+    c = np.asarray(centre, dtype=float).reshape(2, 1)
+    n = math.ceil(radius / cell)
+    steps = np.arange(-n, n + 1) * cell  # as float(index) * cell
+    sq = steps ** 2
+    keep = sq[None, :] + sq[:, None] <= radius * radius  # [row j (y), col i (x)]
+    xy = c + steps  # (2, L): the columns' x, the rows' y
+    half = size / 2.0
+    lo_x, lo_y = float(table.origin[0]), float(table.origin[1])
+    bounds = np.array([[lo_x - EDGE_SLACK, lo_x + float(table.size[0]) + EDGE_SLACK],
+                       [lo_y - EDGE_SLACK, lo_y + float(table.size[1]) + EDGE_SLACK]])  # ``on_table_axis``'s
+    on = (xy - half >= bounds[:, :1]) & (xy + half <= bounds[:, 1:])
+    keep &= on[1][:, None] & on[0][None, :]
+    others = np.asarray(others, dtype=float).reshape(-1, 2)
+    if others.shape[0]:
+        near = np.abs(xy[:, None, :] - others.T[:, :, None]) < reach(size, other_sizes)[:, None]  # (2, K, L)
+        keep &= ~(near[1].T @ near[0])  # overlapping some prop on both axes (bool matmul: or of ands)
+    return keep, xy, n
 
 
 def on_lattice(ij: np.ndarray, step: int) -> np.ndarray:

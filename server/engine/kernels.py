@@ -37,10 +37,13 @@ _compiled: list = []
 
 
 def wanted() -> bool:
-    """Whether the kernels should run (the switches only; numba not imported)."""
-    if os.environ.get("PIHR_NO_NUMBA", "") not in ("", "0"):
+    """Whether the kernels should run (the switches only; numba not imported). Off unless asked for
+    (``ENABLED`` or ``PIHR_NUMBA``), and then ``PIHR_NO_NUMBA`` wins: the usual case (nothing asked)
+    reads one variable."""
+    env = os.environ
+    if not ENABLED and env.get("PIHR_NUMBA", "") in ("", "0"):
         return False
-    return ENABLED or os.environ.get("PIHR_NUMBA", "") not in ("", "0")
+    return env.get("PIHR_NO_NUMBA", "") in ("", "0")
 
 
 def cache_dir() -> Path:

@@ -9,13 +9,22 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Literal, Protocol
 
 import numpy as np
 from scipy.optimize import minimize
 
+from pihr.server.engine import kernels
 from pihr.server.engine.gains import EPS, Thresholds, gains, needs_reset, passes
-from pihr.server.engine.geometry import footprint_fits, grid_lattice, near_any, nearest_free_location, on_lattice
+from pihr.server.engine.geometry import (
+    TOUCH_SLACK,
+    footprint_fits,
+    grid_mask,
+    near_any,
+    nearest_free_location,
+    on_lattice,
+)
 from pihr.server.engine.importance import (
     Closeness,
     Punishment,
@@ -25,6 +34,7 @@ from pihr.server.engine.importance import (
     punishment,
     reset_avoidance,
 )
+from pihr.server.engine.reset_avoidance import DENSE_MAX
 from pihr.server.engine.scene import Scene
 from pihr.server.engine.scene_parameters import reset_region_radius, valid_proxy_distance
 from pihr.server.engine.settings import Budget, EngineSettings
@@ -115,6 +125,12 @@ def _nearest_prop(scene: Scene, obj: int, mask: np.ndarray) -> int:
     d = np.linalg.norm(scene.props - scene.objects[obj], axis=1)
     d = np.where(mask, d, np.inf)
     return int(np.argmin(d))
+
+
+def _without(a: np.ndarray, i: int) -> np.ndarray:
+    """``a[np.arange(len(a)) != i]``: ``a`` without its row ``i`` (all of it when there is no such row),
+    in one call."""
+    return np.concatenate([a[:i], a[i + 1:]]) if 0 <= i < a.shape[0] else a.copy()
 
 
 def _others_except(scene: Scene, prop: int, default_size: float) -> tuple[np.ndarray, np.ndarray]:
@@ -384,26 +400,27 @@ class PIHR(_Base):
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
               next_from_virtual=None, reset_point=None, object_index=None):
         s = self.settings
-        ref = np.asarray(target, dtype=float).copy()
+        ref = np.array(target, dtype=float)
         real, virt = self._origin(scene, prop, obj, origin_real, origin_virtual)
         real, virt, tgt = real - ref, virt - ref, np.zeros(2)
         props, objects = scene.props - ref, scene.objects - ref
         table = scene.table.translated(-ref)
         d_valid, r_region = self.scene_parameters(props, objects)
-        size = float(scene.sizes(s.footprint)[prop])
-        keep = np.arange(scene.n_props) != prop
-        others, other_sizes = props[keep], scene.sizes(s.footprint)[keep]
+        sizes = scene.sizes(s.footprint)
+        size = float(sizes[prop])
+        others, other_sizes = _without(props, prop), _without(sizes, prop)
         cell = s.placement_cell(d_valid)
-        cands, ij = grid_lattice(tgt, d_valid, cell, size, table, others, other_sizes)
-        if cands.shape[0] == 0:
+        keep, axes, half = grid_mask(tgt, d_valid, cell, size, table, others, other_sizes)
+        jj, ii = np.nonzero(keep)  # the grid's points, in ``grid_lattice``'s order
+        x, y = axes[0][ii], axes[1][jj]
+        if x.shape[0] == 0:
             loc, found = nearest_free_location(tgt, size, table, others, other_sizes, s.free_search_step)
             # gains in the target's frame too, then moved back: exact under translation
             decision = self._placed(scene, prop, obj, loc, tgt, real, virt, object_index, d_valid=d_valid,
                                     r_region=r_region, fallback="nearest_free_location" if found else "table_full")
             return decision.translated(ref)
         w = self._weights(scene, weights, d_valid, r_region)
-        rest = np.arange(scene.n_objects) != obj
-        objs, w_rest = objects[rest], w[rest]
+        objs, w_rest = _without(objects, obj), _without(w, obj)
         # PR: the next redirection starts at the placed pair (candidate, target), or, with a rest
         # point, with the virtual hand at the rest point and the real hand keeping the offset.
         if next_from_virtual is None:
@@ -416,7 +433,32 @@ class PIHR(_Base):
             after = objects.copy()
             after[obj] = tgt
             home = np.asarray(reset_point) - ref
-        if _scorer_path():
+        pair_work = max(others.shape[0], 1) * max(objs.shape[0], 1)
+        scorer_path = _scorer_path()
+        if scorer_path and FUSED and kernels.get() is None:
+            # The numpy path: the decision's fused scorer (``_Fused``), its lattices on the grid's mask.
+            aware = s.reset_aware and reset_point is not None
+            # the closest a grid point comes to another prop's centre on its nearer axis (``reach``)
+            reach_min = (size + float(other_sizes.min())) / 2.0 - TOUCH_SLACK if other_sizes.size else np.inf
+            with np.errstate(divide="ignore", invalid="ignore"):  # Punishment's and Closeness's
+                fused = _Fused(s, self.thresholds, x, y, real, virt, objs, w_rest, others, d_valid, r_region,
+                               scene.n_props, shift, from_virtual,
+                               np.asarray(reset_point, dtype=float) - ref if aware else None,
+                               (others, after, w, home) if ready else None, reach_min)
+                budget = Budget.of(s, self.timer)
+                sel, pc, pr, imp, cut = _lattices(keep, ii, jj, half, fused.lattice, s, budget, pair_work)
+            best = int(np.argmax(imp))
+            at = sel[best]
+            candidates = np.empty((sel.size, 2))
+            candidates[:, 0], candidates[:, 1] = x[sel], y[sel]
+            candidates += ref
+            return Decision(self.name, "place", prop, _own(obj, object_index), candidates[best].copy(), ref,
+                            real + ref, virt + ref, float(fused.theta[at]), float(fused.g[at]),
+                            bool(fused.needs[at]), d_valid=d_valid, r_region=r_region, candidates=candidates,
+                            pc=pc, pr=pr, pn=fused.pn[sel], importance=imp, chosen=best,
+                            extra={"cut": cut, "cell": cell, "scored": int(sel.size), "grid": int(x.shape[0])})
+        cands, ij = np.stack([x, y], axis=1), np.stack([ii - half, jj - half], axis=1)
+        if scorer_path:
             score = self._scorer(real, virt, tgt, objs, w_rest, others, d_valid, r_region, scene.n_props, shift,
                                  from_virtual, reset_point, ref, (others, after, w, home) if ready else None)
         else:
@@ -431,7 +473,6 @@ class PIHR(_Base):
                 return pc, pr, pn, theta, g, needs, imp
 
         budget = Budget.of(s, self.timer)
-        pair_work = max(others.shape[0], 1) * max(objs.shape[0], 1)
         done, (pc, pr, pn, theta, g, needs, imp), cut = _coarse_to_fine(ij, lambda i: score(cands[i]), s, budget,
                                                                         pair_work)
         sel = np.flatnonzero(done)  # the points scored, in the grid's order
@@ -443,6 +484,11 @@ class PIHR(_Base):
                         importance=imp[sel], chosen=best,
                         extra={"cut": cut, "cell": cell, "scored": int(sel.size), "grid": int(cands.shape[0])})
 
+
+FUSED = True
+"""On the numpy path (the kernels off), the scorer path is the fused scorer (``_Fused``, its lattices by
+``_lattices``); False: the decision's scorer as before it (``PIHR._scorer`` and ``_coarse_to_fine``), the
+same decisions (``tests/engine/test_fixed_cost.py``; ``bench/kernels.py`` times both)."""
 
 SCORER = True
 """PIHR's placement scores its candidates with the decision's scorer (``PIHR._scorer``: the plain
@@ -490,6 +536,317 @@ class _Readiness:
         if self.any_small_v or small_p.any():
             ok = np.where(small_p | self.small_v, small_p & self.small_v, ok)
         return ((self.covered | ok) @ self.weights) / self.total
+
+
+EXACT_SCALE = 2.0 ** 20
+
+
+def _exact_sums(weights: np.ndarray) -> bool:
+    """Whether every sum of some of ``weights`` (finite, ≥ 0) is exact in floating point, whatever the
+    order of its additions: each a multiple of 2⁻²⁰ (1, ½, ¾: the default weights and most strategies')
+    and all together below 2³². A weighted count of them then comes out the same however a BLAS kernel
+    splits or orders it (by the lattice's size, or a point's place in it)."""
+    scaled = np.asarray(weights, dtype=float) * EXACT_SCALE
+    return bool(np.all(scaled == np.floor(scaled))) and float(scaled.sum()) < 2.0 ** 52
+
+
+class _Fused:
+    """PIHR's placement scorer on the numpy path (the kernels off), built once per decision on its
+    grid points ``x``, ``y`` (G,): ``lattice(indices) -> (PC, PR, I)`` gives the plain functions'
+    values, from their own floating-point expressions (docs/design.md §6, how scoring is organised),
+    at a few tens of numpy calls per decision and per lattice.
+
+    Every score is a function of its candidate alone. What of it is elementwise is computed for the
+    whole grid at once, here, into a table of rows (G,) that a lattice takes its columns of in one
+    call: PN from the hand and, reset-aware, from the reset point (``_punish_row``), θ, g and the reset
+    test, c·PN; PR's starts and their midpoints; and the readiness when its weighted counts are exact
+    (``_exact_sums``; else per lattice, by ``_Readiness``). An elementwise value does not depend on
+    which other points share its array. PC and PR, which test every (prop, object) pair against
+    each candidate, are computed per lattice, fused: one set of distances from the candidates to the
+    objects and, when the starts are the candidates (no rest point), to the props serves both. Their
+    tables are ``Closeness``'s and ``ResetAvoidance``'s, from the same expressions, and their sums keep
+    the shapes and calls of ``Closeness.of_xy`` and ``reset_avoidance._Factors.dense`` (a lattice past
+    ``DENSE_MAX`` goes to the layout's tiles)."""
+
+    def __init__(self, s: EngineSettings, th: Thresholds, x, y, real, virt, objs, w_rest, others, d_valid, r_region,
+                 n_props: int, shift, fv, home, ready, reach_min: float, eps: float = EPS):
+        k, m, n = others.shape[0], objs.shape[0], x.shape[0]
+        self.k, self.m, self.th, self.eps, self.args = k, m, th, eps, (shift, fv, others, objs, w_rest, r_region, th, eps)
+        self.two_sided = th.two_sided
+        self.a, self.b = s.weight_pc, s.weight_pr
+        # ---- per grid point: PN from the hand and from the reset point, and the readiness's real moves
+        tgt = np.zeros(2)
+        moves = (tgt - virt)[None] if home is None else np.array([tgt - virt, tgt - home])
+        lv, (v_hand, *v_home) = np.hypot(moves[:, 0], moves[:, 1]).tolist(), moves.tolist()
+        pn, self.theta, self.g, self.needs = _punish_row(x - float(real[0]), y - float(real[1]), *v_hand, lv[0], th,
+                                                         eps)
+        if home is not None:
+            hx, hy = float(home[0]), float(home[1])
+            if ready is not None:  # the other props' moves from the reset point ride along (the readiness's)
+                px, py = np.concatenate([x, others[:, 0]]) - hx, np.concatenate([y, others[:, 1]]) - hy
+            else:
+                px, py = x - hx, y - hy
+            pn = np.where(self.needs, 2.0 + _punish_row(px[:n], py[:n], *v_home[0], lv[1], th, eps)[0], pn)
+        self.pn = pn
+        self.shared = not (shift[0] or shift[1])  # the starts are the candidates (x + 0 is x: no grid point is −0)
+        rows = [x, y] if self.shared else [x, y, x + shift[0], y + shift[1]]
+        mx = (rows[-2] + fv[0]) / 2.0
+        my = (rows[-1] + fv[1]) / 2.0
+        rows += [mx, my, mx * mx + my * my, -s.weight_pn * pn]
+        self.at_mid = len(rows) - 4
+        self.readiness, self.weight_ready, self.ready_row = None, s.weight_ready, False
+        if ready is not None:
+            others_r, after, w_all, home_r = ready
+            if _exact_sums(w_all):
+                rows.append(s.weight_ready * _readiness_of(px, py, n, after, w_all, home_r, th, eps))
+                self.ready_row = True
+            else:
+                self.readiness = _Readiness(others_r, after, w_all, home_r, th)
+        self.table = np.array(rows)  # (R, G)
+        # ---- PC's tables (``Closeness``'s)
+        self.d_valid, self.lowest = d_valid, -d_valid * np.sqrt(n_props)
+        self.w_pc = w_rest[:, None]
+        self.unit = bool(np.all(w_rest == 1.0))
+        dx = others[:, 0, None] - objs[:, 0]  # ``importance._dist``'s
+        dy = others[:, 1, None] - objs[:, 1]
+        self.d_others = np.sqrt(dx * dx + dy * dy)[:, :, None]  # (K', M, 1)
+        self.sqrt_rank = _sqrt_rank(k)
+        # ---- PR: its dense tables (``ResetAvoidance``'s) at the first lattice that takes the dense form
+        self.empty = k == 0 or m == 0
+        self.dense_args, self.dense = (objs, w_rest, others, fv, r_region), False
+        anchors = objs
+        self.check_small_p = not self.shared
+        if not self.empty and self.shared:
+            anchors = np.concatenate([objs, others])
+            # No start within ε of a prop: each is a grid point, clear of every other prop's footprint,
+            # so at least ``reach_min`` from its centre on one axis (unless the footprints are tiny).
+            self.check_small_p = not reach_min > 2.0 * eps
+        self.anchor_x, self.anchor_y = anchors[:, 0, None], anchors[:, 1, None]
+        self._layout = None
+
+    def _dense_tables(self) -> None:
+        """PR's dense-form tables: ``ResetAvoidance``'s, from the same expressions."""
+        objs, w_rest, others, fv, r_region = self.dense_args
+        th, eps, k = self.th, self.eps, self.k
+        v = objs - fv
+        lv2 = np.einsum("ij,ij->i", v, v)
+        g2 = th.translation ** 2
+        self.pv3 = (others @ v.T)[:, :, None]  # (K', M, 1) P'·v
+        self.vx2, self.vy2 = v[:, 0, None], v[:, 1, None]
+        self.cvl3 = (_cos_deg(th.angular_deg) * np.sqrt(lv2))[None, :, None]
+        self.lv_lo3, self.lv_hi3 = (lv2 / g2)[None, :, None], (lv2 * g2)[None, :, None]
+        pm = ((others[:, None, :] + objs[None, :, :]) / 2.0).reshape(-1, 2)  # (Q, 2) pair midpoints
+        self.rhs2 = (np.einsum("ij,ij->i", pm, pm) - float(r_region) * float(r_region))[:, None]
+        self.ax2, self.ay2 = 2.0 * pm[:, 0, None], 2.0 * pm[:, 1, None]
+        self.w_q = w_rest[None].repeat(k, axis=0).reshape(-1) + 0.0  # per pair q = k·M + m; −0 made +0
+        self.small_v = lv2 < eps * eps
+        self.any_small_v = bool(np.count_nonzero(self.small_v))
+        self.px0, self.py0 = others[:, 0, None], others[:, 1, None]
+        self.dense = True
+
+    def layout(self) -> ResetAvoidance:
+        """The full PR layout (its tiles), for a lattice past ``DENSE_MAX``."""
+        if self._layout is None:
+            self._layout = ResetAvoidance(*self.args)
+        return self._layout
+
+    def lattice(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(PC, PR, I) of the grid points ``idx``."""
+        t = self.table[:, idx]
+        n = idx.shape[0]
+        cx, cy = t[0], t[1]
+        dx = self.anchor_x - cx
+        dy = self.anchor_y - cy
+        sq = dx * dx + dy * dy  # (objects [+ props], N)
+        root = np.sqrt(sq)
+        # PC: Closeness.of_xy's expressions
+        m = self.m
+        d = root[:m]
+        within = d < self.d_valid
+        if self.unit:  # every weight 1: w is within's 0 or 1, w·d is d or 0 (d ≥ 0), the counts exact as ints
+            vnum = np.add.reduce(within, 0)
+            wd = d * within
+        else:
+            w = np.where(within, self.w_pc, 0.0)
+            vnum = np.add.reduce(w, 0)
+            wd = w * d
+        pc_sum = -np.add.reduce(wd * self.sqrt_rank[np.add.reduce(d[None] > self.d_others, 0)], 0)
+        some = vnum > 0
+        if np.count_nonzero(some) == n:  # every candidate has an object within D: the where()s pick vnum
+            pc = pc_sum / vnum ** 1.5
+        else:
+            pc = np.where(some, pc_sum / np.where(some, vnum, 1.0) ** 1.5, self.lowest)
+        # PR: _Factors.dense's
+        if self.empty:
+            pr = np.zeros(n)
+        elif self.k * m * n > DENSE_MAX:
+            pr = self.layout().of_xy(cx, cy)
+        else:
+            if not self.dense:
+                self._dense_tables()
+            if self.shared:
+                sx, sy, lp2, root_p = cx, cy, sq[m:], root[m:]
+            else:
+                sx, sy = t[2], t[3]
+                px = self.px0 - sx
+                py = self.py0 - sy
+                lp2 = px * px + py * py
+                root_p = np.sqrt(lp2)
+            at = self.at_mid
+            dot = self.pv3 - (self.vx2 * sx + self.vy2 * sy)[None, :, :]
+            lp2_ = lp2[:, None, :]
+            ok = (dot >= root_p[:, None, :] * self.cvl3) & (lp2_ >= self.lv_lo3)
+            if self.two_sided:
+                ok &= lp2_ <= self.lv_hi3
+            if self.any_small_v or self.check_small_p:
+                small_p = lp2 < self.eps * self.eps
+                if self.any_small_v or np.count_nonzero(small_p):
+                    degenerate = small_p[:, None, :] | self.small_v[None, :, None]
+                    ok = np.where(degenerate, small_p[:, None, :] & self.small_v[None, :, None], ok)
+            inside = (self.ax2 * t[at] + self.ay2 * t[at + 1]) >= (self.rhs2 + t[at + 2])  # (Q, N)
+            w_q = self.w_q
+            count = w_q @ inside
+            # where no pair counts, none is good either (good is +0: the weights carry no −0), so good / 1
+            # is the dense form's 0
+            pr = (w_q @ (inside & ok.reshape(-1, n))) / np.where(count > 0, count, 1.0)
+        imp = self.a * pc + self.b * pr + t[self.at_mid + 3]  # combine(): a·PC + b·PR + c·PN
+        if self.ready_row:
+            imp = imp + t[-1]
+        elif self.readiness is not None:
+            imp = imp + self.weight_ready * self.readiness.of_xy(cx, cy)
+        return pc, pr, imp
+
+
+def _punish_row(px, py, vx: float, vy: float, lv: float, th: Thresholds, eps: float):
+    """``Punishment.of_xy`` (PN, θ, g, needs) from the real moves ``px``, ``py`` (N,) and the virtual
+    move (``vx``, ``vy``) of length ``lv`` (``np.hypot``'s): the same expressions, on flat arrays."""
+    lp = np.hypot(px, py)
+    small_p = lp < eps
+    cos = (px * vx + py * vy) / (lp * lv)  # 0/0 and x/0 where a move is none: replaced below
+    g = lv / lp
+    if th.two_sided:
+        g = np.maximum(g, lp / lv)
+    theta = np.degrees(np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0)))
+    if lv < eps:
+        theta = np.zeros_like(theta)
+        g = np.where(small_p, 1.0, np.inf)
+    elif np.count_nonzero(small_p):
+        theta = np.where(small_p, 0.0, theta)
+        g = np.where(small_p, np.inf, g)
+    needs = (theta > th.angular_deg) | (g > th.translation)
+    pn = np.maximum(theta / th.angular_deg, np.maximum(np.log(g), 0.0) / _log(th.translation))
+    return pn + needs, theta, g, needs
+
+
+@lru_cache(maxsize=64)
+def _log(x: float) -> float:
+    """``np.log(x)`` of a threshold, once."""
+    return np.log(x)
+
+
+@lru_cache(maxsize=64)
+def _cos_deg(deg: float) -> float:
+    """``np.cos(np.radians(deg))`` of a threshold, once."""
+    return np.cos(np.radians(deg))
+
+
+def _readiness_of(px, py, n: int, objects, weights, home, th: Thresholds, eps: float) -> np.ndarray:
+    """``_Readiness.of_xy`` of the ``n`` candidates whose real moves from the reset point are the first
+    ``n`` of ``px``, ``py``; the rest are the other props' (their cover of each object). Laid out
+    (objects, moves): the same booleans; the weighted counts are exact (``_exact_sums``), so their
+    layout changes nothing."""
+    v = objects - home
+    vx, vy = v[:, 0, None], v[:, 1, None]  # (M, 1)
+    lv2 = vx * vx + vy * vy
+    lp2 = px * px + py * py
+    ok = (vx * px + vy * py >= (_cos_deg(th.angular_deg) * np.sqrt(lp2)) * np.sqrt(lv2))
+    g2 = th.translation * th.translation
+    ok &= lv2 <= g2 * lp2
+    if th.two_sided:
+        ok &= lp2 <= g2 * lv2
+    eps2 = eps * eps
+    small_v, small_p = lv2 < eps2, lp2 < eps2
+    if np.count_nonzero(small_v) or np.count_nonzero(small_p):
+        ok = np.where(small_p | small_v, small_p & small_v, ok)
+    total = float(weights.sum())
+    if not total > 0:
+        return np.zeros(n)
+    ready = ok[:, :n] | ok[:, n:].any(axis=1, keepdims=True)
+    return (weights @ ready) / total
+
+
+_SQRT_RANK: dict[int, np.ndarray] = {}
+
+
+def _sqrt_rank(k: int) -> np.ndarray:
+    """√(1 + c) for c = 0 … k: PC's √rank by the count c of closer props."""
+    if k not in _SQRT_RANK:
+        _SQRT_RANK[k] = np.sqrt(1.0 + np.arange(k + 1))
+    return _SQRT_RANK[k]
+
+
+def _lattices(keep: np.ndarray, ii: np.ndarray, jj: np.ndarray, half: int, score, s: EngineSettings,
+              budget: Budget, pair_work: float):
+    """``_coarse_to_fine`` for ``_Fused``, on the grid's mask ``keep`` (``geometry.grid_mask``: its points
+    row by row, point p at row ``jj[p]``, column ``ii[p]``, lattice index = column/row − ``half``) and
+    ``score(indices) -> (PC, PR, I)``: the same lattices, points (in the grid's order) and budget
+    readings. A lattice of step k is a strided view of the mask (the rows and columns ≡ ``half`` mod k);
+    a refinement marks the 3 × 3 neighbourhoods of the best points so far (``near_any``) as rectangles
+    of the mask. The best so far are those of the previous best and the last lattice (by I, ties by the
+    grid's order: the stable sort of the whole). Returns (the points scored, in the grid's order, and
+    their PC, PR and I, whether the budget cut it)."""
+    g = ii.shape[0]
+    pos = np.empty(keep.shape, dtype=np.intp)
+    pos[keep] = np.arange(g)  # each grid point's index, at its place in the mask
+    todo = keep.copy()
+    step = 1
+    if not (s.placement == "full" or g <= s.coarse_max):
+        step = s.coarse_factor
+        while step < g and np.count_nonzero(keep[_on(half, step)]) > s.coarse_max:
+            step *= 2
+        while step > 1 and not np.count_nonzero(keep[_on(half, step)]):
+            step = max(1, step // 2)
+    on = _on(half, step)
+    mask = keep[on]
+    idx = pos[on][mask]
+    idxs, outs, top, top_imp = [], [], None, None
+    cut = False
+    while True:
+        if idx.size:
+            outs.append(score(idx))
+            idxs.append(idx)
+            todo[on][mask] = False
+            budget.spend(idx.size * pair_work)
+        if step == 1:
+            break
+        if budget.over():
+            cut = True
+            break
+        step = max(1, step // 2)
+        if idx.size:  # the refine_keep best so far: of the previous best and this lattice
+            cand = idx if top is None else np.concatenate([top, idx])
+            val = outs[-1][2] if top is None else np.concatenate([top_imp, outs[-1][2]])
+            best = np.lexsort((cand, -val))[:s.refine_keep]
+            top, top_imp = cand[best], val[best]
+        near = np.zeros(keep.shape, dtype=bool)
+        for i, j in zip(ii[top].tolist(), jj[top].tolist()):
+            near[max(j - step, 0):j + step + 1, max(i - step, 0):i + step + 1] = True
+        on = _on(half, step)
+        mask = near[on] & todo[on]
+        idx = pos[on][mask]
+    if len(idxs) == 1:
+        return idxs[0], *outs[0], cut
+    idx = np.concatenate(idxs)
+    order = np.argsort(idx, kind="stable")
+    return (idx[order], np.concatenate([o[0] for o in outs])[order], np.concatenate([o[1] for o in outs])[order],
+            np.concatenate([o[2] for o in outs])[order], cut)
+
+
+def _on(half: int, step: int) -> tuple[slice, slice]:
+    """The rows and columns of a grid mask (``geometry.grid_mask``, lattice index = place − ``half``) on
+    the lattice of ``step`` cells."""
+    lane = slice(half % step, None, step)
+    return lane, lane
 
 
 def _coarse_to_fine(ij: np.ndarray, score, s: EngineSettings, budget: Budget, pair_work: float):

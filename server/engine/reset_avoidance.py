@@ -99,13 +99,19 @@ class ResetAvoidance:
         self.cvl3 = self.cvl[None, :, None]
         self.lv_lo3, self.lv_hi3 = self.lv_lo[None, :, None], self.lv_hi[None, :, None]
         self.ax2, self.ay2, self.rhs2 = self.ax[:, None], self.ay[:, None], self.rhs[:, None]
-        # the tiles' candidate-independent factors (``_Factors.pruned``)
-        if not self.empty:
-            self.pm_abs = float(np.abs(pm).max())
-            self.props_abs = float(np.abs(props).max())
-            self.lv = np.sqrt(lv2)
+        # the tiles' candidate-independent factors (``_Factors.pruned``) are built at their first use
+        # (``tile_factors``): a decision whose lattices all take the dense form never needs them.
+
+    def tile_factors(self) -> ResetAvoidance:
+        """The tiles' factors (``pm_abs``, ``props_abs``, ``lv``, ``lv_max``, ``v_angle``), computed once, at
+        the first pruned call; returns the layout."""
+        if not hasattr(self, "v_angle"):
+            self.pm_abs = float(np.abs(self.pair_mid).max())
+            self.props_abs = float(np.abs(self.props).max())
+            self.lv = np.sqrt(self.lv2)
             self.lv_max = float(self.lv.max())
             self.v_angle = np.arctan2(self.vy, self.vx)
+        return self
 
     def __call__(self, candidates) -> np.ndarray:
         cand = np.asarray(candidates, dtype=float).reshape(-1, 2)
@@ -208,6 +214,7 @@ class _Factors:
         """(count, good) per candidate, by tiles (the module's docstring)."""
         n = self.n
         t = self.thresholds
+        self.layout.tile_factors()
         members, first, size = self._tiles(TILE_CANDIDATES)  # (T, S) candidate indices, n for padding
         nt = size.size
         order = members[members < n]  # the candidates, tile by tile

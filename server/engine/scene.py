@@ -25,7 +25,9 @@ class Table:
         return self.lo + np.asarray(self.size, dtype=float)
 
     def translated(self, delta) -> "Table":
-        return replace(self, origin=tuple(float(x) for x in self.lo + np.asarray(delta, dtype=float)))
+        # the origin's coordinates plus delta's, as floats (what ``lo + delta`` gives), without ``replace``'s cost
+        dx, dy = np.asarray(delta, dtype=float).reshape(2).tolist()
+        return type(self)(self.size, (float(self.origin[0]) + dx, float(self.origin[1]) + dy))
 
 
 def _points(a, name: str) -> np.ndarray:

@@ -27,36 +27,55 @@ def coverage(distances: np.ndarray, n_objects: int, d: float) -> float:
 
 def valid_proxy_distance(props, objects, ratio_d: float = 0.8, tol: float = 1e-3) -> float:
     """Smallest D with coverage(D) ≥ ratio_d, by binary search over [min, max] pair distance until
-    the interval is under ``tol``; 2 × the final midpoint when no probe satisfied it (Algorithm 1)."""
-    return float(valid_proxy_distances(np.asarray(props, dtype=float).reshape(1, -1, 2), objects, ratio_d, tol)[0])
+    the interval is under ``tol``; 2 × the final midpoint when no probe satisfied it (Algorithm 1).
+    ``valid_proxy_distances`` of the one layout, in the fewest numpy calls (once per decision)."""
+    p = np.asarray(props, dtype=float).reshape(-1, 2)
+    v = np.asarray(objects, dtype=float).reshape(-1, 2)
+    diff = p[:, None, :] - v[None, :, :]
+    flat = np.sort(np.hypot(diff[..., 0], diff[..., 1]).reshape(-1))
+    size = flat.shape[0]
+    if size == 0:
+        raise ValueError("valid proxy distance needs at least one prop and one object")
+    need = _need(size, v.shape[0], float(ratio_d))
+    critical = -np.inf if need == 0 else (np.inf if need > size else float(flat[need - 1]))
+    return _search(float(flat[0]), float(flat[-1]), critical, tol)
 
 
 def valid_proxy_distances(props, objects, ratio_d: float = 0.8, tol: float = 1e-3) -> np.ndarray:
     """``valid_proxy_distance`` of B layouts at once: props (B, K, 2), the same objects (M, 2)."""
     p = np.asarray(props, dtype=float)
     v = np.asarray(objects, dtype=float).reshape(-1, 2)
-    n_objects = v.shape[0]
     diff = p[:, :, None, :] - v[None, None, :, :]
     flat = np.sort(np.hypot(diff[..., 0], diff[..., 1]).reshape(p.shape[0], -1), axis=1)
     if flat.shape[1] == 0:
         raise ValueError("valid proxy distance needs at least one prop and one object")
     size = flat.shape[1]
-    # coverage(mid) ≥ ratio  ⟺  #{pairs < mid} ≥ need  ⟺  mid > flat[need − 1]: the search then
-    # runs on plain floats, with the same probes and result as counting at every step.
-    need = next(c for c in range(size + 2) if c / n_objects >= ratio_d or c > size)
+    need = _need(size, v.shape[0], float(ratio_d))
     out = np.empty(p.shape[0])
     for i in range(p.shape[0]):
         critical = -np.inf if need == 0 else (np.inf if need > size else float(flat[i, need - 1]))
-        lo, hi = float(flat[i, 0]), float(flat[i, -1])
-        found, mid = False, (lo + hi) / 2.0
-        while hi - lo >= tol:
-            mid = (lo + hi) / 2.0
-            if mid > critical:
-                hi, found = mid, True
-            else:
-                lo = mid
-        out[i] = hi if found else 2.0 * mid
+        out[i] = _search(float(flat[i, 0]), float(flat[i, -1]), critical, tol)
     return out
+
+
+@lru_cache(maxsize=256)
+def _need(size: int, n_objects: int, ratio_d: float) -> int:
+    """The fewest pairs within D that make the coverage reach ``ratio_d`` (``size`` + 1: never)."""
+    return next(c for c in range(size + 2) if c / n_objects >= ratio_d or c > size)
+
+
+def _search(lo: float, hi: float, critical: float, tol: float) -> float:
+    """Algorithm 1's binary search on the sorted pair distances' [lo, hi]. coverage(mid) ≥ ratio ⟺
+    #{pairs < mid} ≥ need ⟺ mid > the need-th smallest distance (``critical``): the search runs on
+    plain floats, with the same probes and result as counting at every step."""
+    found, mid = False, (lo + hi) / 2.0
+    while hi - lo >= tol:
+        mid = (lo + hi) / 2.0
+        if mid > critical:
+            hi, found = mid, True
+        else:
+            lo = mid
+    return hi if found else 2.0 * mid
 
 
 def no_reset_fraction(radius: float, d: float, thresholds: Thresholds, k: int) -> float:

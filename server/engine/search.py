@@ -25,11 +25,13 @@ distance D of the target (docs/design.md §5–§6) where the prop fits, else th
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
 from pihr.server.engine import kernels
-from pihr.server.engine.gains import EPS, Thresholds, gains, gains_of_moves, needs_reset, passes
+from pihr.server.engine.gains import EPS, Thresholds, gains, gains_of_moves, needs_reset, passes, reset_and_length_of
+from pihr.server.engine.gains import reset_and_length_xy as reset_and_length
 from pihr.server.engine.geometry import nearest_free_location, on_table_axis, reach
 from pihr.server.engine.scene import Table
 from pihr.server.engine.scene_parameters import valid_proxy_distances
@@ -129,8 +131,14 @@ class Level:
 FALLBACKS = (None, "nearest_free_location", "table_full")
 
 SCORER = True
-"""The heuristic's per-expansion tables (``_NextPickTables``) built once per expansion; False: built
-again for every batch of children, as before (the same values)."""
+"""The search's fast path: the heuristic's per-expansion tables (``_NextPickTables``) built once per
+expansion and laid out (objects, props, children); the cone of a placement enumerated row by row; the
+placement's reset test taking arccos only near θ_T (``gains.reset_and_length_xy``); the children scored
+in two batches (the least lower bounds, then those that can still enter) and the next beam chosen among
+those at or below the width-th best. False: the plain path, each piece as it was before (the heuristic
+laid out (children, props, objects), the cone in its box, ``gains_of_moves`` and ``needs_reset``, the
+children scored in doubling chunks in order of their lower bound, the next beam chosen among all). The
+same decisions (``tests/engine/test_fixed_cost.py``; ``bench/kernels.py`` times both)."""
 
 
 @dataclass(frozen=True)
@@ -179,13 +187,13 @@ def _fits(problem: Problem, locs: np.ndarray, props: np.ndarray, pb: np.ndarray,
     standing: the comparisons of ``geometry.footprint_fits``."""
     table, sizes = problem.table, problem.sizes
     half = sizes[pk, None] / 2.0  # (P, 1)
-    fits = on_table_axis(locs[None, :, 0], half, table, 0) & on_table_axis(locs[None, :, 1], half, table, 1)
+    lx, ly = np.array(locs[:, 0]), np.array(locs[:, 1])  # contiguous: the long inner axis
+    fits = on_table_axis(lx, half, table, 0) & on_table_axis(ly, half, table, 1)
     q = props[pb]  # (P, Kq, 2)
     r = reach(sizes[pk, None], sizes[None, :])[:, :, None]  # (P, Kq, 1)
-    near = ((np.abs(locs[None, None, :, 0] - q[:, :, None, 0]) < r)
-            & (np.abs(locs[None, None, :, 1] - q[:, :, None, 1]) < r))  # (P, Kq, G)
+    near = (np.abs(lx - q[:, :, 0, None]) < r) & (np.abs(ly - q[:, :, 1, None]) < r)  # (P, Kq, G)
     near[np.arange(pb.size), pk] = False  # its own old place
-    return fits & ~near.any(axis=1)
+    return fits & ~np.logical_or.reduce(near, axis=1)
 
 
 def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target: np.ndarray,
@@ -208,8 +216,8 @@ def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target
     # and, where the angular range crosses an axis, the arcs' extreme points.
     outer = g if th.two_sided else max(g, (float(np.hypot(*problem.table.size)) + 2 * cell) / length)
     base = np.arctan2(move_v[1], move_v[0])
-    angles = np.concatenate([np.linspace(-half_angle, half_angle, 33) + base,
-                             [a for a in np.arange(-4, 5) * (np.pi / 2) if abs(_wrap(a - base)) <= half_angle]])
+    angles = np.concatenate([_fan(half_angle) + base,
+                             _AXES[np.abs((_AXES - base + np.pi) % (2 * np.pi) - np.pi) <= half_angle]])  # _wrap's
     radii = np.array([length / g, length * outer])
     pts = radii[:, None, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)[None]
     lo, hi = pts.reshape(-1, 2).min(axis=0), pts.reshape(-1, 2).max(axis=0)
@@ -219,12 +227,14 @@ def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target
     ideal = props + move_v - target
     reach_ok = np.hypot(ideal[..., 0], ideal[..., 1]) <= d_valid[:, None] + rho + 2 * cell
     pb, pk = np.nonzero(allowed & reach_ok)
-    # Each pair's box of grid indices around the target, cut to the disc's square; all of the size
-    # of the largest (one array), laid from each one's first index.
+    # Each pair's box of grid indices around the target (the cone's box and a cell more), cut to the
+    # disc's square: every point of the disc that passes lies in it.
     n = int(np.ceil(float(d_valid.max()) / cell))
     first = np.maximum(np.floor((props[pb, pk] - target + lo) / cell).astype(int) - 1, -n)  # (P, 2)
     last = np.minimum(np.ceil((props[pb, pk] - target + hi) / cell).astype(int) + 1, n)
     size = np.maximum((last - first + 1).max(axis=0, initial=0), 0)
+    if SCORER and half_angle < CONE_ROWS_MAX_ANGLE and pb.size * int(size[0]) * int(size[1]) > CONE_ROWS_MIN_BOX:
+        return _cone_rows(problem, props, pb, pk, first, last, target, move_v, d_valid, cell, base, half_angle)
     start = np.minimum(first, n + 1 - size)
     # The box's rows (y) and columns (x) per pair: the table, the disc and the cone are tested on
     # them and broadcast to (P, rows, cols), never materialising the box's points.
@@ -240,14 +250,85 @@ def _cone_cells(problem: Problem, props: np.ndarray, allowed: np.ndarray, target
     q = props[pb, pk]
     ok &= passes((x - q[:, 0, None])[:, None, :], (y - q[:, 1, None])[:, :, None], move_v[0], move_v[1], th)
     pp, jy, jx = np.nonzero(ok)
-    bb, kk = pb[pp], pk[pp]
-    at = np.stack([x[pp, jx], y[pp, jy]], axis=1)  # (C, 2)
-    r = reach(sizes[kk][:, None], sizes[None, :])  # (C, Kq)
-    gap = np.abs(at[:, None, :] - props[bb])  # (C, Kq, 2)
-    near = (gap[..., 0] < r) & (gap[..., 1] < r)
-    near[np.arange(bb.size), kk] = False
-    free = ~near.any(axis=1)
+    return _free_cells(problem, props, pb[pp], pk[pp], np.stack([x[pp, jx], y[pp, jy]], axis=1))
+
+
+CONE_ROWS_MAX_ANGLE = np.radians(80.0)
+CONE_ROWS_MIN_BOX = 4000
+"""``_cone_cells`` enumerates a cone of half-angle below ``CONE_ROWS_MAX_ANGLE`` row by row (its cells in
+each row lie in one interval) when its boxes hold more than this many cells; else, or a wider cone, in
+its box (fewer numpy calls). The same points either way."""
+
+
+def _cone_rows(problem: Problem, props, pb, pk, first, last, target, move_v, d_valid, cell: float, base: float,
+               half_angle: float):
+    """``_cone_cells``'s points, enumerated row by row: in each row of a pair's box, only the columns
+    between the cone's two sides (widened by 10⁻⁶ rad and a cell) and within the disc (and a cell) are
+    tested, with the box method's own expressions, in its order (pair, row, column). Those intervals
+    hold every point that passes, so the same points come out, from about as many tests as there are."""
+    th = problem.thresholds
+    rows = np.maximum(last[:, 1] - first[:, 1] + 1, 0)  # (P,)
+    r_max = int(rows.max(initial=0))
+    j = first[:, 1, None] + np.arange(r_max)  # (P, R) row indices (past a pair's last: no columns)
+    live = np.arange(r_max) < rows[:, None]
+    qrel = props[pb, pk] - target  # (P, 2) the props, from the target
+    yrel = j * cell - qrel[:, 1, None]  # (P, R) the row's y from the prop
+    lo = np.full(j.shape, -np.inf)
+    hi = np.full(j.shape, np.inf)
+    # The cone's sides d1 (counter-clockwise) and d2: a point p lies between them iff d1 × p ≤ 0 ≤ d2 × p,
+    # i.e. d1y·x ≥ d1x·y and d2y·x ≤ d2x·y, each a half-line of x (none where the side runs along the row).
+    for angle, below in ((base + half_angle + 1e-6, True), (base - half_angle - 1e-6, False)):
+        dx, dy = np.cos(angle), np.sin(angle)
+        if abs(dy) > 1e-9:
+            bound = dx * yrel / dy
+            if (dy > 0) == below:
+                lo = np.maximum(lo, bound)
+            else:
+                hi = np.minimum(hi, bound)
+    # in the disc of the largest D (and the state's own, tested below)
+    half_chord = np.sqrt(np.maximum(float(d_valid.max()) ** 2 - (j * cell) ** 2, 0.0))
+    lo = np.maximum(lo + qrel[:, 0, None], -half_chord)
+    hi = np.minimum(hi + qrel[:, 0, None], half_chord)
+    i_lo = np.maximum(np.floor(lo / cell).astype(int) - 1, first[:, 0, None])  # lo, hi: finite (the chord)
+    i_hi = np.minimum(np.ceil(hi / cell).astype(int) + 1, last[:, 0, None])
+    count = np.where(live, np.maximum(i_hi - i_lo + 1, 0), 0).reshape(-1)
+    total = int(count.sum())
+    line = np.repeat(np.arange(count.size), count)  # (C,) each point's (pair, row)
+    col = np.repeat(i_lo.reshape(-1) - np.cumsum(count) + count, count) + np.arange(total)
+    pair = line // max(r_max, 1)
+    ox = col * cell  # offsets from the target, as the box method's
+    oy = j.reshape(-1)[line] * cell
+    x, y = target[0] + ox, target[1] + oy
+    table, sizes = problem.table, problem.sizes
+    half = (sizes[pk] / 2.0)[pair]
+    ok = (on_table_axis(y, half, table, 1) & on_table_axis(x, half, table, 0)
+          & (ox ** 2 + oy ** 2 <= (d_valid[pb] ** 2)[pair]))
+    ok &= passes(x - props[pb, pk, 0][pair], y - props[pb, pk, 1][pair], move_v[0], move_v[1], th)
+    pair = pair[ok]
+    return _free_cells(problem, props, pb[pair], pk[pair], np.stack([x[ok], y[ok]], axis=1))
+
+
+def _free_cells(problem: Problem, props, bb, kk, at):
+    """The placements (state ``bb``, prop ``kk``, point ``at``) where the prop clears its state's other
+    props (``geometry.footprint_fits``'s comparisons)."""
+    sizes = problem.sizes
+    # laid out (props, placements): the placements on the long inner axis
+    r = reach(sizes[:, None], sizes[kk][None, :])  # (Kq, C)
+    near = ((np.abs(at[:, 0] - props[:, :, 0].T[:, bb]) < r) & (np.abs(at[:, 1] - props[:, :, 1].T[:, bb]) < r))
+    near[kk, np.arange(bb.size)] = False  # its own old place
+    free = ~np.logical_or.reduce(near, axis=0)
     return bb[free], kk[free], at[free]
+
+
+_AXES = np.arange(-4, 5) * (np.pi / 2)
+
+
+@lru_cache(maxsize=64)
+def _fan(half_angle: float) -> np.ndarray:
+    """``np.linspace(-half_angle, half_angle, 33)``: the cone's sampled directions, once per threshold."""
+    fan = np.linspace(-half_angle, half_angle, 33)
+    fan.flags.writeable = False
+    return fan
 
 
 def _wrap(a: float) -> float:
@@ -270,6 +351,22 @@ class _Moves:
         self.eps2 = eps * eps
         self.small_v = lv2 < self.eps2
         self.any_small_v = bool(self.small_v.any())
+
+    def passes_t(self, px, py) -> np.ndarray:
+        """``passes`` of the real moves ``px``, ``py`` (any shape S) against each virtual move, laid out
+        (virtual moves, *S): the same booleans (``vx`` one-dimensional)."""
+        vx, vy = self.vx, self.vy
+        shape = (-1,) + (1,) * np.ndim(px)
+        lp2 = px * px + py * py
+        ok = ((px * vx.reshape(shape) + py * vy.reshape(shape)
+               >= (self.cos_t * np.sqrt(lp2)) * self.root_lv2.reshape(shape))
+              & (self.lv2.reshape(shape) <= self.g2 * lp2))
+        if self.two_sided:
+            ok &= lp2 <= self.g2_lv2.reshape(shape)
+        small_p = lp2 < self.eps2
+        if small_p.any() or self.any_small_v:
+            ok = np.where(small_p | self.small_v.reshape(shape), small_p & self.small_v.reshape(shape), ok)
+        return ok
 
     def passes(self, px, py) -> np.ndarray:
         lp2 = px * px + py * py
@@ -350,6 +447,40 @@ def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.n
                                      float(np.cos(np.radians(th.angular_deg))), bool(th.two_sided), EPS * EPS, prob,
                                      out)
         return out
+    # Laid out (objects, props, children), the children on the long inner axis: the same tests as
+    # (children, props, objects), without numpy's short inner loops.
+    lx, ly = np.array(loc[:, 0]), np.array(loc[:, 1])
+    kq = beam.props.shape[1]
+    moved_away = np.arange(kq)[:, None] == prop  # (Kq, N) the moved prop's old place, where it stands no more
+    for prob, is_mover, t in tables.users:
+        if is_mover:
+            base, moves, moved_ok = t
+            px = beam.props[:, :, 0].T[:, parent] - (base[0] + lx)  # (Kq, N) as (props − (base + loc))
+            py = beam.props[:, :, 1].T[:, parent] - (base[1] + ly)
+            fixed_ok = moves.passes_t(px, py)  # (M2, Kq, N)
+            moved_ok = moved_ok.T  # (M2, 1)
+        else:
+            r0_all, vm_all, fixed_all = t
+            fixed_ok = fixed_all.transpose(2, 1, 0)[:, :, parent]  # (M2, Kq, N)
+            vmx, vmy = vm_all[..., 0].T[:, parent], vm_all[..., 1].T[:, parent]  # (M2, N)
+            moved_ok = passes((lx - r0_all[parent, 0])[None], (ly - r0_all[parent, 1])[None], vmx, vmy, th)
+        # some prop allows the object (not the moved one from its old place), or the placed one does
+        free = np.logical_or.reduce(fixed_ok & ~moved_away, axis=1) | moved_ok  # (M2, N)
+        out += prob * (1.0 - free.mean(axis=0))
+    return out
+
+
+def _next_pick_by_children(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.ndarray, loc: np.ndarray,
+                           mover: int, target: np.ndarray, nxt: NextPick, tables: _NextPickTables | None = None
+                           ) -> np.ndarray:
+    """``_next_pick_free`` by the plain path (``SCORER`` False), laid out (children, props, objects)."""
+    th = problem.thresholds
+    n = parent.shape[0]
+    out = np.zeros(n)
+    if n == 0:
+        return out
+    if tables is None:
+        tables = _NextPickTables(problem, beam, mover, target, nxt)
     q = beam.props[parent]  # (N, Kq, 2) the props before the step
     rows = np.arange(n)
     for prob, is_mover, t in tables.users:
@@ -414,30 +545,40 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         pick_travel = np.zeros((b, k))
     else:
         r0, v0 = beam.real[:, u, None], beam.virtual[:, u, None]
-        theta, gain = gains(r0, v0, beam.props, obj_pos, th.translation_rule)
-        pick = needs_reset(theta, gain, th)
-        pick_travel = np.where(pick, _dist(r0, reset_u) + _dist(reset_u, beam.props), _dist(beam.props, r0))
+        if SCORER:  # ``gains``' test, and |prop − hand| (its travel without a reset)
+            pick, direct = reset_and_length_of(beam.props[:, :, 0] - r0[..., 0], beam.props[:, :, 1] - r0[..., 1],
+                                               obj_pos[0] - v0[..., 0], obj_pos[1] - v0[..., 1], th)
+        else:
+            theta, gain = gains(r0, v0, beam.props, obj_pos, th.translation_rule)
+            pick, direct = needs_reset(theta, gain, th), _dist(beam.props, r0)
+        pick_travel = np.where(pick, _dist(r0, reset_u) + _dist(reset_u, beam.props), direct)
 
     move_v = target - obj_pos
     d2 = d_valid * d_valid
+    # per (state, prop), flat: what a child's travel and resets add to (the same sums as per child)
+    to_reset = _dist(beam.props, reset_u).reshape(-1)  # a placement that needs a reset goes by the reset point
+    props_x, props_y = beam.props[:, :, 0].reshape(-1), beam.props[:, :, 1].reshape(-1)
+    travel_before = (pick_travel + beam.travel[:, None]).reshape(-1)
+    resets_before = (beam.resets[:, None] + pick).reshape(-1)
 
-    def grid(size: float, pb: np.ndarray, pk: np.ndarray):
+    def grid(size: float, pb: np.ndarray, pk: np.ndarray, tested: bool = True):
         """The placement grid laid on the target (the same for every state): points (G, 2), and
-        for the pairs (state pb, prop pk) where the prop fits (P, G) and where its placement
-        needs no reset."""
+        for the pairs (state pb, prop pk) where the prop fits (P, G) and (``tested``) where its
+        placement needs no reset."""
         offsets, r2 = _grid_offsets(float(d_valid.max()), size)
         locs = target + offsets
         fits = _fits(problem, locs, beam.props, pb, pk) & (r2[None, :] <= d2[pb, None])
-        real_move = locs[None] - beam.props[pb, pk][:, None]  # (P, G, 2)
-        return locs, fits, passes(real_move[..., 0], real_move[..., 1], move_v[0], move_v[1], th)
+        if not tested:
+            return locs, fits, None
+        real_x = locs[:, 0] - beam.props[pb, pk, 0][:, None]  # (P, G) the real moves, by coordinate
+        real_y = locs[:, 1] - beam.props[pb, pk, 1][:, None]
+        return locs, fits, passes(real_x, real_y, move_v[0], move_v[1], th)
 
     fine = s.cell if cell is None else cell
     made: list[_NextPickTables] = []
 
-    def tables() -> _NextPickTables | None:
-        """The heuristic's tables of this expansion, built at its first use (None: the plain path)."""
-        if not SCORER:
-            return None
+    def tables() -> _NextPickTables:
+        """The heuristic's tables of this expansion, built at its first use."""
         if not made:
             made.append(_NextPickTables(problem, beam, u, target, nxt))
         return made[0]
@@ -446,6 +587,40 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         """(place reset, travel, key) of children; the heuristic, the costly part (≥ 0), by
         branch and bound: in order of the key without it, until the next one's cannot enter the
         width best (key ∞ for those not scored)."""
+        if not SCORER:
+            return evaluate_plain(bb, kk, loc, threshold)
+        pair = bb * k + kk
+        # the placement's reset (``gains_of_moves``' test) and |loc − origin|: its travel without one
+        place, travel = reset_and_length(loc[:, 0] - props_x[pair], loc[:, 1] - props_y[pair], move_v, th)
+        if np.count_nonzero(place):  # by the reset point: origin → reset point → loc
+            at = np.flatnonzero(place)
+            travel[at] = to_reset[pair[at]] + _dist(reset_u, loc[at])
+        travel += travel_before[pair]
+        lower = resets_before[pair] + place + s.tie_travel * travel
+        if nxt is None:
+            return place, travel, lower
+        # The least lower bounds first (a first batch), then the rest that can still enter below the
+        # threshold they leave. Which children past the width best get scored changes nothing: those
+        # that can enter (key ≤ the final width-th best ≤ any threshold) are scored whatever the order,
+        # and a child's heuristic does not depend on the others scored with it.
+        key = np.full(bb.size, np.inf)
+        first = max(1024, 8 * width)
+        if bb.size > first:
+            head = np.argpartition(lower, first - 1)[:first]
+            head = head[lower[head] <= threshold]
+            key[head] = lower[head] + _next_pick_free(problem, beam, bb[head], kk[head], loc[head], u, target, nxt,
+                                                      tables())
+            threshold = min(threshold, cut(bb[head], kk[head], key[head]))
+            rest = np.flatnonzero((lower <= threshold) & np.isinf(key))
+        else:
+            rest = np.flatnonzero(lower <= threshold)
+        if rest.size:
+            key[rest] = lower[rest] + _next_pick_free(problem, beam, bb[rest], kk[rest], loc[rest], u, target, nxt,
+                                                      tables())
+        return place, travel, key
+
+    def evaluate_plain(bb, kk, loc, threshold: float):
+        """``evaluate`` by the plain path (``SCORER`` False)."""
         origin = beam.props[bb, kk]
         theta, gain = gains_of_moves(loc - origin, move_v, th.translation_rule)
         place = needs_reset(theta, gain, th)
@@ -459,8 +634,8 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         done, chunk = 0, max(1024, 8 * width)
         while done < order.size and lower[order[done]] <= threshold:
             idx = order[done:done + chunk]
-            key[idx] = lower[idx] + _next_pick_free(problem, beam, bb[idx], kk[idx], loc[idx], u, target, nxt,
-                                                    tables())
+            key[idx] = lower[idx] + _next_pick_by_children(problem, beam, bb[idx], kk[idx], loc[idx], u, target, nxt,
+                                                           tables())
             done += idx.size
             chunk *= 2
             threshold = min(threshold, cut(bb[order[:done]], kk[order[:done]], key[order[:done]]))
@@ -468,7 +643,11 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
 
     def cut(bb, kk, key) -> float:
         """The width-th best key once each (state, prop) keeps its per_prop best (∞ if fewer)."""
-        best = key[_top_per_group(bb * k + kk, key, per_prop)]
+        if per_prop == 1 and SCORER:  # each (state, prop)'s least key
+            best = np.full(b * k, np.inf)
+            np.minimum.at(best, bb * k + kk, key)
+        else:
+            best = key[_top_per_group(bb * k + kk, key, per_prop)]
         best = best[np.isfinite(best)]
         return float(np.partition(best, width - 1)[width - 1]) if best.size >= width else np.inf
 
@@ -520,8 +699,10 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
     if bb.size == 0:  # every allowed pair has a candidate (a grid point, or the last resort)
         raise ValueError("no legal move: no prop may be picked")
 
-    # The per_prop best placements of every (state, prop), then the width best of those.
-    keep = _top_per_group(bb * k + kk, key, per_prop)
+    # The per_prop best placements of every (state, prop), then the width best of those: among the
+    # children at or below the width-th best of those (``cut``), the only ones that can be kept.
+    within = np.flatnonzero(key <= cut(bb, kk, key)) if SCORER else np.arange(bb.size)
+    keep = within[_top_per_group((bb * k + kk)[within], key[within], per_prop)]
     keep = keep[np.isfinite(key[keep])]
     keep = keep[np.lexsort((keep, key[keep]))][:width]
     parent, prop, location = bb[keep], kk[keep], loc[keep]
@@ -536,7 +717,7 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
         real[:, u], virtual[:, u] = location, target
     level = Level(parent, prop, location, pick[parent, prop], place[keep], code[keep], children=int(bb.size))
     if keep_candidates:  # the engine's grid where the chosen prop fits, for display
-        c_locs, c_fits, _ = grid(fine, parent[:1], prop[:1])
+        c_locs, c_fits, _ = grid(fine, parent[:1], prop[:1], tested=False)
         level.candidates = c_locs[c_fits[0]]
     new = Beam(props, real, virtual, beam.resets[parent] + pick[parent, prop] + place[keep], travel[keep], key[keep])
     return new, level

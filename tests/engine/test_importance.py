@@ -168,7 +168,19 @@ def _close(engine, reference, atol=1e-9):
     assert not np.isnan(e).any()
     fin = ~inf_e
     if fin.any():
-        assert np.max(np.abs(e[fin] - r[fin])) <= atol, np.max(np.abs(e[fin] - r[fin]))
+        atol = np.broadcast_to(atol, e.shape)[fin]
+        assert np.all(np.abs(e[fin] - r[fin]) <= atol), np.max(np.abs(e[fin] - r[fin]) - atol)
+
+
+def _arccos_slack(dec, thresholds) -> np.ndarray:
+    """Per candidate, how far θ/θ_T may differ between two correct computations of PN = max(θ/θ_T, …):
+    the engine's lengths are np.hypot's, the reference's math.hypot's (a few ulps apart), and θ =
+    arccos(cos) amplifies a cosine's ulp by 1/sin θ near 0° and 180° (at most √(2·ulp) rad there)."""
+    from pihr.server.engine import gains
+    theta, _ = gains(dec.origin_real, dec.origin_virtual, dec.candidates, dec.virtual_target, thresholds.translation_rule)
+    ulps = 8 * np.finfo(float).eps
+    rad = np.minimum(ulps / np.maximum(np.sin(np.radians(theta)), 1e-300), np.sqrt(2 * ulps))
+    return np.degrees(rad) / thresholds.angular_deg
 
 
 def _same_choice(engine_chosen, engine_imp, ref_chosen, ref_imp, maximise):
@@ -285,8 +297,9 @@ def _check_placement(p, cell, variant, sized, max_size=2.0):
     _close(dec.candidates, r.candidates, 1e-12)  # the same grid, in the same order
     _close(dec.pc, r.pc)
     _close(dec.pr, r.pr)
-    _close(dec.pn, r.pn)
-    _close(dec.importance, r.importance)
+    slack = _arccos_slack(dec, t)
+    _close(dec.pn, r.pn, 1e-9 + slack)
+    _close(dec.importance, r.importance, 1e-9 + settings_.weight_pn * slack)
     _same_choice(dec.chosen, dec.importance, r.chosen, r.importance, maximise=True)
     assert np.allclose(dec.location, r.candidates[dec.chosen], atol=1e-12)
 

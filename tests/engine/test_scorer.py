@@ -167,8 +167,8 @@ def test_pihr_places_the_same_with_and_without_the_scorer(monkeypatch, rule, set
     planner = make_planner("pihr", spec.thresholds, settings)
     scene = spec.engine_scene(settings.footprint)
     calls = []
-    real_call = ResetAvoidance.of_xy
-    monkeypatch.setattr(ResetAvoidance, "of_xy", lambda self, *a: calls.append(1) or real_call(self, *a))
+    real_call = planners._Fused.lattice  # the scorer path on numpy (docs/design.md §6): the fused scorer
+    monkeypatch.setattr(planners._Fused, "lattice", lambda self, *a: calls.append(1) or real_call(self, *a))
     for prop, obj, target, kw in _placements(planner, scene, np.random.default_rng(n_objects), 10, table):
         assert planners._scorer_path()
         new = planner.place(scene, prop, obj, target, **kw)
@@ -267,7 +267,8 @@ def _two_users(rng, scene, rest):
 @pytest.mark.parametrize("rule", RULES)
 def test_lookahead_decides_the_same_with_and_without_the_tables(monkeypatch, method, rule):
     """Picks and placements of the look-ahead planners, one user and two (the other user's table is
-    per state), with and without rest points: the same choices and the same expected resets."""
+    per state), with and without rest points: the same choices and the same expected resets by the
+    search's fast path (its tables laid out by objects) and its plain one (``search.SCORER`` False)."""
     spec = generate("U", 5, 1, Thresholds.preset("T2", rule))
     planner = make_planner(method, spec.thresholds, EngineSettings())
     scene = spec.engine_scene(planner.settings.footprint)
