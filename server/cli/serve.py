@@ -30,6 +30,11 @@ def add(sub: argparse._SubParsersAction) -> None:
     add_translation_rule(p)
     add_reset_aware(p)
     add_decision_budget(p)
+    from pihr.server.session.task_models import TASK_MODELS
+    p.add_argument("--task-model", default="uniform", choices=sorted(TASK_MODELS),
+                   help="what the look-ahead planners (expected, lookahead1..3) assume of the next pick: uniform (each "
+                        "object a user may move alike), script (the script's next task), chess (the legal moves of the "
+                        "side to move); other methods ignore it (docs/design.md §11)")
     p.add_argument("--seed", type=int, default=0, help="seed of the script when the scene file has none")
     p.add_argument("--moves", type=int, default=25, help="moves per user of a generated script")
     p.add_argument("--participant", default=None, type=participant_id, metavar="ID",
@@ -128,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         limits = limits_from(args)
         sync, tokens = build_sync(spec, args.method, args.strategy, args.mode, known_hashes=stored_token_hashes(log),
-                                  settings=settings_from(args), limits=limits)
+                                  settings=settings_from(args), limits=limits,
+                                  task_model=args.task_model)
     except ValueError as e:
         log.close()
         print(f"pihr: {e}", file=sys.stderr)
@@ -141,7 +147,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     sync.participant = args.participant or meta.get("participant")
     try:
-        resumed = open_log(log, sync, identity(sync, args.method, args.strategy, args.mode))
+        resumed = open_log(log, sync, {**identity(sync, args.method, args.strategy, args.mode),
+                                       "task_model": args.task_model})
     except LogMismatch as e:
         log.close()
         print(f"pihr: {e}", file=sys.stderr)

@@ -39,6 +39,11 @@ def add(sub: argparse._SubParsersAction) -> None:
                    help="comma list of " + ",".join(SIM_METHODS) + " (oracle: the bound of a beam search over "
                         "the whole known script; docs/ahead.md)")
     p.add_argument("--beam", type=int, default=64, help="oracle: beam width of its search")
+    from pihr.server.session.task_models import TASK_MODELS
+    p.add_argument("--task-model", default="uniform", choices=sorted(TASK_MODELS),
+                   help="what the look-ahead planners (expected, lookahead1..3) assume of the next pick: uniform (each "
+                        "object a user may move alike), script (the script's next task), chess (the legal moves of the "
+                        "side to move); other methods ignore it (docs/design.md §11)")
     add_reset_aware(p, both=True)
     add_decision_budget(p)
     p.add_argument("--placement", choices=PLACEMENTS, default=EngineSettings.placement,
@@ -115,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         for s in (strategies if m == "pihr" else ["equivalent"]):
             for aware in (ways if m == "pihr" else [False]):
                 configs.append(RunConfig(method=m, strategy=s, user_model=model, named_strategy=several,
-                                         beam=args.beam, settings=EngineSettings(
+                                         beam=args.beam, task_model=args.task_model, settings=EngineSettings(
                                              reset_aware=aware, decision_budget_ms=args.decision_budget_ms,
                                              placement=args.placement, cell_rule=args.cell_rule)))
     seeds = range(args.seed_start, args.seed_start + args.seeds)

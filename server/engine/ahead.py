@@ -3,7 +3,8 @@ the current step, with hand-set weights, as PIHR's first limitation).
 
 - ``expected``: the prop and the placement that minimise the resets now plus the expected resets
   of the next pick, its user by the turn order and its object drawn uniformly from what that user
-  may move, its prop the best one then (``search``). Knows nothing of the future tasks.
+  may move (or as a task model says: ``Upcoming.next_weights``, docs/design.md §11), its
+  prop the best one then (``search``). Knows nothing of the future tasks.
 - ``lookahead`` (k = 1, 2, 3): the same with the next k tasks known, as in script mode where the
   server draws the script: a beam search over this move and the next k, the expected next pick
   after them.
@@ -55,6 +56,12 @@ class Upcoming:
     tasks: tuple[Task, ...] = ()
     next_users: tuple[int, ...] = ()
     """Who picks after this move, then after each of ``tasks``, as far as it is known."""
+    next_weights: np.ndarray | None = None
+    """(U, M) a task model's chance of each object for the pick after ``tasks``, per user (docs/design.md
+    §11); None: uniform over what the user may move."""
+    next_user_probs: np.ndarray | None = None
+    """(U,) the model's chance of each user making that pick; None: the turn order (``next_users``) or
+    uniform."""
 
     @classmethod
     def alone(cls, scene: Scene, hand_real, hand_virtual, rest_point=None, target=None) -> Upcoming:
@@ -89,14 +96,17 @@ class _Ahead(_Base):
             objects[task.obj] = t
         n_users = up.reset_points.shape[0]
         tail = np.full(n_users, 1.0 / n_users)
-        if len(up.next_users) >= len(steps):
+        if up.next_user_probs is not None:
+            tail = np.asarray(up.next_user_probs, dtype=float)
+        elif len(up.next_users) >= len(steps):
             tail = np.zeros(n_users)
             tail[up.next_users[len(steps) - 1]] = 1.0
         width, per_prop = self._widths()
         start = Beam.start(np.asarray(props, dtype=float) - ref, np.asarray(real, dtype=float) - ref,
                            np.asarray(virtual, dtype=float) - ref)
         path = search(problem, start, steps, tail, width, per_prop, keep_candidates=True,
-                      future_cell=self.settings.future_cell, budget=Budget.of(self.settings, self.timer))
+                      future_cell=self.settings.future_cell, budget=Budget.of(self.settings, self.timer),
+                      tail_weights=up.next_weights)
         first_choice = path.choices[0]
         path = replace(path, choices=(replace(first_choice, location=first_choice.location + ref),) + path.choices[1:],
                        candidates=None if path.candidates is None else path.candidates + ref)

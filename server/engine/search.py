@@ -11,7 +11,8 @@ real hand's travel, and a heuristic for the pick after the step:
 - the next pick known (its user and object): 1 if no prop then allows it without a reset, else 0;
 - the next pick unknown: the expected value of the same, its user drawn from ``user_probs`` and
   its object uniformly from the objects that user may move (ownership; under every strategy a
-  user's own objects weigh 1, docs/design.md §8);
+  user's own objects weigh 1, docs/design.md §8), or by a task model's weights (docs/design.md
+  §11);
 - nothing after: 0.
 
 Children are ranked by resets so far + heuristic, ties broken by the hand's travel (a lexicographic
@@ -82,6 +83,9 @@ class NextPick:
     kept: np.ndarray
     obj: int | None = None
     """The next object, when known."""
+    weights: np.ndarray | None = None
+    """(U, M) the chance of each object, per user, when not known (a task model's); None: uniform over the
+    objects the user may move."""
 
 
 @dataclass
@@ -388,7 +392,6 @@ class _NextPickTables:
     state instead of once per child (the scorer of the look-ahead, as ``PIHR._scorer`` is PIHR's)."""
 
     def __init__(self, problem: Problem, beam: Beam, mover: int, target: np.ndarray, nxt: NextPick) -> None:
-        th = problem.thresholds
         rest = problem.rest_points[mover]
         has_rest = bool(np.all(np.isfinite(rest)))
         self.users = []
@@ -396,22 +399,40 @@ class _NextPickTables:
             idx = np.array([nxt.obj]) if nxt.obj is not None else np.flatnonzero(problem.may_move[u2] & nxt.kept)
             if idx.size == 0:
                 continue
-            objs = nxt.objects[idx]  # (M2, 2)
-            prob = float(nxt.user_probs[u2])
-            if u2 == mover:
-                # The next pick starts where this move leaves the hand: (loc, target), or with a rest
-                # point (rest − (target − loc), rest).
-                base = (rest - target) if has_rest else np.zeros(2)
-                vm = objs - (rest if has_rest else target)  # (M2, 2)
-                moves = _Moves(vm[:, 0], vm[:, 1], th)
-                moved_ok = passes(-base[0], -base[1], vm[:, 0], vm[:, 1], th)[None]  # the placed prop itself
-                self.users.append((prob, True, (base, moves, moved_ok)))
-            else:
-                r0, v0 = beam.real[:, u2], beam.virtual[:, u2]  # (B, 2)
-                vm = objs[None] - v0[:, None]  # (B, M2, 2)
-                rf = beam.props - r0[:, None]  # (B, Kq, 2)
-                fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, None, :, 0], vm[:, None, :, 1], th)
-                self.users.append((prob, False, (r0, vm, fixed_ok)))
+            if nxt.weights is not None and nxt.obj is None:
+                # A weighted mean as plain means over the objects of equal weight, each group's term scaled
+                # by its share: the same tables and scorers (and kernels) serve it.
+                # One group (equal weights) is the plain mean, its chance untouched: the same floats.
+                w = np.asarray(nxt.weights[u2], dtype=float)[idx]
+                total = float(w.sum())
+                values = np.unique(w[w > 0]) if total > 0 else ()
+                for value in values:
+                    group = idx[w == value]
+                    share = 1.0 if len(values) == 1 else float(value) * group.size / total
+                    self._add(problem, beam, mover, target, nxt, u2, group, float(nxt.user_probs[u2]) * share,
+                              rest, has_rest)
+                continue
+            self._add(problem, beam, mover, target, nxt, u2, idx, float(nxt.user_probs[u2]), rest, has_rest)
+
+    def _add(self, problem: Problem, beam: Beam, mover: int, target: np.ndarray, nxt: NextPick, u2: int,
+             idx: np.ndarray, prob: float, rest: np.ndarray, has_rest: bool) -> None:
+        """The entry of user ``u2`` who picks one of objects ``idx`` (uniformly) next, with chance ``prob``."""
+        th = problem.thresholds
+        objs = nxt.objects[idx]  # (M2, 2)
+        if u2 == mover:
+            # The next pick starts where this move leaves the hand: (loc, target), or with a rest
+            # point (rest − (target − loc), rest).
+            base = (rest - target) if has_rest else np.zeros(2)
+            vm = objs - (rest if has_rest else target)  # (M2, 2)
+            moves = _Moves(vm[:, 0], vm[:, 1], th)
+            moved_ok = passes(-base[0], -base[1], vm[:, 0], vm[:, 1], th)[None]  # the placed prop itself
+            self.users.append((prob, True, (base, moves, moved_ok)))
+        else:
+            r0, v0 = beam.real[:, u2], beam.virtual[:, u2]  # (B, 2)
+            vm = objs[None] - v0[:, None]  # (B, M2, 2)
+            rf = beam.props - r0[:, None]  # (B, Kq, 2)
+            fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, None, :, 0], vm[:, None, :, 1], th)
+            self.users.append((prob, False, (r0, vm, fixed_ok)))
 
 
 def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.ndarray, loc: np.ndarray,
@@ -725,10 +746,11 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
 
 def search(problem: Problem, start: Beam, steps: list[Step], tail: np.ndarray | None, width: int,
            per_prop: int, keep_candidates: bool = False, future_cell: float | None = None,
-           budget: Budget | None = None) -> Path:
+           budget: Budget | None = None, tail_weights: np.ndarray | None = None) -> Path:
     """The best path through ``steps`` from ``start`` found with a beam of ``width``. Between two
     steps the heuristic knows the next step's user and object; after the last, ``tail`` (U,) gives
-    the chance of each user picking next (the next object uniformly drawn), or None for nothing.
+    the chance of each user picking next (the next object uniformly drawn from what that user may
+    move, or by ``tail_weights`` (U, M), a task model's), or None for nothing.
     ``future_cell``: the grid of the placements that need a reset, which may then go anywhere the
     prop fits (default: the settings' cell). ``budget``: read before each step after the first; once
     it is over, the best path of the steps searched so far (by their key, the heuristic of the next
@@ -751,7 +773,7 @@ def search(problem: Problem, start: Beam, steps: list[Step], tail: np.ndarray | 
             probs[n.user] = 1.0
             nxt = NextPick(probs, after, n.kept, n.obj)
         elif tail is not None:
-            nxt = NextPick(np.asarray(tail, dtype=float), after, step.kept)
+            nxt = NextPick(np.asarray(tail, dtype=float), after, step.kept, weights=tail_weights)
         else:
             nxt = None
         w, cap = width, per_prop

@@ -40,6 +40,7 @@ from pihr.server.engine.ahead import Upcoming
 from pihr.server.engine.strategies import WeightedParams, object_weights
 from pihr.server.scenes.scenario import SceneSpec
 from pihr.server.engine.geometry import footprint_fits
+from pihr.server.session import task_models
 from pihr.server.session.events import (Error, Grabbed, MoveDone, Offset, Pick, Place, Placed, Plan, Planning, Pose,
                                         ResetClear, ResetDone, ResetPrompt, SessionDone, StateChanged, Task)
 from pihr.server.session.figures import new_stats, stats_metrics, user_figures
@@ -65,6 +66,12 @@ class SessionConfig:
     (m): tracker jitter must not rewrite the scene (and broadcast it) on every pose."""
     weighted: WeightedParams = field(default_factory=WeightedParams)
     """w1, w2, w3 of the weighted strategy."""
+    task_model: str = "uniform"
+    """What a look-ahead planner (``uses_upcoming``) assumes of the next pick: a name in
+    ``task_models.TASK_MODELS`` (docs/design.md §11); other planners ignore it."""
+
+    def __post_init__(self) -> None:
+        task_models.get(self.task_model)  # an unknown name: a ValueError listing the known ones
 
 
 @dataclass
@@ -463,12 +470,19 @@ class Session:
                 if obj is None:  # a piece off the board now: what is known stops there
                     break
                 tasks.append(NextTask(order[nxt.user], obj, np.asarray(nxt.target, dtype=float)))
+        nxt = None
+        if target is not None:  # without a target the planner does not search: no model asked
+            nxt = task_models.ask(self.config.task_model, task_models.TaskContext(
+                tuple(u.id for u in users), tuple(self.spec.objects[int(j)].id for j in kept), tuple(owners),
+                may_move, user.id, self.spec.script if self.config.mode == "script" else (),
+                move if self.config.mode == "script" else None, len(tasks), self.game))
         nan = np.full(2, np.nan)
         return {"upcoming": Upcoming(
             order[user.id], np.array([u.hand_real for u in users]), np.array([u.hand_virtual for u in users]),
             np.array([u.reset_point for u in users]),
             np.array([nan if u.rest_point is None else u.rest_point for u in users]), may_move,
-            None if target is None else np.asarray(target, dtype=float), tuple(tasks), tuple(next_users))}
+            None if target is None else np.asarray(target, dtype=float), tuple(tasks), tuple(next_users),
+            None if nxt is None else nxt.weights, None if nxt is None else nxt.next_user)}
 
     def _available(self, user: UserState) -> np.ndarray:
         mask = np.ones(self.scene.n_props, dtype=bool)

@@ -21,7 +21,8 @@ def new_token() -> str:
 def build_sync(spec: SceneSpec, method: str, strategy: str, mode: str, token_factory: Callable[[], str] | None = None,
                known_tokens: dict[str, str] | None = None, limits: Limits | None = None,
                settings: EngineSettings | None = None,
-               known_hashes: dict[str, str] | None = None) -> tuple[SyncManager, dict[str, str | None]]:
+               known_hashes: dict[str, str] | None = None,
+               task_model: str = "uniform") -> tuple[SyncManager, dict[str, str | None]]:
     """The SyncManager for ``spec`` and the users' tokens: each from the scene file, else the one the
     log remembers (``known_tokens``; or only its hash, ``known_hashes``: then None, as the token
     cannot be shown again), else a new random one (never the same as another user's)."""
@@ -38,7 +39,8 @@ def build_sync(spec: SceneSpec, method: str, strategy: str, mode: str, token_fac
         if token in tokens.values():  # a scene file's duplicates are refused when it is read
             raise ValueError(f"the token made for user {u.id!r} is another user's")
         tokens[u.id] = token
-    session = Session(spec, make_planner(method, spec.thresholds, settings), SessionConfig(strategy=strategy, mode=mode))
+    config = SessionConfig(strategy=strategy, mode=mode, task_model=task_model)
+    session = Session(spec, make_planner(method, spec.thresholds, settings), config)
     plain = {u: t for u, t in tokens.items() if t is not None}
     sync = SyncManager(session, plain, limits=limits, token_hashes={u: hashes[u] for u in tokens if tokens[u] is None})
     return sync, tokens

@@ -46,6 +46,9 @@ class RunConfig:
     per_prop: int = 1
     """``oracle``: placements kept per (state, prop) at each level of its search (1 keeps the beam
     diverse: with 4 it fills with near copies of a few states and finds worse plans)."""
+    task_model: str = "uniform"
+    """What a look-ahead planner assumes of the next pick (``SessionConfig.task_model``; docs/design.md
+    §11); other methods ignore it."""
     warm_up: bool = True
     """Make one throwaway decision before the first real one (:func:`warm_session`), so that the
     first is not run cold; it changes no decision. Off: the first real decision runs cold (to
@@ -81,7 +84,8 @@ def run_one(spec: SceneSpec, config: RunConfig, seed: int) -> dict:
     # The bots say grabbed/placed/reset_done themselves; pose detection stays off so that an
     # event never races a detection.
     session = Session(spec, planner, SessionConfig(strategy=config.strategy, mode="script",
-                                                   detect_from_pose=False, weighted=config.weighted))
+                                                   detect_from_pose=False, weighted=config.weighted,
+                                                   task_model=config.task_model))
     model = config.user_model
     noise = np.random.default_rng(np.random.SeedSequence([int(seed), 2]))
     clock = 0.0

@@ -1,0 +1,184 @@
+"""Task models (``session.task_models``, docs/design.md §11): what the look-ahead planners assume of
+the next pick. ``uniform`` keeps today's decisions to the bit (and so do equal weights through the weighted
+path); ``script`` is one-hot on the script's next task; ``chess`` gives each piece its share of the legal
+moves (of the position after the move in hand, when one is being placed) and changes an ``expected`` decision;
+an unknown name is refused by the config, the simulator and the CLI."""
+
+from __future__ import annotations
+
+import chess
+import numpy as np
+import pytest
+
+from pihr.server.cli import parser as build_parser
+from pihr.server.engine import make_planner
+from pihr.server.scenes.chess import chess_free_scene
+from pihr.server.scenes.scenario import generate
+from pihr.server.session import Grabbed, Pick, Place, Placed, Plan, ResetDone, Session, SessionConfig, task_models
+from pihr.server.session.task_models import TASK_MODELS, NextTasks, TaskContext
+from pihr.server.study.simulator import RunConfig, run_one
+
+
+def untimed(run: dict) -> dict:
+    return {k: v for k, v in run.items() if k != "decision_ms"}
+
+
+def equal_weights(ctx: TaskContext) -> NextTasks:
+    """Through the weighted path, today's assumption: each object a user may move alike."""
+    w = ctx.may_move.astype(float)
+    return NextTasks(w / np.maximum(w.sum(axis=1, keepdims=True), 1.0))
+
+
+@pytest.mark.parametrize("method", ["expected", "lookahead2"])
+def test_uniform_and_equal_weights_decide_exactly_as_today(monkeypatch, method):
+    spec = generate("U", 3, 6)
+    today = untimed(run_one(spec, RunConfig(method=method), 3))
+    assert untimed(run_one(spec, RunConfig(method=method, task_model="uniform"), 3)) == today
+    monkeypatch.setitem(TASK_MODELS, "equal", equal_weights)
+    asked = []
+    monkeypatch.setitem(TASK_MODELS, "spy", lambda ctx: asked.append(ctx) or equal_weights(ctx))
+    assert untimed(run_one(spec, RunConfig(method=method, task_model="equal"), 3)) == today
+    assert untimed(run_one(spec, RunConfig(method=method, task_model="spy"), 3)) == today
+    assert asked and all(c.known == (2 if method == "lookahead2" else 0) or c.move >= len(spec.script) - 3
+                         for c in asked)
+
+
+def test_a_model_reaches_the_search(monkeypatch):
+    """A model with all weight on one far object changes what ``expected`` does over a run."""
+    spec = generate("U", 3, 8)
+    today = untimed(run_one(spec, RunConfig(method="expected"), 3))
+
+    def far(ctx: TaskContext) -> NextTasks:
+        w = np.zeros(ctx.may_move.shape)
+        w[:, -1] = 1.0
+        return NextTasks(w)
+
+    monkeypatch.setitem(TASK_MODELS, "far", far)
+    assert untimed(run_one(spec, RunConfig(method="expected", task_model="far"), 3)) != today
+
+
+def _script_session(method: str, model: str) -> Session:
+    spec = generate("U", 2, 6)
+    return Session(spec, make_planner(method, spec.thresholds),
+                   SessionConfig(detect_from_pose=False, task_model=model), timer=lambda: 0.0)
+
+
+@pytest.mark.parametrize("method,known", [("expected", 0), ("lookahead1", 1)])
+def test_script_model_is_one_hot_on_the_scripts_next_task(method, known):
+    s = _script_session(method, "script")
+    s.start(0.0)
+    user = s.users[s.spec.script[0].user]
+    _, kept = s._view(user)
+    up = s._upcoming(user, kept, s.spec.script[0].target, 0)["upcoming"]
+    nxt = s.spec.script[1 + known]
+    want = np.zeros((len(s.users), len(kept)))
+    u = list(s.users).index(nxt.user)
+    want[u, s.object_index[nxt.object]] = 1.0
+    np.testing.assert_array_equal(up.next_weights, want)
+    np.testing.assert_array_equal(up.next_user_probs, np.eye(len(s.users))[u])
+    past = task_models.script(TaskContext(("u1",), ("a",), (None,), np.ones((1, 1), bool), "u1",
+                                          s.spec.script, len(s.spec.script) - 1))
+    assert past is None  # nothing after the script's end: the planner's own assumption
+
+
+def _chess_session(model: str, method: str = "expected") -> Session:
+    spec = chess_free_scene()
+    return Session(spec, make_planner(method, spec.thresholds),
+                   SessionConfig(mode="free", detect_from_pose=False, task_model=model), timer=lambda: 0.0)
+
+
+def _context(s: Session) -> TaskContext:
+    ids = tuple(o.id for o in s.spec.objects)
+    owners = tuple(o.owner for o in s.spec.objects)
+    may = np.array([[o is None or o == u for o in owners] for u in s.users], dtype=bool)
+    return TaskContext(tuple(s.users), ids, owners, may, "u1", game=s.game)
+
+
+def test_chess_model_gives_the_legal_move_shares_of_the_start_position():
+    s = _chess_session("chess")
+    nxt = task_models.chess(_context(s))
+    ids = [o.id for o in s.spec.objects]
+    white = dict(zip(ids, nxt.weights[0]))
+    movers = {p for p, w in white.items() if w > 0}
+    assert movers == {"wNb1", "wNg1"} | {f"wP{f}2" for f in "abcdefgh"}
+    assert all(white[p] == 2 / 20 for p in movers)
+    assert nxt.weights[0].sum() == pytest.approx(1.0) and not nxt.weights[1].any()
+    np.testing.assert_array_equal(nxt.next_user, [1.0, 0.0])
+
+
+def test_chess_model_while_placing_looks_at_the_position_after_the_move():
+    s = _chess_session("chess")
+    game = s.game
+    move, _ = game.destination("wPe2", game.spec.centre(chess.E4))
+    game.choose(move)
+    before = game.board.fen()
+    nxt = task_models.chess(_context(s))
+    assert game.board.fen() == before and game.moving == move  # the session's game untouched
+    ids = [o.id for o in s.spec.objects]
+    black = dict(zip(ids, nxt.weights[1]))
+    assert {p for p, w in black.items() if w > 0} == {"bNb8", "bNg8"} | {f"bP{f}7" for f in "abcdefgh"}
+    assert not nxt.weights[0].any()
+    np.testing.assert_array_equal(nxt.next_user, [0.0, 1.0])
+
+
+OPENING = ["e2e4", "e7e5", "g1f3", "b8c6", "f1c4", "g8f6", "d2d3", "f8c5", "b1c3", "d7d6", "c1g5", "h7h6"]
+
+
+def _play(model: str) -> list[Plan]:
+    """The opening in a chess session with ``expected``: every plan it made."""
+    s, t, plans = _chess_session(model), [0.0], []
+
+    def handle(ev):
+        out = s.handle(ev)
+        plan = [o for o in out if isinstance(o, Plan)]
+        plans.extend(plan)
+        if plan and plan[0].reset:
+            s.handle(ResetDone(ev.user, ev.t + 0.5))
+        return out
+
+    for uci in OPENING:
+        user, piece = s.game.to_move(), s.game.at[chess.parse_square(uci[:2])]
+        t[0] += 1
+        handle(Pick(user, t[0], piece))
+        s.handle(Grabbed(user, t[0] + 0.7))
+        handle(Place(user, t[0] + 0.8, tuple(s.spec.game.centre(chess.parse_square(uci[2:4])))))
+        s.handle(Placed(user, t[0] + 0.9))
+    assert s.game.board.fen().startswith("r1bqk2r/ppp2pp1/2np1n1p/2b1p1B1/2B1P3/2NP1N2/PPP2PPP/R2QK2R")
+    return plans
+
+
+def test_chess_model_changes_an_expected_placement_in_the_opening():
+    uniform, modelled = _play("uniform"), _play("chess")
+    assert len(uniform) == len(modelled) == 2 * len(OPENING)
+    same = [a.prop == b.prop and np.array_equal(a.physical_target, b.physical_target) for a, b in zip(uniform, modelled)]
+    assert same[0]  # the first pick: nothing searched (free mode), nothing modelled
+    assert not all(same)
+    assert modelled[same.index(False)].phase == "place"  # a pick in free mode searches nothing: a placement first
+
+
+def test_a_model_of_the_wrong_shape_is_a_clear_error(monkeypatch):
+    monkeypatch.setitem(TASK_MODELS, "short", lambda ctx: NextTasks(np.ones((len(ctx.users), 1))))
+    with pytest.raises(ValueError, match=r"task_model 'short': weights of shape \(1, 1\), not \(users, objects\)"):
+        run_one(generate("U", 1, 3), RunConfig(method="expected", task_model="short"), 1)
+
+
+def test_unknown_task_model_is_refused_with_the_known_ones():
+    with pytest.raises(ValueError, match=r"task_model: unknown 'engine'; known: chess, script, uniform"):
+        SessionConfig(task_model="engine")
+    with pytest.raises(ValueError, match="known: chess, script, uniform"):
+        run_one(generate("U", 1, 2), RunConfig(method="expected", task_model="engine"), 1)
+    parser = build_parser()
+    for cmd in (["simulate"], ["serve", "--scene", "chess-free"]):
+        with pytest.raises(SystemExit):
+            parser.parse_args([*cmd, "--task-model", "engine"])
+        assert parser.parse_args([*cmd, "--task-model", "chess"]).task_model == "chess"
+
+
+def test_pihr_serve_passes_its_task_model_to_the_session():
+    from pihr.server.scenes.scenario import generate as _generate
+    from pihr.server.sync.build import build_sync
+    spec = _generate("two-user", 0, 1)
+    sync, _ = build_sync(spec, "expected", "weighted", "free", task_model="script")
+    assert sync.session.config.task_model == "script"
+    sync, _ = build_sync(spec, "expected", "weighted", "free")
+    assert sync.session.config.task_model == "uniform"
