@@ -148,6 +148,20 @@ class MoveLines:
         return move_line(m, user, self.n, self.total, t)
 
 
+async def _start_session(spec, args, mode: str):
+    """The session of ``spec`` in ``mode`` with its log (``--db``, started afresh) and its app on loopback
+    (``--port``, 0: any free one), as a task of the running loop: (sync, the users' tokens, the log, the
+    server, its task, the port, the live view's token)."""
+    from pihr.server.store.eventlog import EventLog
+    from pihr.server.store.journal import identity, open_log
+    from pihr.server.sync.build import build_sync
+
+    sync, tokens = build_sync(spec, args.method, args.strategy, mode, settings=settings_from(args))
+    log = EventLog(args.db)
+    open_log(log, sync, identity(sync, args.method, args.strategy, mode))
+    return (sync, tokens, log, *await _start_server(sync, log, args))
+
+
 async def _start_server(sync, log, args):
     """The app on loopback (``--port``, 0: any free one), as a task of the running loop: (server, its task,
     the port, the live view's token)."""
@@ -178,18 +192,12 @@ async def _demo(spec, args) -> int:
     from pihr.clients.bot import ScriptedUser
     from pihr.clients.netbot import play
     from pihr.server.study.simulator.table import format_table
-    from pihr.server.store.eventlog import EventLog
-    from pihr.server.store.journal import identity, open_log
     from pihr.server.study.simulator import RunConfig, UserModel, run_one
     from pihr.server.study.simulator.runner import run_record
     from pihr.server.study.simulator.table import format_per_user
-    from pihr.server.sync.build import build_sync
 
     settings = settings_from(args)
-    sync, tokens = build_sync(spec, args.method, args.strategy, "script", settings=settings)
-    log = EventLog(args.db)
-    open_log(log, sync, identity(sync, args.method, args.strategy, "script"))
-    server, serving, port, viewer = await _start_server(sync, log, args)
+    sync, tokens, log, server, serving, port, viewer = await _start_session(spec, args, "script")
     url = f"ws://127.0.0.1:{port}/ws"
     n = len(spec.script)
     print(f"pihr demo: {spec.name!r}, {args.method}/{args.strategy}, {len(spec.users)} users, {n} moves; "
@@ -350,16 +358,9 @@ async def _chess_demo(spec, args, players: dict) -> int:
 
     from pihr.clients.chessbot import ChessBot
     from pihr.clients.netbot import play
-    from pihr.server.store.eventlog import EventLog
-    from pihr.server.store.journal import identity, open_log
     from pihr.server.study.simulator import UserModel
-    from pihr.server.sync.build import build_sync
 
-    settings = settings_from(args)
-    sync, tokens = build_sync(spec, args.method, args.strategy, "free", settings=settings)
-    log = EventLog(args.db)
-    open_log(log, sync, identity(sync, args.method, args.strategy, "free"))
-    server, serving, port, viewer = await _start_server(sync, log, args)
+    sync, tokens, log, server, serving, port, viewer = await _start_session(spec, args, "free")
     url = f"ws://127.0.0.1:{port}/ws"
     sides = {"white": spec.game.white, "black": spec.game.black}
     print(f"pihr demo: a chess game on {spec.name!r}, {args.method}/{args.strategy}; white {sides['white']}: "
