@@ -65,6 +65,11 @@ def add(sub: argparse._SubParsersAction) -> None:
                    help="run on the workers of the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of "
                         "local worker processes, with the same results; needs the cluster extra and the same pihr on "
                         "every worker (docs/results.md)")
+    p.add_argument("--game", choices=["chess"], default=None,
+                   help="play a [game] scene's game with random players instead of a script (docs/chess.md)")
+    p.add_argument("--games", type=int, default=10, help="--game: number of games (the seeds 0..N-1)")
+    p.add_argument("--max-plies", type=int, default=80,
+                   help="--game: stop a game after this many plies (long random endgames would dominate)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -92,9 +97,11 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"pihr: {WORKERS_BESIDE_DASK}")
     if args.scene:
         spec = load_scene(args.scene)
+        if spec.game is not None and getattr(args, "game", None) == "chess":
+            return run_game(args, spec)
         if spec.game is not None:
             raise SystemExit(f"pihr simulate: {args.scene}: a scene with a [game] is played by its players, not "
-                             "by a script; the simulator does not play games yet")
+                             "by a script; play it with --game chess")
         if args.threshold or args.angular is not None:
             spec = spec.with_thresholds(thresholds_from(args, spec.thresholds.translation_rule))
         spec = with_rule(spec, args)
@@ -144,6 +151,55 @@ def run(args: argparse.Namespace) -> int:
                "thresholds": {"angular_deg": thresholds.angular_deg, "translation": thresholds.translation,
                               "translation_rule": thresholds.translation_rule},
                "seeds": list(seeds), "moves": args.moves, "runs": runs, "summary": summary}
+        args.json.write_text(json.dumps(doc, indent=1))
+        print(f"\nwrote {args.json}")
+    return 0
+
+
+def run_game(args: argparse.Namespace, spec) -> int:
+    """``--game chess``: random games on the scene's board, the seeds 0..games-1 (docs/chess.md)."""
+    from pihr.server.study.simulator import RunConfig, summarise
+    from pihr.server.study.simulator.chess_run import run_games
+    from pihr.server.study.simulator.table import format_per_user, format_table
+
+    if spec.game.kind != "chess":
+        raise SystemExit(f"pihr simulate: {args.scene}: --game chess, but the scene's game is {spec.game.kind}")
+    if args.games < 1 or args.max_plies < 1:
+        raise SystemExit("pihr: --games and --max-plies must be at least 1")
+    if "oracle" in args.methods:
+        raise SystemExit("pihr: the oracle plans a known script; it cannot play a game")
+    if args.dask:
+        raise SystemExit("pihr: --game runs on local worker processes (no --dask)")
+    if args.threshold or args.angular is not None:
+        spec = spec.with_thresholds(thresholds_from(args, spec.thresholds.translation_rule))
+    spec = with_rule(spec, args)
+    ways = {"off": [False], "on": [True], "both": [False, True]}[args.reset_aware]
+    configs = []
+    for m in args.methods:
+        for s in (args.strategies if m == "pihr" else ["equivalent"]):
+            for aware in (ways if m == "pihr" else [False]):
+                configs.append(RunConfig(method=m, strategy=s, named_strategy=True, task_model=args.task_model,
+                                         settings=EngineSettings(reset_aware=aware,
+                                                                 decision_budget_ms=args.decision_budget_ms,
+                                                                 placement=args.placement, cell_rule=args.cell_rule)))
+    seeds = range(args.games)
+    runs = run_games(spec, configs, seeds, max_plies=args.max_plies, workers=args.workers,
+                     progress=False if args.no_progress else None)
+    t = spec.thresholds
+    plies = [r["plies"] for r in runs]
+    title = f"scene {spec.name}, chess, random players, task model {args.task_model}, thresholds {t.name} " \
+            f"({t.angular_deg:g}°, {t.translation:g}, {t.translation_rule}), {args.games} games, at most " \
+            f"{args.max_plies} plies (played {min(plies)}–{max(plies)})"
+    conditions = [c.condition for c in configs]
+    reference = next((c for c in ("pihr/weighted+reset-aware", "pihr/weighted") if c in conditions), None)
+    print(format_table(runs, title=title, reference=reference))
+    if len(runs[0]["users"]) > 1:
+        print("\n" + format_per_user(runs))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        doc = {"command": " ".join(["pihr"] + getattr(args, "argv", [])), "scene": spec.name, "game": "chess",
+               "task_model": args.task_model, "max_plies": args.max_plies, "seeds": list(seeds), "runs": runs,
+               "summary": summarise(runs)}
         args.json.write_text(json.dumps(doc, indent=1))
         print(f"\nwrote {args.json}")
     return 0
