@@ -8,7 +8,7 @@ from pathlib import Path
 import chess
 import pytest
 
-from clients.chess_players import RandomPlayer
+from pihr.clients.chess_players import RandomPlayer
 from pihr.server.cli import main
 from pihr.server.scenes.scene_file import load_scene
 from pihr.server.study.simulator import RunConfig
@@ -129,7 +129,7 @@ def test_cli_refuses_a_game_scene_without_game():
 
 
 def test_bench_quick_run(tmp_path, capsys):
-    from pihr.bench import chess as bench
+    from pihr.bench import chess_study as bench
     out = tmp_path / "chess.json"
     assert bench.main(["--games", "2", "--max-plies", "4", "--workers", "1", "--json", str(out)]) == 0
     doc = json.loads(out.read_text())

@@ -8,7 +8,7 @@ and pooled over every warm decision of every game); paired differences against p
 over games). The issue's goal (19, item 4): the chess model ≥ 20 % fewer resets than PIHR and ≥ 10 % fewer
 than expected/uniform, within 11 ms p99.
 
-    python bench/chess.py [--games 30] [--max-plies 80] [--workers 2] [--json runs/bench/chess.json]
+    python bench/chess_study.py [--games 30] [--max-plies 80] [--workers 2] [--json runs/bench/chess.json]
 """
 
 from __future__ import annotations
@@ -19,9 +19,6 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-
-# Run as a script, this file's folder heads sys.path and its name would shadow python-chess.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import numpy as np
 from scipy import stats
@@ -118,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the runs and summary here")
     args = ap.parse_args(argv)
     if args.games < 2:
-        raise SystemExit("bench/chess.py: --games must be at least 2 (paired tests)")
+        raise SystemExit("bench/chess_study.py: --games must be at least 2 (paired tests)")
     spec = load_scene(SCENE)
     configs = [replace(c, keep_times=True) for c in CONDITIONS.values()]
     t0 = time.perf_counter()
@@ -136,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         for rs in runs.values():
             for r in rs:
                 r.pop("decision_times_ms", None)
-        args.json.write_text(json.dumps({"command": " ".join(["python", "bench/chess.py", *(argv or sys.argv[1:])]),
+        args.json.write_text(json.dumps({"command": " ".join(["python", "bench/chess_study.py", *(argv or sys.argv[1:])]),
                                          "games": args.games, "max_plies": args.max_plies, "summary": summary,
                                          "runs": runs}, indent=1))
         print(f"wrote {args.json}")
