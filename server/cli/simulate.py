@@ -79,7 +79,6 @@ def run(args: argparse.Namespace) -> int:
     from pihr.server.study.simulator import RunConfig, UserModel, run_many, summarise
     from pihr.server.study.simulator.cluster import WORKERS_BESIDE_DASK, ClusterError
     from pihr.server.study.simulator.runner import FixedScene, GeneratedScene
-    from pihr.server.study.simulator.table import format_per_user, format_table
 
     for m in args.methods:
         if m not in SIM_METHODS:
@@ -140,6 +139,18 @@ def run(args: argparse.Namespace) -> int:
     title = f"{label}, thresholds {thresholds.name} ({thresholds.angular_deg:g}°, {thresholds.translation:g}, " \
             f"{thresholds.translation_rule}), " \
             f"{args.seeds} seeds from {args.seed_start}, {args.moves} moves" + ("" if args.scene else " per user")
+    return _report(args, configs, runs, title, {
+        "command": " ".join(["pihr"] + args.argv), "scene": label, "threshold": thresholds.name,
+        "thresholds": {"angular_deg": thresholds.angular_deg, "translation": thresholds.translation,
+                       "translation_rule": thresholds.translation_rule},
+        "seeds": list(seeds), "moves": args.moves, "runs": runs, "summary": summary})
+
+
+def _report(args: argparse.Namespace, configs, runs: list[dict], title: str, doc: dict) -> int:
+    """The summary table against PIHR (weighted) where it ran, the per-user table with two users or
+    more, and ``doc`` written to ``--json``."""
+    from pihr.server.study.simulator.table import format_per_user, format_table
+
     conditions = [c.condition for c in configs]
     reference = next((c for c in ("pihr/weighted+reset-aware", "pihr/weighted") if c in conditions), None)
     print(format_table(runs, title=title, reference=reference))
@@ -147,10 +158,6 @@ def run(args: argparse.Namespace) -> int:
         print("\n" + format_per_user(runs))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        doc = {"command": " ".join(["pihr"] + args.argv), "scene": label, "threshold": thresholds.name,
-               "thresholds": {"angular_deg": thresholds.angular_deg, "translation": thresholds.translation,
-                              "translation_rule": thresholds.translation_rule},
-               "seeds": list(seeds), "moves": args.moves, "runs": runs, "summary": summary}
         args.json.write_text(json.dumps(doc, indent=1))
         print(f"\nwrote {args.json}")
     return 0
@@ -160,7 +167,6 @@ def run_game(args: argparse.Namespace, spec) -> int:
     """``--game chess``: random games on the scene's board, the seeds 0..games-1 (docs/chess.md)."""
     from pihr.server.study.simulator import RunConfig, summarise
     from pihr.server.study.simulator.chess_run import run_games
-    from pihr.server.study.simulator.table import format_per_user, format_table
 
     if spec.game.kind != "chess":
         raise SystemExit(f"pihr simulate: {args.scene}: --game chess, but the scene's game is {spec.game.kind}")
@@ -190,16 +196,7 @@ def run_game(args: argparse.Namespace, spec) -> int:
     title = f"scene {spec.name}, chess, random players, task model {args.task_model}, thresholds {t.name} " \
             f"({t.angular_deg:g}°, {t.translation:g}, {t.translation_rule}), {args.games} games, at most " \
             f"{args.max_plies} plies (played {min(plies)}–{max(plies)})"
-    conditions = [c.condition for c in configs]
-    reference = next((c for c in ("pihr/weighted+reset-aware", "pihr/weighted") if c in conditions), None)
-    print(format_table(runs, title=title, reference=reference))
-    if len(runs[0]["users"]) > 1:
-        print("\n" + format_per_user(runs))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        doc = {"command": " ".join(["pihr"] + getattr(args, "argv", [])), "scene": spec.name, "game": "chess",
-               "task_model": args.task_model, "max_plies": args.max_plies, "seeds": list(seeds), "runs": runs,
-               "summary": summarise(runs)}
-        args.json.write_text(json.dumps(doc, indent=1))
-        print(f"\nwrote {args.json}")
-    return 0
+    return _report(args, configs, runs, title, {
+        "command": " ".join(["pihr"] + getattr(args, "argv", [])), "scene": spec.name, "game": "chess",
+        "task_model": args.task_model, "max_plies": args.max_plies, "seeds": list(seeds), "runs": runs,
+        "summary": summarise(runs)})
