@@ -65,8 +65,15 @@ def add(sub: argparse._SubParsersAction) -> None:
                    help="run on the workers of the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of "
                         "local worker processes, with the same results; needs the cluster extra and the same pihr on "
                         "every worker (docs/results.md)")
+    from pihr.server.study.simulator.chess_movers import ENGINE_DEPTH, ENGINE_SKILL, KINDS
     p.add_argument("--game", choices=["chess"], default=None,
-                   help="play a [game] scene's game with random players instead of a script (docs/chess.md)")
+                   help="play a [game] scene's game with bots instead of a script (docs/chess.md)")
+    p.add_argument("--players", choices=KINDS, default="random",
+                   help="--game: who chooses the moves: random legal moves, Stockfish at a low skill (engine; "
+                        "apt-get install stockfish), or replays of the master games in config/games/*.pgn (replay: "
+                        "as many games as there are)")
+    p.add_argument("--skill", type=int, default=ENGINE_SKILL, help="--players engine: Stockfish's skill, 0 to 20")
+    p.add_argument("--depth", type=int, default=ENGINE_DEPTH, help="--players engine: search depth (plies)")
     p.add_argument("--games", type=int, default=10, help="--game: number of games (the seeds 0..N-1)")
     p.add_argument("--max-plies", type=int, default=80,
                    help="--game: stop a game after this many plies (long random endgames would dominate)")
@@ -164,9 +171,11 @@ def _report(args: argparse.Namespace, configs, runs: list[dict], title: str, doc
 
 
 def run_game(args: argparse.Namespace, spec) -> int:
-    """``--game chess``: random games on the scene's board, the seeds 0..games-1 (docs/chess.md)."""
+    """``--game chess``: games on the scene's board between ``--players`` bots, the seeds 0..games-1; a replay
+    plays each PGN game once, so at most as many games as there are (docs/chess.md)."""
     from pihr.server.study.simulator import RunConfig, summarise
-    from pihr.server.study.simulator.chess_run import run_games
+    from pihr.server.study.simulator.chess_run import check_players, run_games
+    from pihr.server.study.simulator.runner import SimulationError
 
     if spec.game.kind != "chess":
         raise SystemExit(f"pihr simulate: {args.scene}: --game chess, but the scene's game is {spec.game.kind}")
@@ -176,6 +185,13 @@ def run_game(args: argparse.Namespace, spec) -> int:
         raise SystemExit("pihr: the oracle plans a known script; it cannot play a game")
     if args.dask:
         raise SystemExit("pihr: --game runs on local worker processes (no --dask)")
+    players, skill, depth = args.players, args.skill, args.depth
+    engine = {"skill": skill, "depth": depth}
+    try:
+        available = check_players(players, **engine)
+    except SimulationError as e:
+        raise SystemExit(f"pihr: --players {players}: {e}") from None
+    games = args.games if available is None else min(args.games, available)
     if args.threshold or args.angular is not None:
         spec = spec.with_thresholds(thresholds_from(args, spec.thresholds.translation_rule))
     spec = with_rule(spec, args)
@@ -188,15 +204,22 @@ def run_game(args: argparse.Namespace, spec) -> int:
                                          settings=EngineSettings(reset_aware=aware,
                                                                  decision_budget_ms=args.decision_budget_ms,
                                                                  placement=args.placement, cell_rule=args.cell_rule)))
-    seeds = range(args.games)
-    runs = run_games(spec, configs, seeds, max_plies=args.max_plies, workers=args.workers,
-                     progress=False if args.no_progress else None)
+    seeds = range(games)
+    try:
+        runs = run_games(spec, configs, seeds, max_plies=args.max_plies, workers=args.workers,
+                         progress=False if args.no_progress else None, players=players, **engine)
+    except SimulationError as e:
+        raise SystemExit(f"pihr: {e}") from None
     t = spec.thresholds
     plies = [r["plies"] for r in runs]
-    title = f"scene {spec.name}, chess, random players, task model {args.task_model}, thresholds {t.name} " \
-            f"({t.angular_deg:g}°, {t.translation:g}, {t.translation_rule}), {args.games} games, at most " \
+    who = {"random": "random players", "replay": "replays of config/games/*.pgn"}.get(
+        players, f"engine players (Stockfish skill {skill}, depth {depth})")
+    capped = f" (--games {args.games} capped to the {games} PGN games)" if games < args.games else ""
+    title = f"scene {spec.name}, chess, {who}, task model {args.task_model}, thresholds {t.name} " \
+            f"({t.angular_deg:g}°, {t.translation:g}, {t.translation_rule}), {games} games{capped}, at most " \
             f"{args.max_plies} plies (played {min(plies)}–{max(plies)})"
     return _report(args, configs, runs, title, {
         "command": " ".join(["pihr"] + getattr(args, "argv", [])), "scene": spec.name, "game": "chess",
+        "players": players, **({"engine": engine} if players == "engine" else {}),
         "task_model": args.task_model, "max_plies": args.max_plies, "seeds": list(seeds), "runs": runs,
         "summary": summarise(runs)})

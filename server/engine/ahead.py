@@ -23,7 +23,7 @@ import numpy as np
 from pihr.server.engine.gains import gains, needs_reset
 from pihr.server.engine.planners import _available, _Base
 from pihr.server.engine.scene import Scene
-from pihr.server.engine.search import Beam, Problem, Step, search
+from pihr.server.engine.search import Beam, NextMoves, NextPick, Problem, Step, expand, search
 from pihr.server.engine.settings import Budget
 
 
@@ -35,6 +35,35 @@ class Task:
     user: int
     obj: int
     target: np.ndarray
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One way the move being picked may go (free mode, where the target comes with the placement): its
+    ``target``, its ``weight``, and what the task model says of the pick after it (as
+    ``Upcoming.next_weights`` and ``next_user_probs``; None: the planner's own assumption)."""
+
+    target: np.ndarray
+    weight: float
+    next_weights: np.ndarray | None = None
+    next_user_probs: np.ndarray | None = None
+    next_moves: NextMoves | None = None
+
+
+def sample_scenarios(scenarios: tuple[Scenario, ...], n: int) -> list[tuple[Scenario, float]]:
+    """At most ``n`` of ``scenarios`` with their share of the weight: all of them (normalised) when they are
+    few; else a systematic sample by weight, in the given order (points (i + ½) / n on the cumulative
+    weight), each drawn one ``1 / n`` — unbiased, and the same every time (no generator to seed)."""
+    w = np.array([max(float(sc.weight), 0.0) for sc in scenarios])
+    total = float(w.sum())
+    if total <= 0 or not np.isfinite(total):
+        raise ValueError("scenarios: the weights must be finite, non-negative, and not all 0")
+    if len(scenarios) <= n:
+        return [(sc, float(x) / total) for sc, x in zip(scenarios, w) if x > 0]
+    picks = np.searchsorted(np.cumsum(w) / total, (np.arange(n) + 0.5) / n, side="right")
+    picks = np.minimum(picks, len(scenarios) - 1)
+    idx, counts = np.unique(picks, return_counts=True)
+    return [(scenarios[int(i)], float(c) / n) for i, c in zip(idx, counts)]
 
 
 @dataclass(frozen=True)
@@ -62,6 +91,12 @@ class Upcoming:
     next_user_probs: np.ndarray | None = None
     """(U,) the model's chance of each user making that pick; None: the turn order (``next_users``) or
     uniform."""
+    next_moves: NextMoves | None = None
+    """The model's moves for that pick with their targets (docs/design.md §11): the heuristic then judges
+    their placements too; None: not known."""
+    scenarios: tuple[Scenario, ...] = ()
+    """A free-mode pick (no ``target``): the ways this move may go, as a task model sees them; empty: not
+    known (the pick is then judged by its own reset and travel)."""
 
     @classmethod
     def alone(cls, scene: Scene, hand_real, hand_virtual, rest_point=None, target=None) -> Upcoming:
@@ -106,7 +141,8 @@ class _Ahead(_Base):
                            np.asarray(virtual, dtype=float) - ref)
         path = search(problem, start, steps, tail, width, per_prop, keep_candidates=True,
                       future_cell=self.settings.future_cell, budget=Budget.of(self.settings, self.timer),
-                      tail_weights=up.next_weights)
+                      tail_weights=up.next_weights,
+                      tail_moves=None if up.next_moves is None else up.next_moves.translated(-ref))
         first_choice = path.choices[0]
         path = replace(path, choices=(replace(first_choice, location=first_choice.location + ref),) + path.choices[1:],
                        candidates=None if path.candidates is None else path.candidates + ref)
@@ -119,6 +155,9 @@ class _Ahead(_Base):
         real = np.asarray(up.hands_real, dtype=float).copy()
         virtual = np.asarray(up.hands_virtual, dtype=float).copy()
         real[up.user], virtual[up.user] = hand_real, hand_virtual
+        if up.target is None and up.scenarios:
+            prop, extra = self._select_over(scene, obj, up, mask, real, virtual)
+            return self._selected(scene, obj, prop, hand_real, hand_virtual, object_index, extra=extra)
         if up.target is None:
             # Free mode: the target comes with the placement. The pick's own reset, then travel.
             theta, g = gains(real[up.user], virtual[up.user], scene.props, scene.objects[obj],
@@ -132,6 +171,39 @@ class _Ahead(_Base):
         path, ahead = self._search(scene, up, first, scene.props, real, virtual)
         return self._selected(scene, obj, path.choices[0].prop, hand_real, hand_virtual, object_index,
                               extra=_extra(path, ahead))
+
+    def _select_over(self, scene: Scene, obj: int, up: Upcoming, mask, real, virtual) -> tuple[int, dict]:
+        """A free-mode pick judged over the move's target scenarios: per prop, the expected resets of this
+        move's pick and placement (each scenario's best placement for that prop, on the ``scenario_cell``
+        grid: what a prop's placements could be, not where it goes) plus the next pick's expected resets
+        after it, travel breaking ties; the least. In a frame centred on the object, so that translating
+        the scene translates the decision."""
+        ref = np.asarray(scene.objects[obj], dtype=float).copy()
+        problem = Problem(scene.table.translated(-ref), scene.sizes(self.settings.footprint), up.reset_points - ref,
+                          up.rest_points - ref, up.may_move, self.thresholds, self.settings)
+        objects = scene.objects - ref
+        kept = np.ones(scene.n_objects, dtype=bool)
+        start = Beam.start(scene.props - ref, np.asarray(real, dtype=float) - ref,
+                           np.asarray(virtual, dtype=float) - ref)
+        k, n_users, cell = scene.n_props, up.reset_points.shape[0], self.settings.scenario_cell
+        total = np.zeros(k)
+        for sc, share in sample_scenarios(up.scenarios, self.settings.scenarios):
+            target = np.asarray(sc.target, dtype=float) - ref
+            after = objects.copy()
+            after[obj] = target
+            tail = (np.full(n_users, 1.0 / n_users) if sc.next_user_probs is None
+                    else np.asarray(sc.next_user_probs, dtype=float))
+            moves = None if sc.next_moves is None else sc.next_moves.translated(-ref)
+            nxt = NextPick(tail, after, kept, weights=sc.next_weights, moves=moves)
+            beam, level = expand(problem, start, Step(up.user, obj, target, objects, kept, available=mask), nxt, k, 1,
+                                 cell=cell, reset_cell=max(cell, self.settings.future_cell))
+            key = np.full(k, np.inf)
+            key[level.prop] = beam.key
+            total += share * key
+        total = np.where(mask, total, np.inf)
+        prop = int(np.argmin(total))
+        return prop, {"looked_ahead": 1, "expected_resets": round(float(total[prop]), 6), "cut": False,
+                      "scenarios": len(up.scenarios)}
 
     def place(self, scene, prop, obj, target, *, origin_real=None, origin_virtual=None, weights=None,
               next_from_virtual=None, upcoming=None, reset_point=None, object_index=None):
@@ -176,4 +248,4 @@ class Lookahead(_Ahead):
         return self.settings.beam_width, self.settings.beam_per_prop
 
 
-__all__ = ["Expected", "Lookahead", "Task", "Upcoming"]
+__all__ = ["Expected", "Lookahead", "Scenario", "Task", "Upcoming", "sample_scenarios"]

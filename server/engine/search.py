@@ -73,6 +73,23 @@ class Step:
 
 
 @dataclass(frozen=True)
+class NextMoves:
+    """The moves the pick after a step may start, with their targets (a task model's, docs/design.md §11):
+    move ``t`` takes object ``obj[t]`` to ``targets[t]``, per user with chance ``weights[u, t]`` (rows
+    summing to 1, or all 0)."""
+
+    obj: np.ndarray
+    """(T,) object indices."""
+    targets: np.ndarray
+    """(T, 2)."""
+    weights: np.ndarray
+    """(U, T)."""
+
+    def translated(self, delta) -> NextMoves:
+        return NextMoves(self.obj, self.targets + np.asarray(delta, dtype=float), self.weights)
+
+
+@dataclass(frozen=True)
 class NextPick:
     """What the heuristic knows of the pick after a step."""
 
@@ -86,6 +103,10 @@ class NextPick:
     weights: np.ndarray | None = None
     """(U, M) the chance of each object, per user, when not known (a task model's); None: uniform over the
     objects the user may move."""
+    moves: NextMoves | None = None
+    """The next moves with their targets, when a task model knows them (the object not known): the
+    heuristic is then the chance that the next move needs a reset, at its pick or at its placement
+    (``place_possible``), in place of ``weights``."""
 
 
 @dataclass
@@ -339,6 +360,49 @@ def _wrap(a: float) -> float:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+class Placing:
+    """Whether a prop picked at p as a proxy of the object at o can be put down for the target t without a
+    reset: some point within ``d`` of the target (the placement's candidates, docs/design.md §6) lies in
+    the gain test's cone from the prop about the virtual move's direction, at least |v| / g_T from it (at
+    most g_T·|v| two-sided). The cone's distance from the target in closed form, the move's side computed
+    once (``__init__``: objects and targets, any shape), the prop's per call (``at``); the table's edges
+    and the other props' footprints are not looked at: a heuristic's test, as the next pick's is."""
+
+    def __init__(self, ox, oy, tx, ty, thresholds: Thresholds, eps: float = EPS) -> None:
+        self.tx, self.ty = np.asarray(tx, dtype=float), np.asarray(ty, dtype=float)
+        vx, vy = self.tx - ox, self.ty - oy
+        lv = np.hypot(vx, vy)
+        self.still = lv < eps
+        safe = np.where(self.still, 1.0, lv)
+        self.ux, self.uy = vx / safe, vy / safe
+        t = np.radians(thresholds.angular_deg)
+        self.cos_t, self.sin_t, self.tan_t = np.cos(t), np.sin(t), np.tan(t)
+        self.g = thresholds.translation
+        self.short = lv / self.g  # the real move's least length
+        self.long = lv * self.g if thresholds.two_sided else None
+
+    def at(self, px, py, d) -> np.ndarray:
+        """The test for props at (px, py) with D ``d`` (broadcasting against the moves' shape)."""
+        wx, wy = self.tx - px, self.ty - py
+        along = wx * self.ux + wy * self.uy
+        across = np.abs(wx * self.uy - wy * self.ux)
+        lw2 = wx * wx + wy * wy
+        d2 = d * d
+        edge = across * self.cos_t - along * self.sin_t
+        ahead = along * self.cos_t + across * self.sin_t >= 0
+        near = (across <= along * self.tan_t) | np.where(ahead, edge <= d, lw2 <= d2)
+        reach = self.short - d
+        ok = near & ((reach <= 0) | (lw2 >= reach * reach))
+        if self.long is not None:
+            ok &= (lw2 <= (self.long + d) ** 2)
+        return np.where(self.still, lw2 <= d2, ok)
+
+
+def place_possible(px, py, ox, oy, tx, ty, d_valid, thresholds: Thresholds, eps: float = EPS) -> np.ndarray:
+    """``Placing(ox, oy, tx, ty).at(px, py, d_valid)``: one call, everything broadcast."""
+    return Placing(ox, oy, tx, ty, thresholds, eps).at(px, py, d_valid)
+
+
 class _Moves:
     """The virtual side of ``gains.passes`` for fixed virtual moves ``vx``, ``vy`` (any shape):
     |v|², √|v|², g_T²|v|² and the ε test, computed once. ``passes(px, py)`` is ``gains.passes(px, py,
@@ -391,11 +455,33 @@ class _NextPickTables:
     others, which props of each state allow each object from that user's hands, computed once per
     state instead of once per child (the scorer of the look-ahead, as ``PIHR._scorer`` is PIHR's)."""
 
-    def __init__(self, problem: Problem, beam: Beam, mover: int, target: np.ndarray, nxt: NextPick) -> None:
+    def __init__(self, problem: Problem, beam: Beam, mover: int, target: np.ndarray, nxt: NextPick,
+                 d_valid: np.ndarray | None = None) -> None:
         rest = problem.rest_points[mover]
         has_rest = bool(np.all(np.isfinite(rest)))
         self.users = []
+        self.places = []
+        """Per entry of ``users``, None or, for a next move with its target (``NextPick.moves``): (whether
+        each state's props can place it (B, Kq, M2), its ``Placing`` laid out (M2,) and (M2, 1), the moves'
+        weights (M2,), each state's D (B,))."""
+        moves = nxt.moves if nxt.obj is None else None
+        if moves is not None and d_valid is None:
+            d_valid = valid_proxy_distances(beam.props, nxt.objects[nxt.kept], problem.settings.ratio_d,
+                                            problem.settings.search_tol)
         for u2 in np.flatnonzero(nxt.user_probs > 0):
+            if moves is not None:
+                sel = np.flatnonzero((moves.weights[u2] > 0) & nxt.kept[moves.obj])
+                if sel.size == 0:
+                    continue
+                idx = moves.obj[sel]
+                self._add(problem, beam, mover, target, nxt, u2, idx, float(nxt.user_probs[u2]), rest, has_rest)
+                objs, tgts = nxt.objects[idx], moves.targets[sel]
+                d = np.asarray(d_valid, dtype=float)
+                placing = Placing(objs[:, 0], objs[:, 1], tgts[:, 0], tgts[:, 1], problem.thresholds)
+                fixed = placing.at(beam.props[..., 0, None], beam.props[..., 1, None], d[:, None, None])  # (B, Kq, M2)
+                col = Placing(objs[:, 0, None], objs[:, 1, None], tgts[:, 0, None], tgts[:, 1, None], problem.thresholds)
+                self.places[-1] = (fixed, placing, col, moves.weights[u2, sel], d)
+                continue
             idx = np.array([nxt.obj]) if nxt.obj is not None else np.flatnonzero(problem.may_move[u2] & nxt.kept)
             if idx.size == 0:
                 continue
@@ -427,12 +513,14 @@ class _NextPickTables:
             moves = _Moves(vm[:, 0], vm[:, 1], th)
             moved_ok = passes(-base[0], -base[1], vm[:, 0], vm[:, 1], th)[None]  # the placed prop itself
             self.users.append((prob, True, (base, moves, moved_ok)))
+            self.places.append(None)
         else:
             r0, v0 = beam.real[:, u2], beam.virtual[:, u2]  # (B, 2)
             vm = objs[None] - v0[:, None]  # (B, M2, 2)
             rf = beam.props - r0[:, None]  # (B, Kq, 2)
             fixed_ok = passes(rf[..., 0, None], rf[..., 1, None], vm[:, None, :, 0], vm[:, None, :, 1], th)
             self.users.append((prob, False, (r0, vm, fixed_ok)))
+            self.places.append(None)
 
 
 def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.ndarray, loc: np.ndarray,
@@ -448,7 +536,7 @@ def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.n
         return out
     if tables is None:
         tables = _NextPickTables(problem, beam, mover, target, nxt)
-    kern = kernels.get()
+    kern = kernels.get() if not any(p is not None for p in tables.places) else None
     if kern is not None:  # the compiled loops (kernels.py): the same tests, no (N, Kq, M2) arrays
         c = np.ascontiguousarray
         props, parent, prop = c(beam.props, dtype=float), c(parent, dtype=np.intp), c(prop, dtype=np.intp)
@@ -473,7 +561,7 @@ def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.n
     lx, ly = np.array(loc[:, 0]), np.array(loc[:, 1])
     kq = beam.props.shape[1]
     moved_away = np.arange(kq)[:, None] == prop  # (Kq, N) the moved prop's old place, where it stands no more
-    for prob, is_mover, t in tables.users:
+    for (prob, is_mover, t), place in zip(tables.users, tables.places):
         if is_mover:
             base, moves, moved_ok = t
             px = beam.props[:, :, 0].T[:, parent] - (base[0] + lx)  # (Kq, N) as (props − (base + loc))
@@ -485,9 +573,16 @@ def _next_pick_free(problem: Problem, beam: Beam, parent: np.ndarray, prop: np.n
             fixed_ok = fixed_all.transpose(2, 1, 0)[:, :, parent]  # (M2, Kq, N)
             vmx, vmy = vm_all[..., 0].T[:, parent], vm_all[..., 1].T[:, parent]  # (M2, N)
             moved_ok = passes((lx - r0_all[parent, 0])[None], (ly - r0_all[parent, 1])[None], vmx, vmy, th)
+        if place is not None:  # a move with its target: its placement from the prop too
+            fixed_place, _, col, _, d = place
+            fixed_ok = fixed_ok & fixed_place.transpose(2, 1, 0)[:, :, parent]
+            moved_ok = moved_ok & col.at(lx[None], ly[None], d[parent][None])  # (M2, N)
         # some prop allows the object (not the moved one from its old place), or the placed one does
         free = np.logical_or.reduce(fixed_ok & ~moved_away, axis=1) | moved_ok  # (M2, N)
-        out += prob * (1.0 - free.mean(axis=0))
+        if place is not None:
+            out += prob * (1.0 - (place[3] @ free) / place[3].sum())
+        else:
+            out += prob * (1.0 - free.mean(axis=0))
     return out
 
 
@@ -504,7 +599,7 @@ def _next_pick_by_children(problem: Problem, beam: Beam, parent: np.ndarray, pro
         tables = _NextPickTables(problem, beam, mover, target, nxt)
     q = beam.props[parent]  # (N, Kq, 2) the props before the step
     rows = np.arange(n)
-    for prob, is_mover, t in tables.users:
+    for (prob, is_mover, t), place in zip(tables.users, tables.places):
         if is_mover:
             base, moves, moved_ok = t
             rf = q - (base + loc)[:, None]  # (N, Kq, 2)
@@ -515,10 +610,17 @@ def _next_pick_by_children(problem: Problem, beam: Beam, parent: np.ndarray, pro
             fixed_ok = fixed_all[parent]  # (N, Kq, M2)
             rm = loc - r0
             moved_ok = passes(rm[:, 0, None], rm[:, 1, None], vm[..., 0], vm[..., 1], th)  # (N, M2)
+        if place is not None:  # a move with its target: its placement from the prop too
+            fixed_place, placing, _, _, d = place
+            fixed_ok = fixed_ok & fixed_place[parent]
+            moved_ok = moved_ok & placing.at(loc[:, 0, None], loc[:, 1, None], d[parent][:, None])  # (N, M2)
         # the props that would allow it, but the moved one's old place, where it stands no more
         others = fixed_ok.sum(axis=1) - fixed_ok[rows, prop]
         free = (others > 0) | moved_ok
-        out += prob * (1.0 - free.mean(axis=-1))
+        if place is not None:
+            out += prob * (1.0 - (free @ place[3]) / place[3].sum())
+        else:
+            out += prob * (1.0 - free.mean(axis=-1))
     return out
 
 
@@ -601,7 +703,7 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
     def tables() -> _NextPickTables:
         """The heuristic's tables of this expansion, built at its first use."""
         if not made:
-            made.append(_NextPickTables(problem, beam, u, target, nxt))
+            made.append(_NextPickTables(problem, beam, u, target, nxt, d_valid))
         return made[0]
 
     def evaluate(bb, kk, loc, threshold: float):
@@ -746,11 +848,13 @@ def expand(problem: Problem, beam: Beam, step: Step, nxt: NextPick | None, width
 
 def search(problem: Problem, start: Beam, steps: list[Step], tail: np.ndarray | None, width: int,
            per_prop: int, keep_candidates: bool = False, future_cell: float | None = None,
-           budget: Budget | None = None, tail_weights: np.ndarray | None = None) -> Path:
+           budget: Budget | None = None, tail_weights: np.ndarray | None = None,
+           tail_moves: NextMoves | None = None) -> Path:
     """The best path through ``steps`` from ``start`` found with a beam of ``width``. Between two
     steps the heuristic knows the next step's user and object; after the last, ``tail`` (U,) gives
     the chance of each user picking next (the next object uniformly drawn from what that user may
-    move, or by ``tail_weights`` (U, M), a task model's), or None for nothing.
+    move, or by ``tail_weights`` (U, M), a task model's; ``tail_moves``: its moves with their targets, which
+    the heuristic then judges at their placement too), or None for nothing.
     ``future_cell``: the grid of the placements that need a reset, which may then go anywhere the
     prop fits (default: the settings' cell). ``budget``: read before each step after the first; once
     it is over, the best path of the steps searched so far (by their key, the heuristic of the next
@@ -773,7 +877,7 @@ def search(problem: Problem, start: Beam, steps: list[Step], tail: np.ndarray | 
             probs[n.user] = 1.0
             nxt = NextPick(probs, after, n.kept, n.obj)
         elif tail is not None:
-            nxt = NextPick(np.asarray(tail, dtype=float), after, step.kept, weights=tail_weights)
+            nxt = NextPick(np.asarray(tail, dtype=float), after, step.kept, weights=tail_weights, moves=tail_moves)
         else:
             nxt = None
         w, cap = width, per_prop

@@ -88,6 +88,14 @@ class EngineSettings:
     could proxy right after a reset with no warp over the thresholds (docs/ahead.md)."""
     horizon: int = 3
     """Look-ahead planner: known next tasks it looks at (k), when the method name gives none."""
+    scenarios: int = 4
+    """Expected-reset and look-ahead planners: most ways a move may go (a task model's target
+    scenarios, docs/design.md §11) a free-mode pick is judged over; more are sampled down to this
+    many, systematically by weight."""
+    scenario_cell: float = 0.12
+    """Expected-reset and look-ahead planners: grid cell (m) of the placements a free-mode pick's scenarios
+    are judged with (what the prop's placement could be; the placement itself is decided on ``cell``'s
+    grid once its target is known)."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -103,6 +111,8 @@ class EngineSettings:
             "beam_width": self.beam_width >= 1,
             "beam_per_prop": self.beam_per_prop >= 1,
             "horizon": self.horizon >= 0,
+            "scenarios": self.scenarios >= 1,
+            "scenario_cell": self.scenario_cell > 0,
             "future_cell": self.future_cell > 0,
             "weight_ready": self.weight_ready >= 0,
             "cell_rule": self.cell_rule in CELL_RULES,

@@ -447,11 +447,14 @@ class Session:
 
         return functools.partial(_weighted, owners, user.id, hands, props, objects, self.config.weighted, rates)
 
-    def _upcoming(self, user: UserState, kept: np.ndarray, target, move: int | None) -> dict:
+    def _upcoming(self, user: UserState, kept: np.ndarray, target, move: int | None, picking: int | None = None
+                  ) -> dict:
         """For a planner that looks ahead (``uses_upcoming``): every user's hands and points, the
-        objects each may move (in the view's indices), this move's target when known, and in script
+        objects each may move (in the view's indices), this move's target when known, in script
         mode the next ``planner.horizon`` tasks and who plays after this move and each of them (the
-        turn order). Other planners get nothing."""
+        turn order), and the task model's answer (docs/design.md §11): the next pick's weights, and for
+        a free-mode pick (``picking``, the object, its target unknown) the ways the move may go. Other
+        planners get nothing."""
         if not self.planner.uses_upcoming:
             return {}
         users = list(self.users.values())
@@ -471,18 +474,21 @@ class Session:
                     break
                 tasks.append(NextTask(order[nxt.user], obj, np.asarray(nxt.target, dtype=float)))
         nxt = None
-        if target is not None:  # without a target the planner does not search: no model asked
+        if target is not None or picking is not None:
             nxt = task_models.ask(self.config.task_model, task_models.TaskContext(
                 tuple(u.id for u in users), tuple(self.spec.objects[int(j)].id for j in kept), tuple(owners),
                 may_move, user.id, self.spec.script if self.config.mode == "script" else (),
-                move if self.config.mode == "script" else None, len(tasks), self.game))
+                move if self.config.mode == "script" else None, len(tasks), self.game,
+                max_scenarios=int(getattr(self.planner.settings, "scenarios", 4)),
+                picking=None if target is not None else self.spec.objects[picking].id))
         nan = np.full(2, np.nan)
         return {"upcoming": Upcoming(
             order[user.id], np.array([u.hand_real for u in users]), np.array([u.hand_virtual for u in users]),
             np.array([u.reset_point for u in users]),
             np.array([nan if u.rest_point is None else u.rest_point for u in users]), may_move,
             None if target is None else np.asarray(target, dtype=float), tuple(tasks), tuple(next_users),
-            None if nxt is None else nxt.weights, None if nxt is None else nxt.next_user)}
+            None if nxt is None else nxt.weights, None if nxt is None else nxt.next_user,
+            None if nxt is None else nxt.moves, () if nxt is None or target is not None else nxt.scenarios)}
 
     def _available(self, user: UserState) -> np.ndarray:
         mask = np.ones(self.scene.n_props, dtype=bool)
@@ -542,7 +548,7 @@ class Session:
         available = self._available(user)
         view, kept = self._view(user)
         t0 = self.timer()  # the look-ahead's context is part of its decision's time
-        ahead = self._upcoming(user, kept, target, move)
+        ahead = self._upcoming(user, kept, target, move, obj if target is None else None)
         weights = self._weights(user, kept)
         context_ms = (self.timer() - t0) * 1e3
         compute = functools.partial(_select_job, self.planner, self.timer, context_ms, view,

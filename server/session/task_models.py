@@ -2,20 +2,26 @@
 the moves they know (docs/design.md §11).
 
 A model is a function of a :class:`TaskContext` (the session's users, the objects on the board with their
-owners, the script and its cursor, the game) that returns :class:`NextTasks`: per (user, object) a weight,
-normalised per user, and the chance of each user being the next to pick; or None, which keeps the
-planners' own assumption (the turn order, each object a user may move equally likely). A lab adds its own
-by putting it in :data:`TASK_MODELS` before the session is made. Pure: no I/O.
+owners, the script and its cursor, the game, and in a free-mode pick the object picked) that returns
+:class:`NextTasks`: per (user, object) a weight, normalised per user, and the chance of each user being the
+next to pick; for a free-mode pick, also the ways the move may go (its targets, each with its chance and
+the next pick after it); or None, which keeps the planners' own assumption (the turn order, each object a
+user may move equally likely, the pick judged by itself). A lab adds its own by putting it in
+:data:`TASK_MODELS` before the session is made. Pure: no I/O.
 """
 
 from __future__ import annotations
 
-import copy
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import chess as pychess
 import numpy as np
+
+from pihr.server.engine.ahead import Scenario, sample_scenarios
+from pihr.server.engine.search import NextMoves
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,12 @@ class TaskContext:
     """How many tasks after this move the planner already knows: the modelled pick is the one after them."""
     game: Any = None
     """The game the session follows (``game.ChessGame``), or None."""
+    max_scenarios: int = 4
+    """Most scenarios the planner judges a pick over (``EngineSettings.scenarios``): a model with more may
+    sample them down itself (``ahead.sample_scenarios``), saving the work of the rest."""
+    picking: str | None = None
+    """A free-mode pick, planned before its target is known: the object picked (the model may then say where
+    it may go, ``NextTasks.scenarios``); None otherwise."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +60,13 @@ class NextTasks:
 
     weights: np.ndarray
     next_user: np.ndarray | None = None
+    moves: NextMoves | None = None
+    """The next pick's moves with their targets (object indices into ``TaskContext.objects``), when the model
+    knows them: the planners then judge the next move's placement too; None: not said."""
+    scenarios: tuple[Scenario, ...] = ()
+    """With ``TaskContext.picking``: where the picked object may go, each target with its chance and the
+    model's next pick after it (``Scenario.next_weights`` (U, M), ``next_user_probs`` (U,)); empty: not
+    said."""
 
 
 TaskModel = Callable[[TaskContext], NextTasks | None]
@@ -75,35 +94,138 @@ def script(ctx: TaskContext) -> NextTasks | None:
     return NextTasks(weights, _one_hot(len(ctx.users), u))
 
 
+OWN_NEXT = 0.5
+"""The chess model: the chance it gives the mover's own next pick, beside the opponent's (1 − this). The
+heuristic looks one pick past the move; in a game of turns the pick after the opponent's is the mover's,
+and a placement judged for the opponent's pick alone leaves the props where the mover's side needs none
+(30 random games: 0.297 of picks and placements reset with the opponent's alone, docs/chess.md)."""
+
+
 def chess(ctx: TaskContext) -> NextTasks | None:
-    """The legal moves of the side to move, each equally likely: that side picks next, each piece with the
-    share of the legal moves that move it. While a move is being placed (``game.moving`` chosen), the
-    position after it: what the pick after this move sees. None without a game, or once it is over."""
+    """The legal moves, each equally likely (docs/design.md §11). The pick after a move: the opponent's, a
+    piece by its share of the opponent's legal moves, and the mover's own next (as if the opponent passed),
+    ``OWN_NEXT`` of the chance; with the moves' destination squares' centres as their targets
+    (``moves``). While a move is placed (``game.moving`` chosen), the position after it; at a free-mode
+    pick (``ctx.picking``), the piece's destination squares as scenarios (at most ``ctx.max_scenarios``,
+    sampled by ``sample_scenarios``), each its share of the piece's legal moves, with the pick after it.
+    A castling's king is followed by its rook, the same user's. None without a game, or once it is over."""
     game = ctx.game
-    if game is None:
+    if game is None or game.over:
         return None
     if game.moving is not None:
-        piece = game.at.get(game.moving.from_square)
-        game = copy.deepcopy(game, {id(game.spec): game.spec})
-        game.put_down(piece)
-    return from_tasks(ctx, game.legal_tasks())
+        return _next_picks(ctx, game, game.moving)
+    if ctx.picking is None:
+        return from_tasks(ctx, game.legal_tasks())
+    found = _destinations(game, ctx.picking)
+    if not found:
+        return None
+    chosen = sample_scenarios(tuple(Scenario(np.asarray(t, dtype=float), float(len(m))) for t, m in found),
+                              ctx.max_scenarios)
+    by_target = {tuple(np.asarray(t, dtype=float)): m[0] for t, m in found}
+    scenarios = []
+    for sc, share in chosen:
+        after = _next_picks(ctx, game, by_target[tuple(sc.target)])
+        scenarios.append(Scenario(sc.target, share, *(() if after is None else (after.weights, after.next_user,
+                                                                               after.moves))))
+    return NextTasks(np.zeros((len(ctx.users), len(ctx.objects))), scenarios=tuple(scenarios))
 
 
-def from_tasks(ctx: TaskContext, tasks: Sequence[tuple[str, str, Any]]) -> NextTasks | None:
+def _next_picks(ctx: TaskContext, game, move) -> NextTasks | None:
+    """The model's pick after ``move`` (the side to move's, or a castling's rook): see :func:`chess`."""
+    board, at, rook = _position_after(game, move)
+    user = game.players[game.board.turn]
+    if rook is not None:  # the king of a castling is down: its rook next, for sure
+        return from_tasks(ctx, [(user, at[rook[0]], game.spec.centre(rook[1]))], True)
+    if board.is_game_over(claim_draw=False):
+        return None
+    theirs = from_tasks(ctx, _tasks(game, board, at), True)
+    if board.is_check():
+        return theirs
+    board.push(pychess.Move.null())
+    own = from_tasks(ctx, _tasks(game, board, at), True)
+    if theirs is None or own is None:
+        return theirs or own
+    return NextTasks(theirs.weights + own.weights, (1 - OWN_NEXT) * theirs.next_user + OWN_NEXT * own.next_user,
+                     NextMoves(np.r_[theirs.moves.obj, own.moves.obj],
+                               np.r_[theirs.moves.targets, own.moves.targets],
+                               np.c_[theirs.moves.weights, own.moves.weights]))
+
+
+def _position_after(game, move) -> tuple[pychess.Board, dict[int, str], tuple[int, int] | None]:
+    """The board and the pieces by square once ``move`` is down (light: no copy of the game), and for a
+    castling's king its rook's (origin, square), still to carry. During a castling, ``move`` is the rook's."""
+    board = game.board.copy(stack=False)
+    at = dict(game.at)
+    if game.pending is not None:  # the rook of a castling: the board has the castling made already
+        at[move.to_square] = at.pop(move.from_square)
+        return board, at, None
+    piece = at.pop(move.from_square)
+    if board.is_en_passant(move):
+        at.pop(pychess.square(pychess.square_file(move.to_square), pychess.square_rank(move.from_square)), None)
+    else:
+        at.pop(move.to_square, None)
+    rook = None
+    if board.is_castling(move):
+        rank = pychess.square_rank(move.from_square)
+        rook = (pychess.square(7, rank), pychess.square(5, rank)) if board.is_kingside_castling(move) else \
+            (pychess.square(0, rank), pychess.square(3, rank))
+    board.push(move)
+    at[move.to_square] = piece
+    return board, at, rook
+
+
+def _tasks(game, board: pychess.Board, at: dict[int, str]) -> list[tuple[str, str, Any]]:
+    """(user, piece, destination centre) of the side to move in ``board``, once per (from, to) square, in
+    python-chess's order of generation (fixed for a board)."""
+    user, centres = game.players[board.turn], _centres(game.spec)
+    squares = dict.fromkeys((m.from_square, m.to_square) for m in board.generate_legal_moves())
+    return [(user, at[a], centres[b]) for a, b in squares]
+
+
+@functools.lru_cache(maxsize=16)
+def _centres(spec) -> tuple:
+    """The 64 squares' centres of a board (``GameSpec.centre``), once per board."""
+    return tuple(spec.centre(sq) for sq in range(64))
+
+
+def _destinations(game, piece: str) -> list[tuple[Any, list]]:
+    """(target, its legal moves) per destination square of ``piece``, in square order (a promotion's four
+    moves are one target); during a castling, the rook's own square alone."""
+    if game.pending is not None:
+        p = game.pending
+        return [(game.spec.centre(p.square), [pychess.Move(p.origin, p.square)])] if p.piece == piece else []
+    square = game.where.get(piece)
+    if square is None:
+        return []
+    by_square: dict[int, list] = {}
+    for move in sorted(game.board.legal_moves, key=pychess.Move.uci):
+        if move.from_square == square:
+            by_square.setdefault(move.to_square, []).append(move)
+    return [(game.spec.centre(sq), moves) for sq, moves in sorted(by_square.items())]
+
+
+def from_tasks(ctx: TaskContext, tasks: Sequence[tuple[str, str, Any]], targets: bool = False) -> NextTasks | None:
     """Equally likely (user, object, target) tasks as :class:`NextTasks`: per user, each object's share of
-    that user's tasks; each user's chance, its share of all. None when no task is on the board."""
-    weights = np.zeros((len(ctx.users), len(ctx.objects)))
+    that user's tasks; each user's chance, its share of all; with ``targets``, the tasks themselves as
+    ``moves`` (each 1 / its user's count). None when no task is on the board."""
     col = {o: j for j, o in enumerate(ctx.objects)}
     row = {u: i for i, u in enumerate(ctx.users)}
-    for user, obj, _target in tasks:
-        if user in row and obj in col:
-            weights[row[user], col[obj]] += 1.0
-    counts = weights.sum(axis=1)
-    if counts.sum() == 0:
+    on = [(row[user], col[obj], target) for user, obj, target in tasks if user in row and obj in col]
+    if not on:
         return None
+    users = np.array([r for r, _, _ in on])
+    objs = np.array([c for _, c, _ in on])
+    weights = np.zeros((len(ctx.users), len(ctx.objects)))
+    np.add.at(weights, (users, objs), 1.0)
+    counts = weights.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         weights = np.where(counts[:, None] > 0, weights / counts[:, None], 0.0)
-    return NextTasks(weights, counts / counts.sum())
+    moves = None
+    if targets:
+        per = np.zeros((len(ctx.users), len(on)))
+        per[users, np.arange(len(on))] = 1.0 / counts[users]
+        moves = NextMoves(objs, np.array([t for _, _, t in on], dtype=float).reshape(-1, 2), per)
+    return NextTasks(weights, counts / counts.sum(), moves)
 
 
 def ask(name: str, ctx: TaskContext) -> NextTasks | None:
@@ -119,7 +241,40 @@ def ask(name: str, ctx: TaskContext) -> NextTasks | None:
     users = None if nxt.next_user is None else np.asarray(nxt.next_user, dtype=float)
     if users is not None and users.shape != (u,):
         raise ValueError(f"task_model {name!r}: next_user of shape {users.shape}, not (users,) = {(u,)}")
-    return NextTasks(weights, users)
+    scenarios = tuple(_checked(name, sc, u, m) for sc in nxt.scenarios)
+    return NextTasks(weights, users, _checked_moves(name, nxt.moves, u, m), scenarios)
+
+
+def _checked(name: str, sc: Scenario, u: int, m: int) -> Scenario:
+    """A scenario with its arrays' shapes checked (a target (2,), a finite weight ≥ 0, (U, M) and (U,))."""
+    target = np.asarray(sc.target, dtype=float)
+    if target.shape != (2,) or not np.all(np.isfinite(target)):
+        raise ValueError(f"task_model {name!r}: a scenario's target must be 2 finite numbers, not {sc.target!r}")
+    if not (np.isfinite(sc.weight) and sc.weight >= 0):
+        raise ValueError(f"task_model {name!r}: a scenario's weight must be finite and ≥ 0, not {sc.weight!r}")
+    weights = None if sc.next_weights is None else np.asarray(sc.next_weights, dtype=float)
+    if weights is not None and weights.shape != (u, m):
+        raise ValueError(f"task_model {name!r}: a scenario's next_weights of shape {weights.shape}, not {(u, m)}")
+    users = None if sc.next_user_probs is None else np.asarray(sc.next_user_probs, dtype=float)
+    if users is not None and users.shape != (u,):
+        raise ValueError(f"task_model {name!r}: a scenario's next_user_probs of shape {users.shape}, not {(u,)}")
+    return Scenario(target, float(sc.weight), weights, users, _checked_moves(name, sc.next_moves, u, m))
+
+
+def _checked_moves(name: str, moves: NextMoves | None, u: int, m: int) -> NextMoves | None:
+    """``moves`` with their shapes checked: T object indices in range, (T, 2) finite targets, (U, T) weights."""
+    if moves is None:
+        return None
+    obj = np.asarray(moves.obj)
+    targets = np.asarray(moves.targets, dtype=float)
+    weights = np.asarray(moves.weights, dtype=float)
+    t = obj.shape[0] if obj.ndim == 1 else -1
+    if (t < 0 or not np.issubdtype(obj.dtype, np.integer) or (t and (obj.min() < 0 or obj.max() >= m))
+            or targets.shape != (t, 2) or not np.all(np.isfinite(targets)) or weights.shape != (u, t)
+            or not np.all(np.isfinite(weights)) or np.any(weights < 0)):
+        raise ValueError(f"task_model {name!r}: moves must be T object indices in [0, {m}), (T, 2) finite targets "
+                         f"and ({u}, T) finite weights ≥ 0")
+    return NextMoves(obj.astype(np.intp), targets, weights)
 
 
 def _one_hot(n: int, i: int) -> np.ndarray:

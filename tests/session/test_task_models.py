@@ -107,6 +107,8 @@ def test_chess_model_gives_the_legal_move_shares_of_the_start_position():
 
 
 def test_chess_model_while_placing_looks_at_the_position_after_the_move():
+    """After 1. e4 (being placed): black's movers by their share of black's legal moves, and white's own
+    next pick (as if black passed) with ``OWN_NEXT`` of the chance; the moves carry their squares' centres."""
     s = _chess_session("chess")
     game = s.game
     move, _ = game.destination("wPe2", game.spec.centre(chess.E4))
@@ -117,8 +119,81 @@ def test_chess_model_while_placing_looks_at_the_position_after_the_move():
     ids = [o.id for o in s.spec.objects]
     black = dict(zip(ids, nxt.weights[1]))
     assert {p for p, w in black.items() if w > 0} == {"bNb8", "bNg8"} | {f"bP{f}7" for f in "abcdefgh"}
-    assert not nxt.weights[0].any()
-    np.testing.assert_array_equal(nxt.next_user, [0.0, 1.0])
+    after = chess.Board()
+    after.push(move)
+    after.push(chess.Move.null())
+    at = dict(game.at)
+    at[chess.E4] = at.pop(chess.E2)
+    white = {p for p, w in zip(ids, nxt.weights[0]) if w > 0}
+    assert white == {at[m.from_square] for m in after.legal_moves}
+    assert {"wBf1", "wQd1", "wKe1", "wPe2"} <= white  # e4 opened the bishop, queen and king; the pawn goes on
+    np.testing.assert_allclose(nxt.next_user, [task_models.OWN_NEXT, 1 - task_models.OWN_NEXT])
+    np.testing.assert_allclose(nxt.weights.sum(axis=1), [1.0, 1.0])
+    moves = nxt.moves
+    assert moves is not None and moves.weights.shape == (2, moves.obj.size)
+    np.testing.assert_allclose(moves.weights.sum(axis=1), [1.0, 1.0])
+    centres = {tuple(game.spec.centre(sq)) for sq in chess.SQUARES}
+    assert all(tuple(t) in centres for t in moves.targets)
+    black_moves = moves.weights[1] > 0
+    assert black_moves.sum() == 20  # black's 20 first moves, each once
+    f6 = np.array(game.spec.centre(chess.F6))
+    g8 = ids.index("bNg8")
+    assert any(np.allclose(t, f6) and o == g8 for t, o in zip(moves.targets[black_moves], moves.obj[black_moves]))
+
+
+def test_chess_model_at_a_pick_gives_the_pieces_destinations_as_scenarios():
+    """A free-mode pick of g1's knight: its two squares, each half, each with the pick after it."""
+    s = _chess_session("chess")
+    ctx = _context(s)
+    ctx = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=s.game, picking="wNg1")
+    nxt = task_models.chess(ctx)
+    got = sorted((tuple(sc.target), sc.weight) for sc in nxt.scenarios)
+    spec = s.game.spec
+    assert got == sorted([(tuple(spec.centre(chess.F3)), 0.5), (tuple(spec.centre(chess.H3)), 0.5)])
+    for sc in nxt.scenarios:
+        assert sc.next_moves is not None and (sc.next_moves.weights[1] > 0).sum() == 20
+        np.testing.assert_allclose(sc.next_user_probs, [task_models.OWN_NEXT, 1 - task_models.OWN_NEXT])
+    # a pawn that cannot move has no scenario; the other side's piece neither
+    for piece in ("wRa1", "bNg8"):
+        ctx2 = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=s.game, picking=piece)
+        assert task_models.chess(ctx2) is None
+
+
+def test_chess_model_samples_a_wide_piece_down_to_the_planners_scenarios():
+    """The queen on an open board has many squares: at most ``max_scenarios``, their shares summing to 1."""
+    s = _chess_session("chess")
+    game = s.game
+    game.board.set_fen("4k3/8/8/8/3Q4/8/8/4K3 w - - 0 1")
+    game.at = {chess.D4: "wQd1", chess.E1: "wKe1", chess.E8: "bKe8"}
+    game.where = {v: k for k, v in game.at.items()}
+    ctx = _context(s)
+    for n in (1, 3, 4):
+        ctx2 = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=game, picking="wQd1",
+                           max_scenarios=n)
+        nxt = task_models.chess(ctx2)
+        assert 1 <= len(nxt.scenarios) <= n
+        assert sum(sc.weight for sc in nxt.scenarios) == pytest.approx(1.0)
+        squares = {game.spec.square_at(sc.target) for sc in nxt.scenarios}
+        legal = {m.to_square for m in game.board.legal_moves if m.from_square == chess.D4}
+        assert squares <= legal
+
+
+def test_chess_model_after_a_castling_king_is_sure_of_its_rook():
+    s = _chess_session("chess")
+    game = s.game
+    game.board.set_fen("4k3/8/8/8/8/8/8/4K2R w K - 0 1")
+    game.at = {chess.E1: "wKe1", chess.H1: "wRh1", chess.E8: "bKe8"}
+    game.where = {v: k for k, v in game.at.items()}
+    ctx = _context(s)
+    ctx = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=game, picking="wKe1",
+                      max_scenarios=64)
+    nxt = task_models.chess(ctx)
+    g1 = tuple(game.spec.centre(chess.G1))
+    (castle,) = [sc for sc in nxt.scenarios if tuple(sc.target) == g1]
+    np.testing.assert_array_equal(castle.next_user_probs, [1.0, 0.0])
+    rook = [o.id for o in s.spec.objects].index("wRh1")
+    np.testing.assert_array_equal(castle.next_moves.obj, [rook])
+    np.testing.assert_allclose(castle.next_moves.targets, [game.spec.centre(chess.F1)])
 
 
 OPENING = ["e2e4", "e7e5", "g1f3", "b8c6", "f1c4", "g8f6", "d2d3", "f8c5", "b1c3", "d7d6", "c1g5", "h7h6"]

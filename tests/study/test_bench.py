@@ -164,3 +164,44 @@ def test_the_ahead_study_runs_small_and_its_verdicts_follow_its_figures(tmp_path
                                                                 "lookahead3": True}]]
     assert v["within_frame"]["lookahead2"]["ok"] and not v["within_frame"]["lookahead3"]["ok"]
     assert v["bar_lookahead3_under_0.22"] and v["bar_expected_under_0.38"]
+
+
+def test_the_chess_study_runs_small_per_kind_with_its_charts_and_verdicts(tmp_path, capsys):
+    chess_study = _bench("chess_study")
+    kinds = ["replay", "random"]  # engine games are the same to the study, but slower (tests/study/test_chess_run.py)
+    out, charts = tmp_path / "chess.json", tmp_path / "charts"
+    assert chess_study.main(["--games", "4", "--kinds", ",".join(kinds), "--max-plies", "4", "--workers", "1",
+                             "--json", str(out), "--charts", str(charts)]) == 0
+    doc = json.loads(out.read_text())
+    assert list(doc["kinds"]) == kinds
+    assert doc["kinds"]["replay"]["games"] == 3 and doc["kinds"][kinds[1]]["games"] == 4  # 3 PGN games
+    for kind, k in doc["kinds"].items():
+        conditions = k["summary"]["conditions"]
+        assert list(conditions) == list(chess_study.CONDITIONS)
+        assert all(c["games"] == k["games"] and c["plies_mean"] == 4 for c in conditions.values())
+        assert "vs_pihr" not in conditions[chess_study.REFERENCE]["reset_rate"]
+        assert {n for n, c in conditions.items() if "vs_uniform" in c["reset_rate"]} == set(chess_study.CHESS)
+        for name, rs in k["runs"].items():  # the same games in every condition of a kind
+            assert [r["game"] for r in rs] == [r["game"] for r in k["runs"][chess_study.REFERENCE]], name
+            assert all(r["players"] == kind and r["method"] == name for r in rs)
+        rates = [r["reset_rate"] for r in k["runs"]["expected/chess"]]
+        uniform = [r["reset_rate"] for r in k["runs"]["expected/uniform"]]
+        vs = conditions["expected/chess"]["reset_rate"]["vs_uniform"]
+        assert vs["mean_diff"] == pytest.approx(np.mean(np.subtract(rates, uniform)))
+        for name, goal in k["summary"]["goal"].items():
+            met = (goal["fewer_resets_than_pihr"] or 0) >= 0.2 and \
+                (goal["fewer_resets_than_expected_uniform"] or 0) >= 0.1 and \
+                goal["pooled_warm_p99_ms"] <= chess_study.P99_GOAL_MS
+            assert goal["met"] == met, (kind, name)
+    text = capsys.readouterr().out
+    assert "replay: replays of config/games/*.pgn, 3 games (--games 4 capped to the 3 there are)" in text
+    for kind, k in doc["kinds"].items():
+        block = text.split(f"\n{kind}: ", 1)[1]
+        for name, goal in k["summary"]["goal"].items():
+            line = next(ln for ln in block.splitlines() if ln.startswith(f"goal, {name}:"))
+            assert line.endswith("MET" if goal["met"] else "NOT met")
+    for stem in chess_study.CHARTS:
+        assert (charts / f"{stem}.png").stat().st_size > 10_000
+        assert (charts / f"{stem}.svg").read_text().lstrip().startswith("<?xml")
+    with pytest.raises(SystemExit, match="--kinds: people: choose from random, engine, replay"):
+        chess_study.main(["--kinds", "random,people"])

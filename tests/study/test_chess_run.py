@@ -1,4 +1,5 @@
-"""Random chess games in the simulator (server/study/simulator/chess_run.py, docs/chess.md)."""
+"""Chess games in the simulator (server/study/simulator/chess_run.py, docs/chess.md): random, engine and
+replayed games."""
 
 from __future__ import annotations
 
@@ -6,17 +7,50 @@ import json
 from pathlib import Path
 
 import chess
+import chess.pgn
 import pytest
 
-from pihr.clients.chess_players import RandomPlayer
+from pihr.clients.chess_players import EnginePlayer, RandomPlayer
 from pihr.server.cli import main
 from pihr.server.scenes.scene_file import load_scene
 from pihr.server.study.simulator import RunConfig
-from pihr.server.study.simulator.chess_run import RandomMover, run_chess, side_seed
+from pihr.server.study.simulator import chess_movers as movers
+from pihr.server.study.simulator.chess_run import RandomMover, run_chess, run_games, side_seed
 from pihr.server.study.simulator.runner import SimulationError
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENE = ROOT / "config/scenes/chess-free.toml"
+GAMES = sorted((ROOT / "config/games").glob("*.pgn"))
+RECORD = ("game", "decisions", "resets", "reset_rate", "hand_distance_per_move_m", "users", "plies", "result")
+
+
+def stockfish_missing() -> bool:
+    try:
+        movers.find_stockfish()
+    except SimulationError:
+        return True
+    return False
+
+
+needs_stockfish = pytest.mark.skipif(stockfish_missing(), reason="Stockfish is not installed (neither `stockfish` on "
+                                     "PATH nor /usr/games/stockfish): apt-get install stockfish")
+
+
+def mainline(path: Path) -> tuple[list[str], str]:
+    """A PGN file's first game: its moves (UCI) and its result."""
+    with path.open(encoding="utf-8") as f:
+        game = chess.pgn.read_game(f)
+    return [m.uci() for m in game.mainline_moves()], game.headers["Result"]
+
+
+def legal(ucis: list[str]) -> chess.Board:
+    """The board after ``ucis`` from the start, every move checked legal."""
+    board = chess.Board()
+    for uci in ucis:
+        move = chess.Move.from_uci(uci)
+        assert move in board.legal_moves, (uci, board.fen())
+        board.push(move)
+    return board
 
 
 @pytest.fixture(scope="module")
@@ -128,20 +162,117 @@ def test_cli_refuses_a_game_scene_without_game():
               "--no-progress"])
 
 
-def test_bench_quick_run(tmp_path, capsys):
-    from pihr.bench import chess_study as bench
-    out = tmp_path / "chess.json"
-    assert bench.main(["--games", "2", "--max-plies", "4", "--workers", "1", "--json", str(out)]) == 0
-    doc = json.loads(out.read_text())
-    conditions = doc["summary"]["conditions"]
-    assert list(conditions) == list(bench.CONDITIONS)
-    assert all(c["games"] == 2 and c["plies_mean"] == 4 for c in conditions.values())
-    assert "vs_pihr" not in conditions[bench.REFERENCE]["reset_rate"]
-    for name, goal in doc["summary"]["goal"].items():
-        met = (goal["fewer_resets_than_pihr"] or 0) >= 0.2 and (goal["fewer_resets_than_expected_uniform"] or 0) >= 0.1 \
-            and goal["pooled_warm_p99_ms"] <= bench.P99_GOAL_MS
-        assert goal["met"] == met, name
+@needs_stockfish
+def test_engine_game_is_legal_repeatable_and_the_client_engine_players_game(spec):
+    config = RunConfig(method="pihr", strategy="weighted", check_legal=True)
+    a = run_chess(spec, config, seed=2, max_plies=8, players="engine", depth=4)
+    b = run_chess(spec, config, seed=2, max_plies=8, players="engine", depth=4)
+    for key in RECORD:
+        assert a[key] == b[key], key
+    assert a["players"] == "engine" and a["engine"] == {"skill": 3, "depth": 4, "lines": 4} and "source" not in a
+    assert a["plies"] == 8 and a["result"] == "*" and a["decision_ms"]["decisions"] == 2 * a["moves"]
+    legal(a["game"])
+    players = {side: EnginePlayer(depth=4, seed=side_seed(2, i), say=pytest.fail)
+               for i, side in enumerate((chess.WHITE, chess.BLACK))}
+    board = chess.Board()
+    try:
+        while len(board.move_stack) < 8:
+            board.push(players[board.turn].choose(board))
+    finally:
+        for p in players.values():
+            p.close()
+    assert a["game"] == [m.uci() for m in board.move_stack]
+
+
+@needs_stockfish
+def test_engine_games_in_worker_processes_are_the_serial_ones(spec):
+    configs = [RunConfig(method="cc1")]
+    serial = run_games(spec, configs, range(2), max_plies=6, workers=1, progress=False, players="engine", depth=3)
+    pooled = run_games(spec, configs, range(2), max_plies=6, workers=2, progress=False, players="engine", depth=3)
+    assert [r["game"] for r in pooled] == [r["game"] for r in serial]
+    assert [r["decisions"] for r in pooled] == [r["decisions"] for r in serial]
+    assert serial[0]["game"] != serial[1]["game"]
+
+
+@needs_stockfish
+def test_the_engine_is_closed_after_its_game_even_when_it_fails(spec, monkeypatch):
+    closed = []
+    real = movers.close_engine
+    monkeypatch.setattr(movers, "close_engine", lambda e: (closed.append(e), real(e)))
+    run_chess(spec, RunConfig(method="cc1"), seed=0, max_plies=2, players="engine", depth=2)
+    assert len(closed) == 1
+
+    def fail(self, board):
+        raise SimulationError("the engine failed")
+
+    monkeypatch.setattr(movers.EngineMover, "choose", fail)
+    with pytest.raises(SimulationError, match="the engine failed"):
+        run_chess(spec, RunConfig(method="cc1"), seed=0, max_plies=2, players="engine", depth=2)
+    assert len(closed) == 2 and closed[0] is not closed[1]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 4])
+def test_replay_follows_the_pgn_exactly(spec, seed):
+    path = GAMES[seed % len(GAMES)]
+    moves, result = mainline(path)
+    short = run_chess(spec, RunConfig(method="expected", task_model="chess", check_legal=True), seed, max_plies=10,
+                      players="replay")
+    assert short["game"] == moves[:10] and short["result"] == "*"
+    assert short["players"] == "replay" and short["source"] == path.name and short["source_game"] == 0
+    whole = run_chess(spec, RunConfig(method="cc1"), seed, max_plies=200, players="replay")
+    assert whole["game"] == moves and whole["plies"] == len(moves) and whole["result"] == result
+    again = run_chess(spec, RunConfig(method="cc1"), seed, max_plies=200, players="replay")
+    for key in RECORD:
+        assert whole[key] == again[key], key
+
+
+def test_a_replay_ends_where_its_moves_end_with_the_pgn_result(spec, tmp_path):
+    pgn = tmp_path / "draws.pgn"
+    pgn.write_text('[Result "1/2-1/2"]\n\n1. e4 e5 2. Nf3 1/2-1/2\n\n[Result "0-1"]\n\n1. d4 d5 0-1\n')
+    first = run_chess(spec, RunConfig(method="cc1"), 4, max_plies=80, players="replay", pgn=pgn)  # 4 % 2: game 0
+    assert first["game"] == ["e2e4", "e7e5", "g1f3"] and first["result"] == "1/2-1/2"
+    assert (first["source"], first["source_game"]) == ("draws.pgn", 0)
+    second = run_chess(spec, RunConfig(method="cc1"), 1, max_plies=80, players="replay", pgn=pgn)
+    assert second["game"] == ["d2d4", "d7d5"] and second["result"] == "0-1" and second["source_game"] == 1
+
+
+def test_bad_kind_of_players_is_refused(spec):
+    with pytest.raises(SimulationError, match="players 'humans': choose from random, engine, replay"):
+        run_chess(spec, RunConfig(method="cc1"), seed=0, max_plies=4, players="humans")
+    with pytest.raises(SimulationError, match="players 'humans'"):
+        run_games(spec, [RunConfig(method="cc1")], range(1), max_plies=4, workers=1, progress=False, players="humans")
+
+
+def test_cli_replays_each_pgn_game_once(capsys, tmp_path):
+    out = tmp_path / "replay.json"
+    assert main(["simulate", "--scene", str(SCENE), "--game", "chess", "--players", "replay", "--games", "5",
+                 "--max-plies", "6", "--methods", "cc1", "--workers", "1", "--no-progress", "--json", str(out)]) == 0
     text = capsys.readouterr().out
-    for name, goal in doc["summary"]["goal"].items():
-        line = next(ln for ln in text.splitlines() if ln.startswith(f"goal, {name}:"))
-        assert line.endswith("MET" if goal["met"] else "NOT met")
+    assert "replays of config/games/*.pgn" in text and "3 games (--games 5 capped to the 3 PGN games)" in text
+    doc = json.loads(out.read_text())
+    assert doc["players"] == "replay" and [r["seed"] for r in doc["runs"]] == [0, 1, 2]
+    assert [r["source"] for r in doc["runs"]] == [p.name for p in GAMES]
+    assert [r["game"] for r in doc["runs"]] == [mainline(p)[0][:6] for p in GAMES]
+
+
+@needs_stockfish
+def test_cli_plays_engine_games(capsys, tmp_path):
+    out = tmp_path / "engine.json"
+    assert main(["simulate", "--scene", str(SCENE), "--game", "chess", "--players", "engine", "--skill", "5",
+                 "--depth", "3", "--games", "2", "--max-plies", "4", "--methods", "cc1", "--workers", "1",
+                 "--no-progress", "--json", str(out)]) == 0
+    assert "engine players (Stockfish skill 5, depth 3)" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert doc["players"] == "engine" and doc["engine"] == {"skill": 5, "depth": 3}
+    assert all(r["engine"]["skill"] == 5 and r["plies"] == 4 for r in doc["runs"])
+
+
+def test_cli_refuses_bad_engine_settings_and_a_missing_engine(monkeypatch):
+    args = ["simulate", "--scene", str(SCENE), "--game", "chess", "--players", "engine", "--games", "1",
+            "--methods", "cc1", "--workers", "1", "--no-progress"]
+    with pytest.raises(SystemExit, match="skill must be 0 to 20, not 30"):
+        main([*args, "--skill", "30"])
+    monkeypatch.setattr(movers.shutil, "which", lambda name: None)
+    monkeypatch.setattr(movers, "STOCKFISH_DEBIAN", Path("/nonexistent/stockfish"))
+    with pytest.raises(SystemExit, match="apt-get install stockfish"):
+        main(args)

@@ -1,0 +1,178 @@
+"""The simulator's chess players (server/study/simulator/chess_movers.py) are twins of the clients' players
+(clients/chess_players.py): the same moves on the same seeds; and unlike those, they never fall back to random."""
+
+from __future__ import annotations
+
+import inspect
+import random
+from pathlib import Path
+
+import chess
+import chess.pgn
+import pytest
+
+from pihr.clients import chess_players as clients
+from pihr.server.study.simulator import chess_movers as movers
+from pihr.server.study.simulator import chess_run
+from pihr.server.study.simulator.runner import SimulationError
+
+ROOT = Path(__file__).resolve().parents[2]
+GAMES = sorted((ROOT / "config/games").glob("*.pgn"))
+
+
+def stockfish_missing() -> bool:
+    try:
+        movers.find_stockfish()
+    except SimulationError:
+        return True
+    return False
+
+
+needs_stockfish = pytest.mark.skipif(stockfish_missing(), reason="Stockfish is not installed (neither `stockfish` on "
+                                     "PATH nor /usr/games/stockfish): apt-get install stockfish")
+
+
+def mainline(path: Path) -> list[str]:
+    with path.open(encoding="utf-8") as f:
+        return [m.uci() for m in chess.pgn.read_game(f).mainline_moves()]
+
+
+def test_chess_run_still_exports_the_random_mover_and_side_seed():
+    assert chess_run.RandomMover is movers.RandomMover and chess_run.side_seed is movers.side_seed
+
+
+def test_engine_defaults_are_the_client_players():
+    params = inspect.signature(clients.EnginePlayer).parameters
+    assert (params["skill"].default, params["depth"].default, params["lines"].default) == \
+        (movers.ENGINE_SKILL, movers.ENGINE_DEPTH, movers.ENGINE_LINES)
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_random_mover_is_the_client_random_player(seed):
+    ours, theirs, board = movers.RandomMover(seed), clients.RandomPlayer(seed), chess.Board()
+    for _ in range(30):
+        move = ours.choose(board)
+        assert move == theirs.choose(board)
+        board.push(move)
+    assert len(board.move_stack) == 30
+
+
+def test_skill_pick_is_the_client_skill_pick():
+    gen = random.Random(1)
+    picked = set()
+    for _ in range(300):
+        scores = sorted((gen.randrange(-400, 400) for _ in range(gen.randrange(1, 6))), reverse=True)
+        skill, seed = gen.randrange(0, 21), gen.randrange(1000)
+        ours = movers.skill_pick(scores, skill, random.Random(seed))
+        assert ours == clients.skill_pick(scores, skill, random.Random(seed))
+        picked.add(ours)
+    assert len(picked) > 1  # the rule does not always take the best line: the comparison above means something
+
+
+def engine_game(make, seed: int, plies: int) -> list[str]:
+    """``plies`` plies between two players made by ``make(side_seed)``, closed after."""
+    players = {side: make(movers.side_seed(seed, i)) for i, side in enumerate((chess.WHITE, chess.BLACK))}
+    board = chess.Board()
+    try:
+        while len(board.move_stack) < plies and not board.is_game_over():
+            board.push(players[board.turn].choose(board))
+    finally:
+        for p in players.values():
+            p.close()
+    return [m.uci() for m in board.move_stack]
+
+
+@needs_stockfish
+@pytest.mark.parametrize("skill", [0, 3])
+def test_engine_mover_is_the_client_engine_player(skill):
+    games = set()
+    for seed in (0, 1):
+        ours = engine_game(lambda s: movers.EngineMover(s, skill, 4), seed, 10)
+        theirs = engine_game(lambda s: clients.EnginePlayer(skill=skill, depth=4, seed=s, say=pytest.fail), seed, 10)
+        assert ours == theirs and len(ours) == 10
+        games.add(tuple(ours))
+    assert len(games) == 2  # the seed matters, so the two players' generators agree, not only their engines
+
+
+@needs_stockfish
+def test_one_engine_serves_both_sides_as_two_would():
+    sides = movers.make_sides("engine", 4, depth=4)
+    try:
+        assert sides.movers[chess.WHITE].engine is sides.movers[chess.BLACK].engine
+        board = chess.Board()
+        for _ in range(6):
+            board.push(sides.choose(board))
+    finally:
+        sides.close()
+    assert [m.uci() for m in board.move_stack] == engine_game(lambda s: movers.EngineMover(s, depth=4), 4, 6)
+
+
+def test_no_stockfish_is_an_error_not_random_moves(monkeypatch, tmp_path):
+    monkeypatch.setattr(movers.shutil, "which", lambda name: None)
+    monkeypatch.setattr(movers, "STOCKFISH_DEBIAN", tmp_path / "stockfish")
+    for make in (movers.find_stockfish, lambda: movers.EngineMover(0), lambda: movers.make_sides("engine", 0)):
+        with pytest.raises(SimulationError, match="apt-get install stockfish"):
+            make()
+
+
+def test_engine_settings_are_checked():
+    with pytest.raises(SimulationError, match="skill must be 0 to 20"):
+        movers.make_sides("engine", 0, skill=21)
+    with pytest.raises(SimulationError, match="depth"):
+        movers.check_engine(3, 0)
+
+
+@pytest.mark.parametrize("path", GAMES, ids=lambda p: p.stem)
+def test_replay_mover_is_the_client_replay_player_until_the_game_ends(path):
+    ours, theirs = movers.ReplayMover(path), clients.ReplayPlayer(path, say=pytest.fail)
+    board = chess.Board()
+    while (move := ours.choose(board)) is not None:
+        assert move == theirs.choose(board)
+        board.push(move)
+    assert [m.uci() for m in board.move_stack] == mainline(path)
+    assert ours.result == "1-0" and board.is_checkmate()  # the three shipped games end in mate
+
+
+def test_shipped_games_are_counted_in_name_order():
+    games = movers.pgn_games()
+    assert [p.name for p, _ in games] == [p.name for p in GAMES] and all(i == 0 for _, i in games)
+    assert len(GAMES) == 3
+
+
+def test_a_replay_refuses_a_position_not_of_its_game():
+    mover = movers.ReplayMover(GAMES[0])
+    board = chess.Board()
+    board.push_uci("d2d4")
+    with pytest.raises(SimulationError, match=f"{GAMES[0].name}: game 0: at ply 2 the position is not the game's"):
+        mover.choose(board)
+
+
+def test_bad_pgn_files_are_clear_errors(tmp_path):
+    two = tmp_path / "two.pgn"
+    two.write_text('[Result "*"]\n\n1. e4 e5 *\n\n[Result "1/2-1/2"]\n\n1. d4 d5 2. c4 1/2-1/2\n')
+    assert movers.pgn_games(two) == [(two, 0), (two, 1)]
+    second = movers.ReplayMover(two, 1)
+    assert [m.uci() for m in second.moves] == ["d2d4", "d7d5", "c2c4"] and second.result == "1/2-1/2"
+    with pytest.raises(SimulationError, match="two.pgn: game 2: the file has 2 game"):
+        movers.ReplayMover(two, 2)
+    illegal = tmp_path / "illegal.pgn"
+    illegal.write_text("1. e4 e5 2. Ke3 *\n")
+    with pytest.raises(SimulationError, match="illegal.pgn: game 0: .*Ke3"):
+        movers.ReplayMover(illegal)
+    empty = tmp_path / "empty.pgn"
+    empty.write_text("")
+    with pytest.raises(SimulationError, match="empty.pgn: no game in the file"):
+        movers.pgn_games(empty)
+    with pytest.raises(SimulationError, match="missing.pgn: cannot read"):
+        movers.pgn_games(tmp_path / "missing.pgn")
+
+
+def test_sides_by_kind(tmp_path):
+    with pytest.raises(SimulationError, match="players 'human': choose from random, engine, replay"):
+        movers.make_sides("human", 0)
+    random_sides = movers.make_sides("random", 2)
+    assert random_sides.record == {"players": "random"}
+    assert random_sides.movers[chess.WHITE].rng.random() == random.Random(movers.side_seed(2, 0)).random()
+    for seed in range(5):
+        sides = movers.make_sides("replay", seed)
+        assert sides.record == {"players": "replay", "source": GAMES[seed % 3].name, "source_game": 0}
