@@ -479,7 +479,7 @@ class Session:
                 tuple(u.id for u in users), tuple(self.spec.objects[int(j)].id for j in kept), tuple(owners),
                 may_move, user.id, self.spec.script if self.config.mode == "script" else (),
                 move if self.config.mode == "script" else None, len(tasks), self.game,
-                max_scenarios=int(getattr(self.planner.settings, "scenarios", 4)),
+                max_scenarios=int(getattr(self.planner.settings, "scenarios", 3)),
                 picking=None if target is not None else self.spec.objects[picking].id))
         nan = np.full(2, np.nan)
         return {"upcoming": Upcoming(
