@@ -23,7 +23,7 @@ import numpy as np
 from pihr.server.engine.gains import gains, needs_reset
 from pihr.server.engine.planners import _available, _Base
 from pihr.server.engine.scene import Scene
-from pihr.server.engine.search import Beam, NextMoves, NextPick, Problem, Step, expand, search
+from pihr.server.engine.search import FALLBACKS, Beam, NextMoves, NextPick, Problem, Step, expand, search
 from pihr.server.engine.settings import Budget
 
 
@@ -215,10 +215,67 @@ class _Ahead(_Base):
         objects = scene.objects.copy()
         objects[obj] = virt0
         first = Step(up.user, obj, target, objects, np.ones(scene.n_objects, dtype=bool), prop=prop)
+        if self.horizon >= 1 and not up.tasks and up.next_moves is not None:
+            return self._place_sampled(scene, up, first, props, real0, virt0, object_index)
         path, ahead = self._search(scene, up, first, props, up.hands_real, up.hands_virtual)
         return self._placed(scene, prop, obj, path.choices[0].location, target, real0, virt0, object_index,
                             candidates=path.candidates, fallback=path.choices[0].fallback,
                             extra=_extra(path, ahead))
+
+
+    def _place_sampled(self, scene: Scene, up: Upcoming, first: Step, props, real0, virt0, object_index):
+        """A placement looked past with the next move unknown but modelled (free mode, a task model's
+        ``next_moves``): the ``sampled_width`` best placements by the one-step key, each judged by the mean,
+        over ``scenarios`` next moves sampled by weight (``sample_scenarios``), of the best that move can
+        then do (its pick and placement, and the expected next pick after it); the least. In a frame
+        centred on the target, as ``_search``."""
+        s = self.settings
+        ref = np.asarray(first.target, dtype=float).copy()
+        problem = Problem(scene.table.translated(-ref), scene.sizes(s.footprint), up.reset_points - ref,
+                          up.rest_points - ref, up.may_move, self.thresholds, s)
+        objects = first.objects - ref
+        step = Step(first.user, first.obj, first.target - ref, objects, first.kept, first.prop)
+        after = objects.copy()
+        after[first.obj] = step.target
+        n_users, k = up.reset_points.shape[0], scene.n_props
+        tail = (np.full(n_users, 1.0 / n_users) if up.next_user_probs is None
+                else np.asarray(up.next_user_probs, dtype=float))
+        moves = up.next_moves.translated(-ref)
+        nxt = NextPick(tail, after, first.kept, weights=up.next_weights, moves=moves)
+        start = Beam.start(np.asarray(props, dtype=float) - ref, np.asarray(up.hands_real, dtype=float) - ref,
+                           np.asarray(up.hands_virtual, dtype=float) - ref)
+        width = s.sampled_width
+        beam, level = expand(problem, start, step, nxt, width, width, keep_candidates=True,
+                             reset_cell=s.future_cell)
+        chance = tail[:, None] * moves.weights  # (U, T) each next move's chance
+        users, which = np.nonzero(chance > 0)
+        drawn = tuple(Scenario(moves.targets[t], float(chance[u, t])) for u, t in zip(users, which))
+        task = {id(sc): (int(u), int(moves.obj[t])) for sc, u, t in zip(drawn, users, which)}
+        budget = Budget.of(s, self.timer)
+        pairs = k * max(scene.n_objects, 1)
+        total, seen, cut = np.zeros(beam.size), 0.0, False
+        for sc, share in (sample_scenarios(drawn, s.scenarios) if drawn else ()):
+            if seen > 0 and budget.over():
+                cut = True
+                break
+            user, obj = task[id(sc)]
+            later = after.copy()
+            later[obj] = sc.target
+            nxt2 = NextPick(tail, later, first.kept, weights=up.next_weights, moves=moves)
+            beam2, level2 = expand(problem, beam, Step(user, obj, sc.target, after, first.kept), nxt2, beam.size * k,
+                                   1, reset_cell=s.future_cell)
+            best = np.full(beam.size, np.inf)
+            np.minimum.at(best, level2.parent, beam2.key)
+            total += share * best
+            seen += share
+            budget.spend(level2.children * pairs)
+        j = int(np.argmin(total / seen)) if seen > 0 else 0
+        extra = {"looked_ahead": 2 if seen > 0 else 1, "planned_resets": int(level.place_reset[j]),
+                 "expected_resets": round(float(total[j] / seen) if seen > 0 else float(beam.key[j]), 6), "cut": cut,
+                 "sampled": int(round(seen * s.scenarios)) if seen > 0 else 0}
+        return self._placed(scene, first.prop, first.obj, level.location[j] + ref, first.target, real0, virt0,
+                            object_index, candidates=None if level.candidates is None else level.candidates + ref,
+                            fallback=FALLBACKS[int(level.fallback[j])], extra=extra)
 
 
 def _extra(path, ahead: int) -> dict:

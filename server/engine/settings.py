@@ -92,6 +92,9 @@ class EngineSettings:
     """Expected-reset and look-ahead planners: most ways a move may go (a task model's target
     scenarios, docs/design.md §11) a free-mode pick is judged over; more are sampled down to this
     many, systematically by weight."""
+    sampled_width: int = 3
+    """Look-ahead planner in free mode (no task known past the move, a task model's next moves): the
+    placements, best by the one-step key, judged over the sampled next moves."""
     scenario_cell: float = 0.12
     """Expected-reset and look-ahead planners: grid cell (m) of the placements a free-mode pick's scenarios
     are judged with (what the prop's placement could be; the placement itself is decided on ``cell``'s
@@ -113,6 +116,7 @@ class EngineSettings:
             "horizon": self.horizon >= 0,
             "scenarios": self.scenarios >= 1,
             "scenario_cell": self.scenario_cell > 0,
+            "sampled_width": self.sampled_width >= 1,
             "future_cell": self.future_cell > 0,
             "weight_ready": self.weight_ready >= 0,
             "cell_rule": self.cell_rule in CELL_RULES,

@@ -130,19 +130,20 @@ def test_replay_mover_is_the_client_replay_player_until_the_game_ends(path):
         assert move == theirs.choose(board)
         board.push(move)
     assert [m.uci() for m in board.move_stack] == mainline(path)
-    assert ours.result == "1-0" and board.is_checkmate()  # the three shipped games end in mate
+    with path.open(encoding="utf-8") as f:
+        assert ours.result == chess.pgn.read_headers(f)["Result"] != "*"
 
 
 def test_shipped_games_are_counted_in_name_order():
     games = movers.pgn_games()
     assert [p.name for p, _ in games] == [p.name for p in GAMES] and all(i == 0 for _, i in games)
-    assert len(GAMES) == 3
+    assert len(GAMES) == 21
 
 
 def test_a_replay_refuses_a_position_not_of_its_game():
     mover = movers.ReplayMover(GAMES[0])
     board = chess.Board()
-    board.push_uci("d2d4")
+    board.push(next(m for m in board.legal_moves if m != mover.moves[0]))  # any first move but the game's
     with pytest.raises(SimulationError, match=f"{GAMES[0].name}: game 0: at ply 2 the position is not the game's"):
         mover.choose(board)
 
@@ -175,4 +176,72 @@ def test_sides_by_kind(tmp_path):
     assert random_sides.movers[chess.WHITE].rng.random() == random.Random(movers.side_seed(2, 0)).random()
     for seed in range(5):
         sides = movers.make_sides("replay", seed)
-        assert sides.record == {"players": "replay", "source": GAMES[seed % 3].name, "source_game": 0}
+        assert sides.record == {"players": "replay", "source": GAMES[seed % len(GAMES)].name, "source_game": 0}
+
+
+HEADERS = ("Event", "Site", "Date", "Round", "White", "Black", "Result", "Annotator")
+"""The seven-tag roster and the Annotator line that says why the score is public domain."""
+
+
+def score_problems(path: Path) -> list[str]:
+    """What is wrong with the first game of ``path`` as a shipped score (empty where nothing is): it parses
+    cleanly, every move is legal, its headers are all there, its Annotator names the year the score became public
+    domain (the Date's year, also the file's name's end), and its Result agrees with the final position (the
+    mated side lost; a position that ended the game otherwise is a draw)."""
+    with path.open(encoding="utf-8") as f:
+        game = chess.pgn.read_game(f)
+    if game is None:
+        return ["no game"]
+    problems = [f"parse: {e}" for e in game.errors]
+    problems += [f"header {h} missing" for h in HEADERS if not game.headers.get(h, "").strip()]
+    year = game.headers.get("Date", "")[:4]
+    if not year.isdigit() or f"public domain ({year})" not in game.headers.get("Annotator", ""):
+        problems.append(f"Annotator does not say public domain ({year})")
+    if not path.stem.endswith(f"-{year}"):
+        problems.append(f"file name does not end with the game's year {year}")
+    board = game.board()
+    for ply, move in enumerate(game.mainline_moves(), 1):
+        if move not in board.legal_moves:
+            problems.append(f"ply {ply}: {move.uci()} is illegal")
+            break
+        board.push(move)
+    result = game.headers.get("Result")
+    if board.ply() == 0:
+        problems.append("no moves")
+    elif result not in ("1-0", "0-1", "1/2-1/2"):
+        problems.append(f"Result {result!r} is not a finished game's")
+    elif board.is_checkmate() and result != ("0-1" if board.turn == chess.WHITE else "1-0"):
+        problems.append(f"the game ends in mate but the Result is {result}")
+    elif not board.is_checkmate() and board.is_game_over() and result != "1/2-1/2":
+        problems.append(f"the game ends drawn ({board.outcome().termination.name}) but the Result is {result}")
+    return problems
+
+
+@pytest.mark.parametrize("path", GAMES, ids=lambda p: p.stem)
+def test_every_shipped_game_is_a_clean_public_domain_score(path):
+    assert score_problems(path) == []
+
+
+def test_the_shipped_games_are_distinct_games():
+    assert len({tuple(mainline(p)) for p in GAMES}) == len(GAMES)
+
+
+def test_a_bad_score_is_reported(tmp_path):
+    head = '[Event "E"]\n[Site "S"]\n[Date "1900.??.??"]\n[Round "?"]\n[White "W"]\n[Black "B"]\n'
+    pd = '[Annotator "public domain (1900)"]\n'
+    fools = "1. f3 e5 2. g4 Qh4#"
+    cases = {
+        "good-1900": (head + '[Result "0-1"]\n' + pd, f"{fools} 0-1", []),
+        "wrong-winner-1900": (head + '[Result "1-0"]\n' + pd, f"{fools} 1-0", ["the game ends in mate"]),
+        "unfinished-1900": (head + '[Result "*"]\n' + pd, "1. e4 e5 *", ["is not a finished game's"]),
+        "illegal-1900": (head + '[Result "1-0"]\n' + pd, "1. e4 e5 2. Ke3 1-0", ["parse: "]),
+        "no-annotator-1900": (head + '[Result "0-1"]\n', f"{fools} 0-1",
+                              ["header Annotator missing", "Annotator does not say public domain (1900)"]),
+        "wrong-year-1901": (head + '[Result "0-1"]\n' + pd, f"{fools} 0-1", ["file name does not end"]),
+    }
+    for stem, (headers, moves, expected) in cases.items():
+        path = tmp_path / f"{stem}.pgn"
+        path.write_text(f"{headers}\n{moves}\n", encoding="utf-8")
+        problems = score_problems(path)
+        assert len(problems) == len(expected) and all(p.startswith(e) or e in p for p, e in zip(problems, expected)), \
+            (stem, problems)

@@ -244,13 +244,14 @@ def test_bad_kind_of_players_is_refused(spec):
 
 
 def test_cli_replays_each_pgn_game_once(capsys, tmp_path):
-    out = tmp_path / "replay.json"
-    assert main(["simulate", "--scene", str(SCENE), "--game", "chess", "--players", "replay", "--games", "5",
+    out, n = tmp_path / "replay.json", len(GAMES)
+    assert main(["simulate", "--scene", str(SCENE), "--game", "chess", "--players", "replay", "--games", str(n + 2),
                  "--max-plies", "6", "--methods", "cc1", "--workers", "1", "--no-progress", "--json", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "replays of config/games/*.pgn" in text and "3 games (--games 5 capped to the 3 PGN games)" in text
+    assert "replays of config/games/*.pgn" in text
+    assert f"{n} games (--games {n + 2} capped to the {n} PGN games)" in text
     doc = json.loads(out.read_text())
-    assert doc["players"] == "replay" and [r["seed"] for r in doc["runs"]] == [0, 1, 2]
+    assert doc["players"] == "replay" and [r["seed"] for r in doc["runs"]] == list(range(n))
     assert [r["source"] for r in doc["runs"]] == [p.name for p in GAMES]
     assert [r["game"] for r in doc["runs"]] == [mainline(p)[0][:6] for p in GAMES]
 
