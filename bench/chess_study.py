@@ -5,7 +5,9 @@ assumption?
 
 Conditions, the same games for all within a kind (random and engine: the seeds 0..N-1; replay: each PGN game
 once, so at most as many as there are): cc1; pihr/weighted (reset-aware, as ``pihr simulate`` runs it by
-default); expected with task model uniform; expected with chess; lookahead1 with chess. Per kind and
+default); expected with task model uniform; expected with chess; lookahead1 with chess (in free mode: the
+next move sampled from the model); expected with chess-engine (the moves weighted by Stockfish's light score).
+Per kind and
 condition: reset rate (mean, sd, 95 % CI), hand distance per move, the users' reset-rate gap, the warm decision
 p99 (per game, and pooled over every warm decision of every game); paired differences against pihr/weighted,
 and of the chess model against expected/uniform (paired t-tests over games). The issue's goal (19, item 4),
@@ -45,11 +47,12 @@ CONDITIONS = {
     "expected/uniform": RunConfig("expected", task_model="uniform"),
     "expected/chess": RunConfig("expected", task_model="chess"),
     "lookahead1/chess": RunConfig("lookahead1", task_model="chess"),
+    "expected/chess-engine": RunConfig("expected", task_model="chess-engine"),
 }
 METRICS = ("reset_rate", "hand_distance_per_move_m", "reset_rate_gap")
 P99_GOAL_MS = 11.0
 UNIFORM = "expected/uniform"
-CHESS = ("expected/chess", "lookahead1/chess")
+CHESS = ("expected/chess", "lookahead1/chess", "expected/chess-engine")
 """The chess model's conditions: the goal's, and compared with expected/uniform too."""
 CHARTS = ("chess-reset-rate", "chess-paired-diff", "chess-rate-vs-p99")
 WHO = {"random": "random players", "engine": "Stockfish at a low skill (seeded)",

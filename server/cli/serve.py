@@ -129,12 +129,13 @@ def run(args: argparse.Namespace) -> int:
     if args.mode == "script" and not spec.script:
         spec = spec.with_script(generate_script(spec, args.seed, args.moves))
     db = args.db or new_log_path(Path("runs"), spec.name, args.participant)
+    scores = engine_scores(args.task_model)
     log = EventLog(db)
     try:
         limits = limits_from(args)
         sync, tokens = build_sync(spec, args.method, args.strategy, args.mode, known_hashes=stored_token_hashes(log),
                                   settings=settings_from(args), limits=limits,
-                                  task_model=args.task_model)
+                                  task_model=args.task_model, move_scores=scores)
     except ValueError as e:
         log.close()
         print(f"pihr: {e}", file=sys.stderr)
@@ -228,6 +229,23 @@ def run(args: argparse.Namespace) -> int:
     finally:
         log.close()
     return 0
+
+
+def engine_scores(task_model: str):
+    """For ``--task-model chess-engine``, Stockfish's light scores (closed at exit); where Stockfish is not
+    installed, None, said once: the moves are then weighed alike (docs/design.md §11)."""
+    if task_model != "chess-engine":
+        return None
+    import atexit
+
+    from pihr.server.stockfish import EngineScores
+    scores = EngineScores.open()
+    if scores is None:
+        print("pihr serve: --task-model chess-engine: Stockfish is not installed (apt-get install stockfish); the "
+              "legal moves are weighed alike, as with --task-model chess", file=sys.stderr)
+        return None
+    atexit.register(scores.close)
+    return scores
 
 
 def new_log_path(folder: Path, scene: str, participant: str | None, now=None) -> Path:

@@ -272,7 +272,7 @@ class _Ahead(_Base):
         j = int(np.argmin(total / seen)) if seen > 0 else 0
         extra = {"looked_ahead": 2 if seen > 0 else 1, "planned_resets": int(level.place_reset[j]),
                  "expected_resets": round(float(total[j] / seen) if seen > 0 else float(beam.key[j]), 6), "cut": cut,
-                 "sampled": int(round(seen * s.scenarios)) if seen > 0 else 0}
+                 "sampled": round(seen * s.scenarios) if seen > 0 else 0}
         return self._placed(scene, first.prop, first.obj, level.location[j] + ref, first.target, real0, virt0,
                             object_index, candidates=None if level.candidates is None else level.candidates + ref,
                             fallback=FALLBACKS[int(level.fallback[j])], extra=extra)

@@ -257,8 +257,11 @@ _WARPING = frozenset(p for p in Phase if allowed(p, Trigger.GRABBED) or allowed(
 
 class Session:
     def __init__(self, spec: SceneSpec, planner: Planner, config: SessionConfig | None = None,
-                 timer: Callable[[], float] = time.perf_counter) -> None:
+                 timer: Callable[[], float] = time.perf_counter, move_scores: Callable | None = None) -> None:
         self.spec = spec
+        self.move_scores = move_scores
+        """The ``chess-engine`` task model's engine scores (``task_models.TaskContext.move_scores``), handed in
+        at the edge, or None."""
         self.planner = planner
         self.config = config or SessionConfig()
         self.timer = timer
@@ -479,7 +482,7 @@ class Session:
                 tuple(u.id for u in users), tuple(self.spec.objects[int(j)].id for j in kept), tuple(owners),
                 may_move, user.id, self.spec.script if self.config.mode == "script" else (),
                 move if self.config.mode == "script" else None, len(tasks), self.game,
-                max_scenarios=int(getattr(self.planner.settings, "scenarios", 3)),
+                max_scenarios=int(getattr(self.planner.settings, "scenarios", 2)), move_scores=self.move_scores,
                 picking=None if target is not None else self.spec.objects[picking].id))
         nan = np.full(2, np.nan)
         return {"upcoming": Upcoming(

@@ -45,9 +45,12 @@ class TaskContext:
     """How many tasks after this move the planner already knows: the modelled pick is the one after them."""
     game: Any = None
     """The game the session follows (``game.ChessGame``), or None."""
-    max_scenarios: int = 3
+    max_scenarios: int = 2
     """Most scenarios the planner judges a pick over (``EngineSettings.scenarios``): a model with more may
     sample them down itself (``ahead.sample_scenarios``), saving the work of the rest."""
+    move_scores: Callable[[Any], dict] | None = None
+    """``chess-engine``: an engine's score of each legal move of a board for its side to move (centipawns),
+    handed in at the edge (``server.stockfish.EngineScores``: the session does no I/O); None: not there."""
     picking: str | None = None
     """A free-mode pick, planned before its target is known: the object picked (the model may then say where
     it may go, ``NextTasks.scenarios``); None otherwise."""
@@ -102,7 +105,35 @@ and a placement judged for the opponent's pick alone leaves the props where the 
 
 
 def chess(ctx: TaskContext) -> NextTasks | None:
-    """The legal moves, each equally likely (docs/design.md §11). The pick after a move: the opponent's, a
+    """The legal moves, each equally likely: see :func:`_chess`."""
+    return _chess(ctx, None)
+
+
+ENGINE_TEMPERATURE_CP = 100.0
+"""``chess-engine``: a move's weight is exp(score / this) (centipawns for the side to move), normalised: a
+pawn better, e times likelier."""
+
+
+def chess_engine(ctx: TaskContext) -> NextTasks | None:
+    """``chess`` with the moves weighted by an engine's light score (``ctx.move_scores``, Stockfish through
+    ``server.stockfish.EngineScores`` where it is installed, handed in at the edge): the picked piece's
+    destinations, and the opponent's next pick once a move is placed. The mover's own next pick, and the pick
+    after each of a pick's scenarios, stay uniform (an engine's score costs 4–10 ms a position). Without
+    scores, ``chess``."""
+    return _chess(ctx, ctx.move_scores)
+
+
+def _softmax(scores: dict, moves) -> np.ndarray:
+    """The moves' weights, exp(score / ``ENGINE_TEMPERATURE_CP``) normalised; a move the scores lack takes the
+    least score."""
+    least = min(scores.values()) if scores else 0.0
+    x = np.array([scores.get(m, least) for m in moves], dtype=float) / ENGINE_TEMPERATURE_CP
+    w = np.exp(x - x.max()) if x.size else x
+    return w / w.sum() if w.size else w
+
+
+def _chess(ctx: TaskContext, scores) -> NextTasks | None:
+    """The legal moves, each equally likely (or by ``scores``: ``chess_engine``) (docs/design.md §11). The pick after a move: the opponent's, a
     piece by its share of the opponent's legal moves, and the mover's own next (as if the opponent passed),
     ``OWN_NEXT`` of the chance; with the moves' destination squares' centres as their targets
     (``moves``). While a move is placed (``game.moving`` chosen), the position after it; at a free-mode
@@ -113,32 +144,33 @@ def chess(ctx: TaskContext) -> NextTasks | None:
     if game is None or game.over:
         return None
     if game.moving is not None:
-        return _next_picks(ctx, game, game.moving)
+        return _next_picks(ctx, game, game.moving, scores)
     if ctx.picking is None:
         return from_tasks(ctx, game.legal_tasks())
-    found = _destinations(game, ctx.picking)
+    found = _destinations(game, ctx.picking, scores)
     if not found:
         return None
-    chosen = sample_scenarios(tuple(Scenario(np.asarray(t, dtype=float), float(len(m))) for t, m in found),
+    chosen = sample_scenarios(tuple(Scenario(np.asarray(t, dtype=float), w) for t, _, w in found),
                               ctx.max_scenarios)
-    by_target = {tuple(np.asarray(t, dtype=float)): m[0] for t, m in found}
+    by_target = {tuple(np.asarray(t, dtype=float)): m[0] for t, m, _ in found}
     scenarios = []
     for sc, share in chosen:
-        after = _next_picks(ctx, game, by_target[tuple(sc.target)])
+        after = _next_picks(ctx, game, by_target[tuple(sc.target)], None)
         scenarios.append(Scenario(sc.target, share, *(() if after is None else (after.weights, after.next_user,
                                                                                after.moves))))
     return NextTasks(np.zeros((len(ctx.users), len(ctx.objects))), scenarios=tuple(scenarios))
 
 
-def _next_picks(ctx: TaskContext, game, move) -> NextTasks | None:
-    """The model's pick after ``move`` (the side to move's, or a castling's rook): see :func:`chess`."""
+def _next_picks(ctx: TaskContext, game, move, scores=None) -> NextTasks | None:
+    """The model's pick after ``move`` (the side to move's, or a castling's rook): see :func:`_chess`; the
+    opponent's moves weighted by ``scores`` when given."""
     board, at, rook = _position_after(game, move)
     user = game.players[game.board.turn]
     if rook is not None:  # the king of a castling is down: its rook next, for sure
         return from_tasks(ctx, [(user, at[rook[0]], game.spec.centre(rook[1]))], True)
     if board.is_game_over(claim_draw=False):
         return None
-    theirs = from_tasks(ctx, _tasks(game, board, at), True)
+    theirs = from_tasks(ctx, _tasks(game, board, at, scores), True)
     if board.is_check():
         return theirs
     board.push(pychess.Move.null())
@@ -174,12 +206,20 @@ def _position_after(game, move) -> tuple[pychess.Board, dict[int, str], tuple[in
     return board, at, rook
 
 
-def _tasks(game, board: pychess.Board, at: dict[int, str]) -> list[tuple[str, str, Any]]:
+def _tasks(game, board: pychess.Board, at: dict[int, str], scores=None) -> list[tuple]:
     """(user, piece, destination centre) of the side to move in ``board``, once per (from, to) square, in
-    python-chess's order of generation (fixed for a board)."""
+    python-chess's order of generation (fixed for a board); with ``scores``, each with its weight, the
+    softmax share of its moves (``_softmax``)."""
     user, centres = game.players[board.turn], _centres(game.spec)
-    squares = dict.fromkeys((m.from_square, m.to_square) for m in board.generate_legal_moves())
-    return [(user, at[a], centres[b]) for a, b in squares]
+    if scores is None:
+        squares = dict.fromkeys((m.from_square, m.to_square) for m in board.generate_legal_moves())
+        return [(user, at[a], centres[b]) for a, b in squares]
+    moves = list(board.generate_legal_moves())
+    weight: dict[tuple[int, int], float] = {}
+    for m, w in zip(moves, _softmax(scores(board), moves)):
+        key = (m.from_square, m.to_square)
+        weight[key] = weight.get(key, 0.0) + float(w)
+    return [(user, at[a], centres[b], w) for (a, b), w in weight.items()]
 
 
 @functools.lru_cache(maxsize=16)
@@ -188,12 +228,13 @@ def _centres(spec) -> tuple:
     return tuple(spec.centre(sq) for sq in range(64))
 
 
-def _destinations(game, piece: str) -> list[tuple[Any, list]]:
-    """(target, its legal moves) per destination square of ``piece``, in square order (a promotion's four
-    moves are one target); during a castling, the rook's own square alone."""
+def _destinations(game, piece: str, scores=None) -> list[tuple[Any, list, float]]:
+    """(target, its legal moves, its weight) per destination square of ``piece``, in square order (a
+    promotion's four moves are one target): the weight, its count of moves, or with ``scores`` their softmax
+    share; during a castling, the rook's own square alone."""
     if game.pending is not None:
         p = game.pending
-        return [(game.spec.centre(p.square), [pychess.Move(p.origin, p.square)])] if p.piece == piece else []
+        return [(game.spec.centre(p.square), [pychess.Move(p.origin, p.square)], 1.0)] if p.piece == piece else []
     square = game.where.get(piece)
     if square is None:
         return []
@@ -201,30 +242,38 @@ def _destinations(game, piece: str) -> list[tuple[Any, list]]:
     for move in sorted(game.board.legal_moves, key=pychess.Move.uci):
         if move.from_square == square:
             by_square.setdefault(move.to_square, []).append(move)
-    return [(game.spec.centre(sq), moves) for sq, moves in sorted(by_square.items())]
+    if scores is None:
+        return [(game.spec.centre(sq), moves, float(len(moves))) for sq, moves in sorted(by_square.items())]
+    legal = list(game.board.legal_moves)
+    share = dict(zip(legal, _softmax(scores(game.board), legal)))
+    return [(game.spec.centre(sq), moves, sum(float(share[m]) for m in moves)) for sq, moves in sorted(by_square.items())]
 
 
-def from_tasks(ctx: TaskContext, tasks: Sequence[tuple[str, str, Any]], targets: bool = False) -> NextTasks | None:
-    """Equally likely (user, object, target) tasks as :class:`NextTasks`: per user, each object's share of
-    that user's tasks; each user's chance, its share of all; with ``targets``, the tasks themselves as
-    ``moves`` (each 1 / its user's count). None when no task is on the board."""
+def from_tasks(ctx: TaskContext, tasks: Sequence[tuple], targets: bool = False) -> NextTasks | None:
+    """(user, object, target) tasks, equally likely, or (user, object, target, weight) each with its weight, as
+    :class:`NextTasks`: per user, each object's share of that user's weight; each user's chance, its share of
+    the tasks; with ``targets``, the tasks themselves as ``moves`` (each its share of its user's weight).
+    None when no task is on the board."""
     col = {o: j for j, o in enumerate(ctx.objects)}
     row = {u: i for i, u in enumerate(ctx.users)}
-    on = [(row[user], col[obj], target) for user, obj, target in tasks if user in row and obj in col]
+    on = [(row[t[0]], col[t[1]], t[2], float(t[3]) if len(t) > 3 else 1.0) for t in tasks
+          if t[0] in row and t[1] in col]
     if not on:
         return None
-    users = np.array([r for r, _, _ in on])
-    objs = np.array([c for _, c, _ in on])
+    users = np.array([r for r, _, _, _ in on])
+    objs = np.array([c for _, c, _, _ in on])
+    mass = np.array([w for _, _, _, w in on])
     weights = np.zeros((len(ctx.users), len(ctx.objects)))
-    np.add.at(weights, (users, objs), 1.0)
-    counts = weights.sum(axis=1)
+    np.add.at(weights, (users, objs), mass)
+    totals = weights.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        weights = np.where(counts[:, None] > 0, weights / counts[:, None], 0.0)
+        weights = np.where(totals[:, None] > 0, weights / totals[:, None], 0.0)
+    counts = np.bincount(users, minlength=len(ctx.users)).astype(float)
     moves = None
     if targets:
         per = np.zeros((len(ctx.users), len(on)))
-        per[users, np.arange(len(on))] = 1.0 / counts[users]
-        moves = NextMoves(objs, np.array([t for _, _, t in on], dtype=float).reshape(-1, 2), per)
+        per[users, np.arange(len(on))] = mass / totals[users]
+        moves = NextMoves(objs, np.array([t for _, _, t, _ in on], dtype=float).reshape(-1, 2), per)
     return NextTasks(weights, counts / counts.sum(), moves)
 
 
@@ -283,7 +332,8 @@ def _one_hot(n: int, i: int) -> np.ndarray:
     return out
 
 
-TASK_MODELS: dict[str, TaskModel] = {"uniform": uniform, "script": script, "chess": chess}
+TASK_MODELS: dict[str, TaskModel] = {"uniform": uniform, "script": script, "chess": chess,
+                                     "chess-engine": chess_engine}
 """The models by name (``SessionConfig.task_model``, ``--task-model``). A lab adds its own here."""
 
 
@@ -295,5 +345,5 @@ def get(name: str) -> TaskModel:
         raise ValueError(f"task_model: unknown {name!r}; known: {', '.join(sorted(TASK_MODELS))}") from None
 
 
-__all__ = ["TASK_MODELS", "NextTasks", "TaskContext", "TaskModel", "ask", "chess", "from_tasks", "get", "script",
+__all__ = ["TASK_MODELS", "NextTasks", "TaskContext", "TaskModel", "ask", "chess", "chess_engine", "from_tasks", "get", "script",
            "uniform"]

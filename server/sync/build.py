@@ -22,10 +22,12 @@ def build_sync(spec: SceneSpec, method: str, strategy: str, mode: str, token_fac
                known_tokens: dict[str, str] | None = None, limits: Limits | None = None,
                settings: EngineSettings | None = None,
                known_hashes: dict[str, str] | None = None,
-               task_model: str = "uniform") -> tuple[SyncManager, dict[str, str | None]]:
+               task_model: str = "uniform", move_scores: Callable | None = None
+               ) -> tuple[SyncManager, dict[str, str | None]]:
     """The SyncManager for ``spec`` and the users' tokens: each from the scene file, else the one the
     log remembers (``known_tokens``; or only its hash, ``known_hashes``: then None, as the token
-    cannot be shown again), else a new random one (never the same as another user's)."""
+    cannot be shown again), else a new random one (never the same as another user's). ``move_scores``: the
+    ``chess-engine`` task model's engine (``server.stockfish.EngineScores``), or None."""
     make = token_factory or new_token
     known = known_tokens or {}
     hashes = known_hashes or {}
@@ -40,7 +42,7 @@ def build_sync(spec: SceneSpec, method: str, strategy: str, mode: str, token_fac
             raise ValueError(f"the token made for user {u.id!r} is another user's")
         tokens[u.id] = token
     config = SessionConfig(strategy=strategy, mode=mode, task_model=task_model)
-    session = Session(spec, make_planner(method, spec.thresholds, settings), config)
+    session = Session(spec, make_planner(method, spec.thresholds, settings), config, move_scores=move_scores)
     plain = {u: t for u, t in tokens.items() if t is not None}
     sync = SyncManager(session, plain, limits=limits, token_hashes={u: hashes[u] for u in tokens if tokens[u] is None})
     return sync, tokens

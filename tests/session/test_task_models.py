@@ -199,9 +199,9 @@ def test_chess_model_after_a_castling_king_is_sure_of_its_rook():
 OPENING = ["e2e4", "e7e5", "g1f3", "b8c6", "f1c4", "g8f6", "d2d3", "f8c5", "b1c3", "d7d6", "c1g5", "h7h6"]
 
 
-def _play(model: str) -> list[Plan]:
-    """The opening in a chess session with ``expected``: every plan it made."""
-    s, t, plans = _chess_session(model), [0.0], []
+def _play(model: str, method: str = "expected") -> list[Plan]:
+    """The opening in a chess session with ``method``: every plan it made."""
+    s, t, plans = _chess_session(model, method), [0.0], []
 
     def handle(ev):
         out = s.handle(ev)
@@ -222,13 +222,26 @@ def _play(model: str) -> list[Plan]:
     return plans
 
 
-def test_chess_model_changes_an_expected_placement_in_the_opening():
+def test_chess_model_changes_expected_decisions_in_the_opening():
     uniform, modelled = _play("uniform"), _play("chess")
     assert len(uniform) == len(modelled) == 2 * len(OPENING)
     same = [a.prop == b.prop and np.array_equal(a.physical_target, b.physical_target) for a, b in zip(uniform, modelled)]
-    assert same[0]  # the first pick: nothing searched (free mode), nothing modelled
     assert not all(same)
-    assert modelled[same.index(False)].phase == "place"  # a pick in free mode searches nothing: a placement first
+    # uniform knows no target at a free-mode pick; the chess model judges each pick over the piece's squares
+    assert all("scenarios" not in p.decision.extra for p in uniform if p.phase == "pick")
+    assert all(p.decision.extra["scenarios"] >= 1 for p in modelled if p.phase == "pick")
+
+
+def test_the_look_ahead_samples_the_next_move_in_free_mode_and_plays_the_same_twice():
+    """lookahead1 with the chess model: no task is known past a move, so each placement is judged over sampled
+    next moves (``looked_ahead`` 2); ``expected`` judges it by the one-step key alone (nothing past it searched).
+    Deterministic."""
+    ahead, again, expected = _play("chess", "lookahead1"), _play("chess", "lookahead1"), _play("chess")
+    places = [p for p in ahead if p.phase == "place"]
+    assert all(p.decision.extra["looked_ahead"] == 2 and p.decision.extra["sampled"] >= 1 for p in places)
+    assert all(p.decision.extra["looked_ahead"] == 0 and "sampled" not in p.decision.extra
+               for p in expected if p.phase == "place")
+    assert [(p.prop, tuple(p.physical_target)) for p in ahead] == [(p.prop, tuple(p.physical_target)) for p in again]
 
 
 def test_a_model_of_the_wrong_shape_is_a_clear_error(monkeypatch):
@@ -238,9 +251,9 @@ def test_a_model_of_the_wrong_shape_is_a_clear_error(monkeypatch):
 
 
 def test_unknown_task_model_is_refused_with_the_known_ones():
-    with pytest.raises(ValueError, match=r"task_model: unknown 'engine'; known: chess, script, uniform"):
+    with pytest.raises(ValueError, match=r"task_model: unknown 'engine'; known: chess, chess-engine, script, uniform"):
         SessionConfig(task_model="engine")
-    with pytest.raises(ValueError, match="known: chess, script, uniform"):
+    with pytest.raises(ValueError, match="known: chess, chess-engine, script, uniform"):
         run_one(generate("U", 1, 2), RunConfig(method="expected", task_model="engine"), 1)
     parser = build_parser()
     for cmd in (["simulate"], ["serve", "--scene", "chess-free"]):
@@ -257,3 +270,52 @@ def test_pihr_serve_passes_its_task_model_to_the_session():
     assert sync.session.config.task_model == "script"
     sync, _ = build_sync(spec, "expected", "weighted", "free")
     assert sync.session.config.task_model == "uniform"
+
+
+def _scores_favouring(best: set[str]):
+    """Fake engine scores (a pure stand-in for Stockfish): 300 cp for the moves in ``best`` (UCI), 0 for the rest."""
+    calls = []
+
+    def scores(board: chess.Board) -> dict:
+        calls.append(board.fen())
+        return {m: (300.0 if m.uci() in best else 0.0) for m in board.legal_moves}
+
+    scores.calls = calls
+    return scores
+
+
+def test_chess_engine_weighs_a_pieces_destinations_by_the_scores():
+    s = _chess_session("chess-engine")
+    ctx = _context(s)
+    scores = _scores_favouring({"g1f3"})
+    ctx = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=s.game, picking="wNg1",
+                      move_scores=scores)
+    nxt = task_models.chess_engine(ctx)
+    spec = s.game.spec
+    got = {spec.square_at(sc.target): sc.weight for sc in nxt.scenarios}
+    e = np.exp(300.0 / task_models.ENGINE_TEMPERATURE_CP)
+    assert got[chess.F3] == pytest.approx(e / (e + 1)) and got[chess.H3] == pytest.approx(1 / (e + 1))
+    assert scores.calls  # the scores were asked; without them the model is ``chess``
+    plain = task_models.chess(TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=s.game,
+                                          picking="wNg1"))
+    same = task_models.chess_engine(TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=s.game,
+                                                picking="wNg1"))
+    assert [(tuple(a.target), a.weight) for a in plain.scenarios] == [(tuple(b.target), b.weight) for b in same.scenarios]
+
+
+def test_chess_engine_weighs_the_opponents_next_pick_by_the_scores_once_a_move_is_placed():
+    s = _chess_session("chess-engine")
+    game = s.game
+    move, _ = game.destination("wPe2", game.spec.centre(chess.E4))
+    game.choose(move)
+    ctx = _context(s)
+    ctx = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=game,
+                      move_scores=_scores_favouring({"e7e5"}))
+    nxt = task_models.chess_engine(ctx)
+    ids = [o.id for o in s.spec.objects]
+    e = np.exp(300.0 / task_models.ENGINE_TEMPERATURE_CP)
+    black = nxt.weights[1]
+    assert black[ids.index("bPe7")] == pytest.approx((e + 1) / (e + 19))  # e7's two moves, one favoured
+    assert black[ids.index("bNg8")] == pytest.approx(2 / (e + 19))
+    plain = task_models.chess(TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=game))
+    np.testing.assert_allclose(nxt.weights[0], plain.weights[0])  # the mover's own next stays alike

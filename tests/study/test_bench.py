@@ -174,7 +174,9 @@ def test_the_chess_study_runs_small_per_kind_with_its_charts_and_verdicts(tmp_pa
                              "--json", str(out), "--charts", str(charts)]) == 0
     doc = json.loads(out.read_text())
     assert list(doc["kinds"]) == kinds
-    assert doc["kinds"]["replay"]["games"] == 3 and doc["kinds"][kinds[1]]["games"] == 4  # 3 PGN games
+    from pihr.server.study.simulator.chess_movers import pgn_games
+    shipped = len(pgn_games())
+    assert doc["kinds"]["replay"]["games"] == min(4, shipped) and doc["kinds"][kinds[1]]["games"] == 4
     for kind, k in doc["kinds"].items():
         conditions = k["summary"]["conditions"]
         assert list(conditions) == list(chess_study.CONDITIONS)
@@ -194,7 +196,8 @@ def test_the_chess_study_runs_small_per_kind_with_its_charts_and_verdicts(tmp_pa
                 goal["pooled_warm_p99_ms"] <= chess_study.P99_GOAL_MS
             assert goal["met"] == met, (kind, name)
     text = capsys.readouterr().out
-    assert "replay: replays of config/games/*.pgn, 3 games (--games 4 capped to the 3 there are)" in text
+    replay = next(ln for ln in text.splitlines() if ln.startswith("replay: "))
+    assert replay.startswith("replay: replays of config/games/*.pgn, 4 games,") and "capped" not in replay  # 4 < 21
     for kind, k in doc["kinds"].items():
         block = text.split(f"\n{kind}: ", 1)[1]
         for name, goal in k["summary"]["goal"].items():

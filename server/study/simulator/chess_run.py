@@ -33,6 +33,7 @@ from pihr.server.session import (
     SessionConfig,
     SessionDone,
 )
+from pihr.server.stockfish import EngineScores
 from pihr.server.study.simulator.chess_movers import (
     ENGINE_DEPTH,
     ENGINE_SKILL,
@@ -132,12 +133,23 @@ def run_chess(spec: SceneSpec, config: RunConfig, seed: int, max_plies: int = MA
         raise SimulationError("the oracle plans a known script; a game's moves are not known in advance")
     check_kind(players)
     planner = make_planner(config.method, spec.thresholds, config.settings)
+    scores = None
+    if config.task_model == "chess-engine":  # a study does not fall back quietly to the moves alike
+        scores = EngineScores.open()
+        if scores is None:
+            raise SimulationError("task model chess-engine needs Stockfish: install it (apt-get install stockfish)")
     session = Session(spec, planner, SessionConfig(strategy=config.strategy, mode="free", detect_from_pose=False,
-                                                   weighted=config.weighted, task_model=config.task_model))
+                                                   weighted=config.weighted, task_model=config.task_model),
+                      move_scores=scores)
     game = session.game
     bot = _Bot(session, config)
     decision_ms: list[float] = []
-    sides = make_sides(players, seed, skill, depth, pgn)
+    try:
+        sides = make_sides(players, seed, skill, depth, pgn)
+    except BaseException:
+        if scores is not None:
+            scores.close()
+        raise
     ran_out = False
     try:  # an engine process is closed after its game, whatever happens
         warm_ms = warm_session(session) if config.warm_up else None
@@ -164,6 +176,8 @@ def run_chess(spec: SceneSpec, config: RunConfig, seed: int, max_plies: int = MA
                 done = bot.follow(bot.send(Place(user, bot.clock, target, promotion)), decision_ms)
     finally:
         sides.close()
+        if scores is not None:
+            scores.close()
     record = run_record(session, config.condition, seed, decision_ms, warm_ms)
     outcome = game.outcome
     record.update(sides.record)
