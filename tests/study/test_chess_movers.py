@@ -12,24 +12,15 @@ import chess.pgn
 import pytest
 
 from pihr.clients import chess_players as clients
+from pihr.server import stockfish
 from pihr.server.study.simulator import chess_movers as movers
 from pihr.server.study.simulator import chess_run
 from pihr.server.study.simulator.runner import SimulationError
+from tests.support.stockfish import needs_stockfish
 
 ROOT = Path(__file__).resolve().parents[2]
 GAMES = sorted((ROOT / "config/games").glob("*.pgn"))
 
-
-def stockfish_missing() -> bool:
-    try:
-        movers.find_stockfish()
-    except SimulationError:
-        return True
-    return False
-
-
-needs_stockfish = pytest.mark.skipif(stockfish_missing(), reason="Stockfish is not installed (neither `stockfish` on "
-                                     "PATH nor /usr/games/stockfish): apt-get install stockfish")
 
 
 def mainline(path: Path) -> list[str]:
@@ -108,8 +99,8 @@ def test_one_engine_serves_both_sides_as_two_would():
 
 
 def test_no_stockfish_is_an_error_not_random_moves(monkeypatch, tmp_path):
-    monkeypatch.setattr(movers.shutil, "which", lambda name: None)
-    monkeypatch.setattr(movers, "STOCKFISH_DEBIAN", tmp_path / "stockfish")
+    monkeypatch.setattr(stockfish.shutil, "which", lambda name: None)
+    monkeypatch.setattr(stockfish, "DEBIAN", tmp_path / "stockfish")
     for make in (movers.find_stockfish, lambda: movers.EngineMover(0), lambda: movers.make_sides("engine", 0)):
         with pytest.raises(SimulationError, match="apt-get install stockfish"):
             make()

@@ -11,29 +11,20 @@ import chess.pgn
 import pytest
 
 from pihr.clients.chess_players import EnginePlayer, RandomPlayer
+from pihr.server import stockfish
 from pihr.server.cli import main
 from pihr.server.scenes.scene_file import load_scene
 from pihr.server.study.simulator import RunConfig
 from pihr.server.study.simulator import chess_movers as movers
 from pihr.server.study.simulator.chess_run import RandomMover, run_chess, run_games, side_seed
 from pihr.server.study.simulator.runner import SimulationError
+from tests.support.stockfish import needs_stockfish
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENE = ROOT / "config/scenes/chess-free.toml"
 GAMES = sorted((ROOT / "config/games").glob("*.pgn"))
 RECORD = ("game", "decisions", "resets", "reset_rate", "hand_distance_per_move_m", "users", "plies", "result")
 
-
-def stockfish_missing() -> bool:
-    try:
-        movers.find_stockfish()
-    except SimulationError:
-        return True
-    return False
-
-
-needs_stockfish = pytest.mark.skipif(stockfish_missing(), reason="Stockfish is not installed (neither `stockfish` on "
-                                     "PATH nor /usr/games/stockfish): apt-get install stockfish")
 
 
 def mainline(path: Path) -> tuple[list[str], str]:
@@ -273,7 +264,7 @@ def test_cli_refuses_bad_engine_settings_and_a_missing_engine(monkeypatch):
             "--methods", "cc1", "--workers", "1", "--no-progress"]
     with pytest.raises(SystemExit, match="skill must be 0 to 20, not 30"):
         main([*args, "--skill", "30"])
-    monkeypatch.setattr(movers.shutil, "which", lambda name: None)
-    monkeypatch.setattr(movers, "STOCKFISH_DEBIAN", Path("/nonexistent/stockfish"))
+    monkeypatch.setattr(stockfish.shutil, "which", lambda name: None)
+    monkeypatch.setattr(stockfish, "DEBIAN", Path("/nonexistent/stockfish"))
     with pytest.raises(SystemExit, match="apt-get install stockfish"):
         main(args)

@@ -11,11 +11,9 @@ from pihr.server import stockfish
 from pihr.server.cli import serve
 from pihr.server.scenes.chess import chess_free_scene
 from pihr.server.study.simulator import RunConfig
-from pihr.server.study.simulator.runner import SimulationError
 from pihr.server.study.simulator.chess_run import run_chess
-
-needs_stockfish = pytest.mark.skipif(stockfish.locate() is None, reason="Stockfish is not installed "
-                                     "(apt-get install stockfish; .ci/run installs it)")
+from pihr.server.study.simulator.runner import SimulationError
+from tests.support.stockfish import needs_stockfish
 
 
 @needs_stockfish

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 import random
-import shutil
 from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
@@ -26,14 +25,13 @@ import chess.engine
 import chess.pgn
 import numpy as np
 
+from pihr.server import stockfish
 from pihr.server.study.simulator.runner import SimulationError
 
 KINDS = ("random", "engine", "replay")
 """The kinds of players a simulated game has (both sides the same kind)."""
 ENGINE_SKILL, ENGINE_DEPTH, ENGINE_LINES = 3, 6, 4
 """``clients.chess_players.EnginePlayer``'s defaults (a test checks they agree)."""
-STOCKFISH_DEBIAN = Path("/usr/games/stockfish")
-"""Where Debian's ``stockfish`` package puts the engine (``/usr/games`` is often not on PATH)."""
 PAWN_CP = 100
 """Stockfish's skill rule caps the spread of scores it draws over at one pawn."""
 MATE_CP = 100_000
@@ -74,14 +72,13 @@ class RandomMover:
 
 
 def find_stockfish() -> str:
-    """``stockfish`` on PATH, else Debian's; a SimulationError when neither is there."""
-    found = shutil.which("stockfish")
-    if found:
-        return found
-    if os.access(STOCKFISH_DEBIAN, os.X_OK):
-        return str(STOCKFISH_DEBIAN)
-    raise SimulationError(f"engine games need Stockfish, which is neither on PATH nor at {STOCKFISH_DEBIAN}: "
-                          "install it (apt-get install stockfish)")
+    """Stockfish's path (``server.stockfish.locate``: on PATH, else Debian's); a SimulationError when neither is
+    there."""
+    found = stockfish.locate()
+    if found is None:
+        raise SimulationError(f"engine games need Stockfish, which is neither on PATH nor at {stockfish.DEBIAN}: "
+                              "install it (apt-get install stockfish)")
+    return found
 
 
 def open_stockfish() -> chess.engine.SimpleEngine:
