@@ -120,12 +120,12 @@ def _diff(vs: dict | None) -> str:
 
 def table(summary: dict) -> str:
     """One kind's compact table, and its goal verdicts."""
-    head = (f"{'condition':17} {'reset rate ± CI95':>17} {'Δ vs pihr (p)':>16} {'Δ vs unif (p)':>16} "
+    head = (f"{'condition':21} {'reset rate ± CI95':>17} {'Δ vs pihr (p)':>16} {'Δ vs unif (p)':>16} "
             f"{'dist m':>6} {'gap':>5} {'p99 med':>7} {'max':>6} {'pooled':>6}")
     lines = [head]
     for name, e in summary["conditions"].items():
         rr, p = e["reset_rate"], e["warm_p99_ms"]
-        lines.append(f"{name:17} {rr['mean']:8.3f} ± {rr['ci95']:.3f} {_diff(rr.get('vs_pihr')):>16} "
+        lines.append(f"{name:21} {rr['mean']:8.3f} ± {rr['ci95']:.3f} {_diff(rr.get('vs_pihr')):>16} "
                      f"{_diff(rr.get('vs_uniform')):>16} {e['hand_distance_per_move_m']['mean']:6.2f} "
                      f"{e['reset_rate_gap']['mean']:5.3f} {p['median_of_games']:7.2f} {p['max_of_games']:6.2f} "
                      f"{p['pooled']:6.2f}")

@@ -53,7 +53,8 @@ class Scenario:
 def sample_scenarios(scenarios: tuple[Scenario, ...], n: int) -> list[tuple[Scenario, float]]:
     """At most ``n`` of ``scenarios`` with their share of the weight: all of them (normalised) when they are
     few; else a systematic sample by weight, in the given order (points (i + ½) / n on the cumulative
-    weight), each drawn one ``1 / n`` — unbiased, and the same every time (no generator to seed)."""
+    weight), each drawn one ``1 / n``: a fixed midpoint rule, each weight's share kept to within 1 / n, the same every
+    time (no generator to seed; the same list always gives the same items)."""
     w = np.array([max(float(sc.weight), 0.0) for sc in scenarios])
     total = float(w.sum())
     if total <= 0 or not np.isfinite(total):
@@ -222,7 +223,6 @@ class _Ahead(_Base):
                             candidates=path.candidates, fallback=path.choices[0].fallback,
                             extra=_extra(path, ahead))
 
-
     def _place_sampled(self, scene: Scene, up: Upcoming, first: Step, props, real0, virt0, object_index):
         """A placement looked past with the next move unknown but modelled (free mode, a task model's
         ``next_moves``): the ``sampled_width`` best placements by the one-step key, each judged by the mean,
@@ -253,7 +253,7 @@ class _Ahead(_Base):
         task = {id(sc): (int(u), int(moves.obj[t])) for sc, u, t in zip(drawn, users, which)}
         budget = Budget.of(s, self.timer)
         pairs = k * max(scene.n_objects, 1)
-        total, seen, cut = np.zeros(beam.size), 0.0, False
+        total, seen, cut, drew = np.zeros(beam.size), 0.0, False, 0
         for sc, share in (sample_scenarios(drawn, s.scenarios) if drawn else ()):
             if seen > 0 and budget.over():
                 cut = True
@@ -268,11 +268,12 @@ class _Ahead(_Base):
             np.minimum.at(best, level2.parent, beam2.key)
             total += share * best
             seen += share
+            drew += 1
             budget.spend(level2.children * pairs)
         j = int(np.argmin(total / seen)) if seen > 0 else 0
         extra = {"looked_ahead": 2 if seen > 0 else 1, "planned_resets": int(level.place_reset[j]),
                  "expected_resets": round(float(total[j] / seen) if seen > 0 else float(beam.key[j]), 6), "cut": cut,
-                 "sampled": round(seen * s.scenarios) if seen > 0 else 0}
+                 "sampled": drew}
         return self._placed(scene, first.prop, first.obj, level.location[j] + ref, first.target, real0, virt0,
                             object_index, candidates=None if level.candidates is None else level.candidates + ref,
                             fallback=FALLBACKS[int(level.fallback[j])], extra=extra)

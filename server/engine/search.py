@@ -361,12 +361,14 @@ def _wrap(a: float) -> float:
 
 
 class Placing:
-    """Whether a prop picked at p as a proxy of the object at o can be put down for the target t without a
-    reset: some point within ``d`` of the target (the placement's candidates, docs/design.md §6) lies in
-    the gain test's cone from the prop about the virtual move's direction, at least |v| / g_T from it (at
-    most g_T·|v| two-sided). The cone's distance from the target in closed form, the move's side computed
-    once (``__init__``: objects and targets, any shape), the prop's per call (``at``); the table's edges
-    and the other props' footprints are not looked at: a heuristic's test, as the next pick's is."""
+    """Whether a prop picked at p as a proxy of the object at o may be put down for the target t without a
+    reset: two necessary conditions for some point within ``d`` of the target (the placement's candidates,
+    docs/design.md §6) to pass the gain test from the prop: the disc meets the cone about the virtual move's
+    direction (θ_T), and it reaches |v| / g_T from the prop (and within g_T·|v| two-sided). Each in closed
+    form, the move's side computed once (``__init__``: objects and targets, any shape), the prop's per call
+    (``at``). Together not sufficient near the cone's corners, and the table's edges and the other props'
+    footprints are not looked at: an optimistic heuristic's test, as the next pick's is (it never refuses a
+    placement the disc allows)."""
 
     def __init__(self, ox, oy, tx, ty, thresholds: Thresholds, eps: float = EPS) -> None:
         self.tx, self.ty = np.asarray(tx, dtype=float), np.asarray(ty, dtype=float)
@@ -479,7 +481,8 @@ class _NextPickTables:
                 d = np.asarray(d_valid, dtype=float)
                 placing = Placing(objs[:, 0], objs[:, 1], tgts[:, 0], tgts[:, 1], problem.thresholds)
                 fixed = placing.at(beam.props[..., 0, None], beam.props[..., 1, None], d[:, None, None])  # (B, Kq, M2)
-                col = Placing(objs[:, 0, None], objs[:, 1, None], tgts[:, 0, None], tgts[:, 1, None], problem.thresholds)
+                col = Placing(objs[:, 0, None], objs[:, 1, None], tgts[:, 0, None], tgts[:, 1, None],
+                              problem.thresholds)
                 self.places[-1] = (fixed, placing, col, moves.weights[u2, sel], d)
                 continue
             idx = np.array([nxt.obj]) if nxt.obj is not None else np.flatnonzero(problem.may_move[u2] & nxt.kept)

@@ -101,7 +101,7 @@ OWN_NEXT = 0.5
 """The chess model: the chance it gives the mover's own next pick, beside the opponent's (1 − this). The
 heuristic looks one pick past the move; in a game of turns the pick after the opponent's is the mover's,
 and a placement judged for the opponent's pick alone leaves the props where the mover's side needs none
-(30 random games: 0.297 of picks and placements reset with the opponent's alone, docs/chess.md)."""
+(docs/chess.md, "Why the mover's own next pick")."""
 
 
 def chess(ctx: TaskContext) -> NextTasks | None:
@@ -118,7 +118,7 @@ def chess_engine(ctx: TaskContext) -> NextTasks | None:
     """``chess`` with the moves weighted by an engine's light score (``ctx.move_scores``, Stockfish through
     ``server.stockfish.EngineScores`` where it is installed, handed in at the edge): the picked piece's
     destinations, and the opponent's next pick once a move is placed. The mover's own next pick, and the pick
-    after each of a pick's scenarios, stay uniform (an engine's score costs 4–10 ms a position). Without
+    after each of a pick's scenarios, stay uniform (an engine's score costs about a millisecond a position). Without
     scores, ``chess``."""
     return _chess(ctx, ctx.move_scores)
 
@@ -133,13 +133,15 @@ def _softmax(scores: dict, moves) -> np.ndarray:
 
 
 def _chess(ctx: TaskContext, scores) -> NextTasks | None:
-    """The legal moves, each equally likely (or by ``scores``: ``chess_engine``) (docs/design.md §11). The pick after a move: the opponent's, a
-    piece by its share of the opponent's legal moves, and the mover's own next (as if the opponent passed),
-    ``OWN_NEXT`` of the chance; with the moves' destination squares' centres as their targets
-    (``moves``). While a move is placed (``game.moving`` chosen), the position after it; at a free-mode
-    pick (``ctx.picking``), the piece's destination squares as scenarios (at most ``ctx.max_scenarios``,
-    sampled by ``sample_scenarios``), each its share of the piece's legal moves, with the pick after it.
-    A castling's king is followed by its rook, the same user's. None without a game, or once it is over."""
+    """The legal moves, each equally likely, or by ``scores`` (``chess_engine``) (docs/design.md §11).
+
+    The pick after a move: the opponent's, a piece by its share of the opponent's legal moves, and the mover's
+    own next (as if the opponent passed), ``OWN_NEXT`` of the chance; with the moves' destination squares'
+    centres as their targets (``moves``). While a move is placed (``game.moving`` chosen), the position after
+    it. At a free-mode pick (``ctx.picking``), the piece's destination squares as scenarios (at most
+    ``ctx.max_scenarios``, sampled by ``sample_scenarios``), each its share of the piece's legal moves, with the
+    pick after it (a promotion's: the queen's). A castling's king is followed by its rook, the same user's.
+    None without a game, or once it is over."""
     game = ctx.game
     if game is None or game.over:
         return None
@@ -152,7 +154,8 @@ def _chess(ctx: TaskContext, scores) -> NextTasks | None:
         return None
     chosen = sample_scenarios(tuple(Scenario(np.asarray(t, dtype=float), w) for t, _, w in found),
                               ctx.max_scenarios)
-    by_target = {tuple(np.asarray(t, dtype=float)): m[0] for t, m, _ in found}
+    by_target = {tuple(np.asarray(t, dtype=float)): next((x for x in m if x.promotion in (None, pychess.QUEEN)), m[0])
+                 for t, m, _ in found}  # a promotion's position after it: the queen's, as the session's default
     scenarios = []
     for sc, share in chosen:
         after = _next_picks(ctx, game, by_target[tuple(sc.target)], None)
@@ -246,7 +249,8 @@ def _destinations(game, piece: str, scores=None) -> list[tuple[Any, list, float]
         return [(game.spec.centre(sq), moves, float(len(moves))) for sq, moves in sorted(by_square.items())]
     legal = list(game.board.legal_moves)
     share = dict(zip(legal, _softmax(scores(game.board), legal)))
-    return [(game.spec.centre(sq), moves, sum(float(share[m]) for m in moves)) for sq, moves in sorted(by_square.items())]
+    return [(game.spec.centre(sq), moves, sum(float(share[m]) for m in moves))
+            for sq, moves in sorted(by_square.items())]
 
 
 def from_tasks(ctx: TaskContext, tasks: Sequence[tuple], targets: bool = False) -> NextTasks | None:
@@ -291,6 +295,8 @@ def ask(name: str, ctx: TaskContext) -> NextTasks | None:
     if users is not None and users.shape != (u,):
         raise ValueError(f"task_model {name!r}: next_user of shape {users.shape}, not (users,) = {(u,)}")
     scenarios = tuple(_checked(name, sc, u, m) for sc in nxt.scenarios)
+    if scenarios and not sum(sc.weight for sc in scenarios) > 0:
+        raise ValueError(f"task_model {name!r}: the scenarios' weights are all 0")
     return NextTasks(weights, users, _checked_moves(name, nxt.moves, u, m), scenarios)
 
 
@@ -345,5 +351,6 @@ def get(name: str) -> TaskModel:
         raise ValueError(f"task_model: unknown {name!r}; known: {', '.join(sorted(TASK_MODELS))}") from None
 
 
-__all__ = ["TASK_MODELS", "NextTasks", "TaskContext", "TaskModel", "ask", "chess", "chess_engine", "from_tasks", "get", "script",
+__all__ = ["TASK_MODELS", "NextTasks", "TaskContext", "TaskModel", "ask", "chess", "chess_engine", "from_tasks", "get",
+           "script",
            "uniform"]

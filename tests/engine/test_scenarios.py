@@ -92,21 +92,41 @@ def test_moves_placeable_anywhere_are_the_weights_of_their_objects(path, rest):
         np.testing.assert_allclose(got, want, atol=1e-12)
 
 
-def test_moves_whose_placement_cannot_avoid_a_reset_count_as_resets():
-    """D 0: no move can be placed without a reset, so the heuristic is the next pick's whole chance."""
-    rng = np.random.default_rng(11)
+def _all(value: bool):
+    """A stand-in for ``Placing.at`` that answers ``value`` for every (prop, move)."""
+    return lambda self, px, py, d: np.full(np.broadcast_shapes(np.shape(px), np.shape(self.tx)), value)
+
+
+@pytest.mark.parametrize("path", sorted(PATHS))
+def test_a_move_whose_placement_cannot_avoid_a_reset_counts_as_a_reset(monkeypatch, path):
+    """The heuristic asks the placement too: where ``Placing`` says no prop can place a move, the move counts
+    whole, whatever its pick; where it says every prop can, the moves are their objects' pick terms."""
     th = Thresholds(15.0, 1.2)
-    problem, beam, target, objects = random_beam_case(rng, th, False)
-    m = objects.shape[0]
-    obj = np.flatnonzero(problem.may_move[1])
-    targets = objects[obj] + 0.25  # every move has a length: none is placed where it stands
-    w = np.zeros((2, obj.size))
-    w[1] = 1.0 / obj.size
-    nxt = search.NextPick(np.array([0.0, 1.0]), objects, np.ones(m, dtype=bool), moves=search.NextMoves(obj, targets, w))
-    tables = search._NextPickTables(problem, beam, 0, target, nxt, np.zeros(beam.real.shape[0]))
-    parent, prop = np.zeros(5, dtype=np.intp), np.arange(5) % beam.props.shape[1]
-    got = search._next_pick_free(problem, beam, parent, prop, target + np.zeros((5, 2)), 0, target, nxt, tables)
-    np.testing.assert_allclose(got, 1.0)
+    heuristic = PATHS[path]
+    checked = 0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        problem, beam, target, objects = random_beam_case(rng, th, False)
+        m = objects.shape[0]
+        kept = np.ones(m, dtype=bool)
+        obj = np.flatnonzero(problem.may_move[1])
+        w = np.zeros((2, obj.size))
+        w[1] = 1.0 / obj.size
+        nxt = search.NextPick(np.array([0.0, 1.0]), objects, kept, moves=search.NextMoves(obj, objects[obj] + 0.25, w))
+        parent, prop = np.zeros(5, dtype=np.intp), np.arange(5) % beam.props.shape[1]
+        loc = target + rng.uniform(-0.2, 0.2, (5, 2))
+        per_object = np.vstack([np.zeros(m), np.bincount(obj, minlength=m) / obj.size])
+        picks = heuristic(problem, beam, parent, prop, loc, 0, target,
+                          search.NextPick(np.array([0.0, 1.0]), objects, kept, weights=per_object))
+        if np.allclose(picks, 1.0):
+            continue  # every pick needs a reset here: the placement's answer cannot show
+        with monkeypatch.context() as mp:
+            mp.setattr(search.Placing, "at", _all(False))
+            np.testing.assert_allclose(heuristic(problem, beam, parent, prop, loc, 0, target, nxt), 1.0)
+            mp.setattr(search.Placing, "at", _all(True))
+            np.testing.assert_allclose(heuristic(problem, beam, parent, prop, loc, 0, target, nxt), picks, atol=1e-12)
+        checked += 1
+    assert checked >= 10
 
 
 def test_sample_scenarios_keeps_few_and_samples_many_by_weight():
@@ -118,7 +138,8 @@ def test_sample_scenarios_keeps_few_and_samples_many_by_weight():
     chosen = {int(sc.target[0]): share for sc, share in got}
     assert 1 not in chosen and 4 not in chosen  # weight 0: never drawn
     assert chosen[2] == max(chosen.values())  # the heaviest takes the most
-    assert got == sample_scenarios(many, 3)  # no generator: the same every time
+    # the midpoints 1/6, 1/2, 5/6 of the cumulative weight (0.1, 0.7, 0.8, 1.0): items 2, 2 and 5
+    assert [(int(sc.target[0]), share) for sc, share in got] == [(2, pytest.approx(2 / 3)), (5, pytest.approx(1 / 3))]
     with pytest.raises(ValueError, match="not all 0"):
         sample_scenarios((Scenario(np.zeros(2), 0.0),), 2)
 

@@ -225,7 +225,8 @@ def _play(model: str, method: str = "expected") -> list[Plan]:
 def test_chess_model_changes_expected_decisions_in_the_opening():
     uniform, modelled = _play("uniform"), _play("chess")
     assert len(uniform) == len(modelled) == 2 * len(OPENING)
-    same = [a.prop == b.prop and np.array_equal(a.physical_target, b.physical_target) for a, b in zip(uniform, modelled)]
+    same = [a.prop == b.prop and np.array_equal(a.physical_target, b.physical_target)
+            for a, b in zip(uniform, modelled)]
     assert not all(same)
     # uniform knows no target at a free-mode pick; the chess model judges each pick over the piece's squares
     assert all("scenarios" not in p.decision.extra for p in uniform if p.phase == "pick")
@@ -248,6 +249,64 @@ def test_a_model_of_the_wrong_shape_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(TASK_MODELS, "short", lambda ctx: NextTasks(np.ones((len(ctx.users), 1))))
     with pytest.raises(ValueError, match=r"task_model 'short': weights of shape \(1, 1\), not \(users, objects\)"):
         run_one(generate("U", 1, 3), RunConfig(method="expected", task_model="short"), 1)
+
+
+@pytest.mark.parametrize("bad, why", [
+    (lambda ctx: NextTasks(np.zeros((2, len(ctx.objects))), scenarios=(task_models.Scenario(np.zeros(3), 1.0),)),
+     "a scenario's target must be 2 finite numbers"),
+    (lambda ctx: NextTasks(np.zeros((2, len(ctx.objects))), scenarios=(task_models.Scenario(np.zeros(2), 0.0),)),
+     "the scenarios' weights are all 0"),
+    (lambda ctx: NextTasks(np.zeros((2, len(ctx.objects))), moves=task_models.NextMoves(
+        np.array([len(ctx.objects)]), np.zeros((1, 2)), np.ones((2, 1)))), "moves must be T object indices"),
+])
+def test_a_models_bad_scenarios_or_moves_are_a_clear_error(monkeypatch, bad, why):
+    monkeypatch.setitem(TASK_MODELS, "bad", bad)
+    s = _chess_session("bad")
+    with pytest.raises(ValueError, match=f"task_model 'bad': {why}"):
+        s.handle(Pick("u1", 1.0, "wNg1"))
+
+
+def _at(s: Session, fen: str, pieces: dict) -> None:
+    """Put ``s``'s game in ``fen`` with the given piece ids by square name."""
+    game = s.game
+    game.board.set_fen(fen)
+    game.at = {chess.parse_square(sq): pid for sq, pid in pieces.items()}
+    game.where = {v: k for k, v in game.at.items()}
+
+
+def test_a_promotions_scenario_is_the_queens_and_a_check_leaves_no_own_next_pick():
+    """b7–b8 promotes: the session makes a queen by default, which checks the king on h8 along the rank (a
+    bishop would not): the pick after it is black's alone, out of check."""
+    s = _chess_session("chess")
+    _at(s, "7k/1P6/8/8/8/8/8/K7 w - - 0 1", {"b7": "wPb2", "a1": "wKe1", "h8": "bKe8"})
+    ctx = _context(s)
+    ctx = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=s.game, picking="wPb2")
+    (sc,) = task_models.chess(ctx).scenarios
+    assert s.game.spec.square_at(sc.target) == chess.B8
+    np.testing.assert_array_equal(sc.next_user_probs, [0.0, 1.0])  # in check: no own next pick
+    ids = [o.id for o in s.spec.objects]
+    black = {ids[o] for o, w in zip(sc.next_moves.obj, sc.next_moves.weights[1]) if w > 0}
+    assert black == {"bKe8"}
+    board = chess.Board("7k/1P6/8/8/8/8/8/K7 w - - 0 1")
+    board.push(chess.Move.from_uci("b7b8q"))
+    assert sc.next_moves.obj.size == board.legal_moves.count()  # the king's ways out of the queen's check
+
+
+def test_a_castlings_rook_at_its_pick_is_one_sure_scenario():
+    s = _chess_session("chess")
+    _at(s, "4k3/8/8/8/8/8/8/4K2R w K - 0 1", {"e1": "wKe1", "h1": "wRh1", "e8": "bKe8"})
+    game = s.game
+    move, _ = game.destination("wKe1", game.spec.centre(chess.G1))
+    game.choose(move)
+    game.put_down("wKe1")
+    assert game.pending is not None
+    ctx = _context(s)
+    ctx = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=game, picking="wRh1")
+    (sc,) = task_models.chess(ctx).scenarios
+    assert game.spec.square_at(sc.target) == chess.F1 and sc.weight == 1.0
+    np.testing.assert_allclose(sc.next_user_probs, [task_models.OWN_NEXT, 1 - task_models.OWN_NEXT])
+    ctx2 = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=game, picking="wKe1")
+    assert task_models.chess(ctx2) is None  # during the castling only the rook has a square to go to
 
 
 def test_unknown_task_model_is_refused_with_the_known_ones():
@@ -300,7 +359,8 @@ def test_chess_engine_weighs_a_pieces_destinations_by_the_scores():
                                           picking="wNg1"))
     same = task_models.chess_engine(TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=s.game,
                                                 picking="wNg1"))
-    assert [(tuple(a.target), a.weight) for a in plain.scenarios] == [(tuple(b.target), b.weight) for b in same.scenarios]
+    assert [(tuple(a.target), a.weight) for a in plain.scenarios] == \
+        [(tuple(b.target), b.weight) for b in same.scenarios]
 
 
 def test_chess_engine_weighs_the_opponents_next_pick_by_the_scores_once_a_move_is_placed():

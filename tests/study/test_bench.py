@@ -9,6 +9,8 @@ import json
 import numpy as np
 import pytest
 
+from tests.support.stockfish import needs_stockfish
+
 
 def _bench(name: str):
     return importlib.import_module(f"pihr.bench.{name}")
@@ -166,6 +168,7 @@ def test_the_ahead_study_runs_small_and_its_verdicts_follow_its_figures(tmp_path
     assert v["bar_lookahead3_under_0.22"] and v["bar_expected_under_0.38"]
 
 
+@needs_stockfish  # its conditions include chess-engine
 def test_the_chess_study_runs_small_per_kind_with_its_charts_and_verdicts(tmp_path, capsys):
     chess_study = _bench("chess_study")
     kinds = ["replay", "random"]  # engine games are the same to the study, but slower (tests/study/test_chess_run.py)

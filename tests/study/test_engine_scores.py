@@ -1,5 +1,5 @@
 """The ``chess-engine`` task model's engine at the edge (``server.stockfish.EngineScores``, docs/design.md §11):
-Stockfish's light score of every legal move, remembered per position; the simulator refuses the model without
+Stockfish's light score of the best legal moves, remembered per position; the simulator refuses the model without
 Stockfish, and ``pihr serve`` says so and weighs the moves alike."""
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def test_every_legal_move_is_scored_and_a_position_is_asked_once():
     try:
         board = chess.Board()
         first = scores(board)
-        assert set(first) == set(board.legal_moves)
+        assert len(first) == stockfish.SCORE_LINES and set(first) <= set(board.legal_moves)  # the best 8 of 20
         assert all(abs(v) < 1000 for v in first.values())  # the start: no move wins or loses outright
         sent = []
         scores.engine.analyse = lambda *a, **k: sent.append(a) or []  # a second ask must not reach the engine
@@ -40,7 +40,8 @@ def test_a_game_with_the_engine_model_is_the_same_game_twice():
     spec = chess_free_scene()
     config = RunConfig("expected", task_model="chess-engine")
     a, b = (run_chess(spec, config, 3, 10) for _ in range(2))
-    assert a["game"] == b["game"] and a["resets"] == b["resets"] and a["plies"] == 10
+    assert a["plies"] == 10 and a["resets"] == b["resets"]
+    assert a["decisions"] == b["decisions"]  # every prop and placement, with the engine's weights, again
 
 
 def test_the_simulator_refuses_the_engine_model_without_stockfish(monkeypatch):

@@ -133,14 +133,14 @@ def run_chess(spec: SceneSpec, config: RunConfig, seed: int, max_plies: int = MA
         raise SimulationError("the oracle plans a known script; a game's moves are not known in advance")
     check_kind(players)
     planner = make_planner(config.method, spec.thresholds, config.settings)
+    session = Session(spec, planner, SessionConfig(strategy=config.strategy, mode="free", detect_from_pose=False,
+                                                   weighted=config.weighted, task_model=config.task_model))
     scores = None
     if config.task_model == "chess-engine":  # a study does not fall back quietly to the moves alike
         scores = EngineScores.open()
         if scores is None:
             raise SimulationError("task model chess-engine needs Stockfish: install it (apt-get install stockfish)")
-    session = Session(spec, planner, SessionConfig(strategy=config.strategy, mode="free", detect_from_pose=False,
-                                                   weighted=config.weighted, task_model=config.task_model),
-                      move_scores=scores)
+        session.move_scores = scores
     game = session.game
     bot = _Bot(session, config)
     decision_ms: list[float] = []
