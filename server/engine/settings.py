@@ -88,7 +88,7 @@ class EngineSettings:
     could proxy right after a reset with no warp over the thresholds (docs/ahead.md)."""
     horizon: int = 3
     """Look-ahead planner: known next tasks it looks at (k), when the method name gives none."""
-    scenarios: int = 2
+    scenarios: int = 3
     """Expected-reset and look-ahead planners: most ways a move may go (a task model's target
     scenarios, docs/design.md §11) a free-mode pick is judged over; more are sampled down to this
     many, systematically by weight."""

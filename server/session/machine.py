@@ -482,7 +482,7 @@ class Session:
                 tuple(u.id for u in users), tuple(self.spec.objects[int(j)].id for j in kept), tuple(owners),
                 may_move, user.id, self.spec.script if self.config.mode == "script" else (),
                 move if self.config.mode == "script" else None, len(tasks), self.game,
-                max_scenarios=int(getattr(self.planner.settings, "scenarios", 2)), move_scores=self.move_scores,
+                max_scenarios=int(getattr(self.planner.settings, "scenarios", 3)), move_scores=self.move_scores,
                 picking=None if target is not None else self.spec.objects[picking].id))
         nan = np.full(2, np.nan)
         return {"upcoming": Upcoming(

@@ -45,7 +45,7 @@ class TaskContext:
     """How many tasks after this move the planner already knows: the modelled pick is the one after them."""
     game: Any = None
     """The game the session follows (``game.ChessGame``), or None."""
-    max_scenarios: int = 2
+    max_scenarios: int = 3
     """Most scenarios the planner judges a pick over (``EngineSettings.scenarios``): a model with more may
     sample them down itself (``ahead.sample_scenarios``), saving the work of the rest."""
     move_scores: Callable[[Any], dict] | None = None
