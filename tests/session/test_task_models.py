@@ -159,13 +159,19 @@ def test_chess_model_at_a_pick_gives_the_pieces_destinations_as_scenarios():
         assert task_models.chess(ctx2) is None
 
 
+def _at(s: Session, fen: str, pieces: dict) -> None:
+    """Put ``s``'s game in ``fen`` with the given piece ids by square name."""
+    game = s.game
+    game.board.set_fen(fen)
+    game.at = {chess.parse_square(sq): pid for sq, pid in pieces.items()}
+    game.where = {v: k for k, v in game.at.items()}
+
+
 def test_chess_model_samples_a_wide_piece_down_to_the_planners_scenarios():
     """The queen on an open board has many squares: at most ``max_scenarios``, their shares summing to 1."""
     s = _chess_session("chess")
+    _at(s, "4k3/8/8/8/3Q4/8/8/4K3 w - - 0 1", {"d4": "wQd1", "e1": "wKe1", "e8": "bKe8"})
     game = s.game
-    game.board.set_fen("4k3/8/8/8/3Q4/8/8/4K3 w - - 0 1")
-    game.at = {chess.D4: "wQd1", chess.E1: "wKe1", chess.E8: "bKe8"}
-    game.where = {v: k for k, v in game.at.items()}
     ctx = _context(s)
     for n in (1, 3, 4):
         ctx2 = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=game, picking="wQd1",
@@ -180,10 +186,8 @@ def test_chess_model_samples_a_wide_piece_down_to_the_planners_scenarios():
 
 def test_chess_model_after_a_castling_king_is_sure_of_its_rook():
     s = _chess_session("chess")
+    _at(s, "4k3/8/8/8/8/8/8/4K2R w K - 0 1", {"e1": "wKe1", "h1": "wRh1", "e8": "bKe8"})
     game = s.game
-    game.board.set_fen("4k3/8/8/8/8/8/8/4K2R w K - 0 1")
-    game.at = {chess.E1: "wKe1", chess.H1: "wRh1", chess.E8: "bKe8"}
-    game.where = {v: k for k, v in game.at.items()}
     ctx = _context(s)
     ctx = TaskContext(ctx.users, ctx.objects, ctx.owners, ctx.may_move, "u1", game=game, picking="wKe1",
                       max_scenarios=64)
@@ -264,14 +268,6 @@ def test_a_models_bad_scenarios_or_moves_are_a_clear_error(monkeypatch, bad, why
     s = _chess_session("bad")
     with pytest.raises(ValueError, match=f"task_model 'bad': {why}"):
         s.handle(Pick("u1", 1.0, "wNg1"))
-
-
-def _at(s: Session, fen: str, pieces: dict) -> None:
-    """Put ``s``'s game in ``fen`` with the given piece ids by square name."""
-    game = s.game
-    game.board.set_fen(fen)
-    game.at = {chess.parse_square(sq): pid for sq, pid in pieces.items()}
-    game.where = {v: k for k, v in game.at.items()}
 
 
 def test_a_promotions_scenario_is_the_queens_and_a_check_leaves_no_own_next_pick():
