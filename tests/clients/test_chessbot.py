@@ -57,11 +57,14 @@ u2 black."""
 START = {o["id"]: tuple(o["position"]) for o in SCENE["objects"]}
 USERS = {chess.WHITE: "u1", chess.BLACK: "u2"}
 GAMES = sorted(Path(str(files("pihr.config").joinpath("games"))).glob("*.pgn"))
-KNOWN_FINAL = {  # the final positions as the literature gives them
+KNOWN_FINAL = {  # the final positions as the literature gives them, of the three mates the bots first replayed
     "opera-1858.pgn": "1n1Rkb1r/p4ppp/4q3/4p1B1/4P3/8/PPP2PPP/2K5 b k - 1 17",
     "immortal-1851.pgn": "r1bk3r/p2pBpNp/n4n2/1p1NP2P/6P1/3P4/P1P1K3/q5b1 b - - 1 23",
     "evergreen-1852.pgn": "1r3kr1/pbpBBp1p/1b3P2/8/8/2P2q2/P4PPP/3R2K1 b - - 0 24",
 }
+MATES = [p for p in GAMES if p.name in KNOWN_FINAL]
+"""Every shipped score is checked against its own result in tests/study/test_chess_movers.py; these three are
+also checked against their known final positions, and replayed through a server."""
 
 
 def _square_of(target) -> chess.Square:
@@ -304,8 +307,8 @@ def test_two_random_bots_play_the_game_the_players_play_offline():
     assert len({fen for _, _, fen in server.picks}) == len(server.picks) == len(server.sans)
 
 
-@pytest.mark.parametrize("pgn", GAMES, ids=lambda p: p.name)
-def test_replay_bots_play_each_shipped_game_through_the_server_castling_included(pgn):
+@pytest.mark.parametrize("pgn", MATES, ids=lambda p: p.name)
+def test_replay_bots_play_the_known_mates_through_the_server_castling_included(pgn):
     game = read_game(pgn)
     server = StandIn()
     run(server, bots_for(ReplayPlayer(pgn), ReplayPlayer(pgn)))
@@ -486,9 +489,9 @@ def test_make_player_reads_each_kind_and_refuses_others(tmp_path):
 
 # --- the shipped games -----------------------------------------------------------------------
 
-def test_every_shipped_game_is_legal_and_ends_where_the_literature_says():
-    assert {p.name for p in GAMES} == set(KNOWN_FINAL)
-    for pgn in GAMES:
+def test_the_known_mates_are_legal_and_end_where_the_literature_says():
+    assert len(MATES) == len(KNOWN_FINAL) and len(GAMES) > len(MATES)
+    for pgn in MATES:
         game = read_game(pgn)
         board = game.board()
         for move in game.mainline_moves():
