@@ -109,9 +109,10 @@ def chess(ctx: TaskContext) -> NextTasks | None:
     return _chess(ctx, None)
 
 
-ENGINE_TEMPERATURE_CP = 100.0
-"""``chess-engine``: a move's weight is exp(score / this) (centipawns for the side to move), normalised: a
-pawn better, e times likelier."""
+ENGINE_TEMPERATURE_CP = 70.0
+"""``chess-engine``: a move's weight is exp(score / this) (centipawns for the side to move), normalised. Fitted to
+the moves of the shipped master games, not to resets: the highest mean log-likelihood of the move made over a
+grid of temperatures (``bench/chess_temperature.py``; each of 3 folds fitted on the other two: 70, 70, 50)."""
 
 
 def chess_engine(ctx: TaskContext) -> NextTasks | None:

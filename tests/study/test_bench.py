@@ -211,3 +211,24 @@ def test_the_chess_study_runs_small_per_kind_with_its_charts_and_verdicts(tmp_pa
         assert (charts / f"{stem}.svg").read_text().lstrip().startswith("<?xml")
     with pytest.raises(SystemExit, match="--kinds: people: choose from random, engine, replay"):
         chess_study.main(["--kinds", "random,people"])
+
+
+def test_the_chess_temperature_is_the_likeliest_and_each_fold_is_fitted_on_the_others():
+    temperature = _bench("chess_temperature")
+    rng = np.random.default_rng(5)
+    # moves drawn from softmax(scores / 70): the likeliest grid temperature is 70, fold by fold too
+    games = []
+    for _ in range(6):
+        rows = []
+        for _ in range(300):
+            x = rng.normal(0, 150, 20)
+            p = np.exp((x - x.max()) / 70.0)
+            rows.append((x, int(rng.choice(20, p=p / p.sum()))))
+        games.append(rows)
+    rows = [r for g in games for r in g]
+    assert temperature.best(rows) == 70.0
+    assert temperature.folds(games, 3) == [70.0, 70.0, 70.0]
+    assert temperature.log_likelihood(rows, 70.0) > temperature.log_likelihood(rows, 300.0)
+    one = [(np.array([0.0, 100.0]), 1)]  # the better move made: a colder model is the likelier
+    assert temperature.log_likelihood(one, 25.0) > temperature.log_likelihood(one, 300.0)
+    assert temperature.log_likelihood(one, 1e9) == pytest.approx(np.log(0.5))
