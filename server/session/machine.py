@@ -482,8 +482,8 @@ class Session:
                 tuple(u.id for u in users), tuple(self.spec.objects[int(j)].id for j in kept), tuple(owners),
                 may_move, user.id, self.spec.script if self.config.mode == "script" else (),
                 move if self.config.mode == "script" else None, len(tasks), self.game,
-                max_scenarios=int(getattr(self.planner.settings, "scenarios", 3)), move_scores=self.move_scores,
-                picking=None if target is not None else self.spec.objects[picking].id))
+                max_scenarios=self.planner.settings.scenarios, move_scores=self.move_scores,
+                picking=None if picking is None else self.spec.objects[picking].id))
         nan = np.full(2, np.nan)
         return {"upcoming": Upcoming(
             order[user.id], np.array([u.hand_real for u in users]), np.array([u.hand_virtual for u in users]),
@@ -491,7 +491,7 @@ class Session:
             np.array([nan if u.rest_point is None else u.rest_point for u in users]), may_move,
             None if target is None else np.asarray(target, dtype=float), tuple(tasks), tuple(next_users),
             None if nxt is None else nxt.weights, None if nxt is None else nxt.next_user,
-            None if nxt is None else nxt.moves, () if nxt is None or target is not None else nxt.scenarios)}
+            None if nxt is None else nxt.moves, () if nxt is None else nxt.scenarios)}
 
     def _available(self, user: UserState) -> np.ndarray:
         mask = np.ones(self.scene.n_props, dtype=bool)

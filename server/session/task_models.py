@@ -22,6 +22,7 @@ import numpy as np
 
 from pihr.server.engine.ahead import Scenario, sample_scenarios
 from pihr.server.engine.search import NextMoves
+from pihr.server.engine.settings import EngineSettings
 
 
 @dataclass(frozen=True)
@@ -45,7 +46,7 @@ class TaskContext:
     """How many tasks after this move the planner already knows: the modelled pick is the one after them."""
     game: Any = None
     """The game the session follows (``game.ChessGame``), or None."""
-    max_scenarios: int = 3
+    max_scenarios: int = EngineSettings().scenarios
     """Most scenarios the planner judges a pick over (``EngineSettings.scenarios``): a model with more may
     sample them down itself (``ahead.sample_scenarios``), saving the work of the rest."""
     move_scores: Callable[[Any], dict] | None = None
